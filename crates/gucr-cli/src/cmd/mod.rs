@@ -1,0 +1,24 @@
+//! One module per subcommand.
+
+use anyhow::Result;
+
+use crate::cli::{Cli, Command};
+
+/// How a subcommand ended when it did not fail outright.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Outcome {
+    /// Everything succeeded.
+    Success,
+    /// A batch ran to the end but some of its items failed (exit status 2).
+    PartialFailure,
+}
+
+/// Runs the parsed command.
+pub fn run(cli: Cli) -> Result<Outcome> {
+    match cli.command {
+        Command::Version => {
+            println!("gucr {}", env!("CARGO_PKG_VERSION"));
+            Ok(Outcome::Success)
+        }
+    }
+}

@@ -1,0 +1,32 @@
+//! # gucr-core
+//!
+//! The engine of gucr: globally unique instance coordinate regression for
+//! joint semantic re-localisation of 360° panoramas.
+//!
+//! * [`camera`]: pixels ↔ unit bearing vectors (equirectangular, pinhole).
+//! * [`rigid`]: the [`Pose`] type (`camera_from_world`).
+//! * [`pose`]: P3P, EPnP, generic RANSAC and Levenberg-Marquardt refinement,
+//!   all on bearing vectors so that points behind the camera work.
+//! * [`unwhiten`]: `S = W_l C + M_l` for whole images.
+//!
+//! No UI, no Python, no argument parsing lives here.
+#![warn(missing_docs)]
+
+pub mod camera;
+pub mod error;
+pub mod labels;
+pub mod pointcloud;
+pub mod pose;
+pub mod rigid;
+pub mod rng;
+pub mod unwhiten;
+
+pub use camera::Camera;
+pub use labels::{Label, LabelId, LabelTable};
+pub use pointcloud::PointCloud;
+pub use unwhiten::{InstanceStats, InstanceTable};
+pub use error::GeometryError;
+pub use rigid::Pose;
+
+/// Re-export of nalgebra so that dependants use the same version.
+pub use nalgebra;

@@ -1,0 +1,1 @@
+//! Absolute pose estimation on bearing vectors.
