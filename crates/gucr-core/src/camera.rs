@@ -246,7 +246,9 @@ impl BearingTable {
             },
             Camera::Pinhole { fx, fy, cx, cy, .. } => TableKind::Plane {
                 x_per_col: (0..width).map(|c| (f64::from(c) + 0.5 - cx) / fx).collect(),
-                y_per_row: (0..height).map(|r| (f64::from(r) + 0.5 - cy) / fy).collect(),
+                y_per_row: (0..height)
+                    .map(|r| (f64::from(r) + 0.5 - cy) / fy)
+                    .collect(),
             },
         };
         Self {
@@ -347,8 +349,14 @@ mod tests {
     #[test]
     fn pinhole_rejects_points_behind() {
         let cam = Camera::pinhole(640, 480, 500.0, 500.0, 320.0, 240.0);
-        assert!(cam.pixel_from_bearing(Vector3::new(0.0, 0.0, -1.0)).is_none());
-        assert!(cam.pixel_from_bearing(Vector3::new(f64::NAN, 0.0, 1.0)).is_none());
+        assert!(
+            cam.pixel_from_bearing(Vector3::new(0.0, 0.0, -1.0))
+                .is_none()
+        );
+        assert!(
+            cam.pixel_from_bearing(Vector3::new(f64::NAN, 0.0, 1.0))
+                .is_none()
+        );
         let sphere = Camera::equirectangular(8, 4);
         assert!(sphere.pixel_from_bearing(Vector3::zeros()).is_none());
         assert!(sphere.pixel_from_bearing(-Vector3::z()).is_some());
@@ -386,6 +394,9 @@ mod tests {
         assert!(json.contains("\"model\":\"pinhole\""), "{json}");
         let back: Camera = serde_json::from_str(&json).unwrap();
         assert_eq!(back, cam);
-        assert_eq!(cam.resized(20, 20), Camera::pinhole(20, 20, 16.0, 16.0, 10.0, 10.0));
+        assert_eq!(
+            cam.resized(20, 20),
+            Camera::pinhole(20, 20, 16.0, 16.0, 10.0, 10.0)
+        );
     }
 }

@@ -48,7 +48,12 @@ impl LabelTable {
 
     /// A dense lookup `id -> is_instance`, sized to the largest id + 1.
     pub fn instance_mask(&self) -> Vec<bool> {
-        let size = self.labels.iter().map(|l| usize::from(l.id) + 1).max().unwrap_or(0);
+        let size = self
+            .labels
+            .iter()
+            .map(|l| usize::from(l.id) + 1)
+            .max()
+            .unwrap_or(0);
         let mut mask = vec![false; size];
         for l in &self.labels {
             mask[usize::from(l.id)] = l.is_instance;

@@ -22,11 +22,11 @@ pub mod rng;
 pub mod unwhiten;
 
 pub use camera::Camera;
+pub use error::GeometryError;
 pub use labels::{Label, LabelId, LabelTable};
 pub use pointcloud::PointCloud;
-pub use unwhiten::{InstanceStats, InstanceTable};
-pub use error::GeometryError;
 pub use rigid::Pose;
+pub use unwhiten::{InstanceStats, InstanceTable};
 
 /// Re-export of nalgebra so that dependants use the same version.
 pub use nalgebra;

@@ -241,7 +241,11 @@ mod tests {
             pose.rotation.matrix(),
             epsilon = 1e-12
         );
-        assert_relative_eq!(pose.axis_angle(), Vector3::new(0.3, -1.2, 0.7), epsilon = 1e-12);
+        assert_relative_eq!(
+            pose.axis_angle(),
+            Vector3::new(0.3, -1.2, 0.7),
+            epsilon = 1e-12
+        );
         let m = pose.to_matrix();
         let p = Vector3::new(1.0, 1.0, 1.0);
         let h = m * p.push(1.0);
@@ -262,8 +266,15 @@ mod tests {
             Rotation3::from_axis_angle(&Vector3::x_axis(), 1e-9) * a.rotation,
             a.translation,
         );
-        assert_relative_eq!(a.rotation_error_deg(&c), 1e-9f64.to_degrees(), max_relative = 1e-4);
-        let shifted = Pose::from_centre(a.rotation, a.centre_in_world() + Vector3::new(3.0, 4.0, 0.0));
+        assert_relative_eq!(
+            a.rotation_error_deg(&c),
+            1e-9f64.to_degrees(),
+            max_relative = 1e-4
+        );
+        let shifted = Pose::from_centre(
+            a.rotation,
+            a.centre_in_world() + Vector3::new(3.0, 4.0, 0.0),
+        );
         assert_relative_eq!(a.position_error(&shifted), 5.0, epsilon = 1e-12);
     }
 

@@ -49,7 +49,11 @@ pub struct InstanceTable {
 impl InstanceTable {
     /// A table from a list of statistics (later duplicates win).
     pub fn new(stats: &[InstanceStats]) -> Self {
-        let size = stats.iter().map(|s| usize::from(s.label) + 1).max().unwrap_or(0);
+        let size = stats
+            .iter()
+            .map(|s| usize::from(s.label) + 1)
+            .max()
+            .unwrap_or(0);
         let mut by_label = vec![None; size];
         for s in stats {
             by_label[usize::from(s.label)] = Some(*s);
@@ -151,11 +155,21 @@ mod tests {
         let table = InstanceTable::new(&[stats(3), stats(5)]);
         let labels = [0u16, 3, 5, 3, 9];
         let coords = [
-            0.0, 0.0, 0.0, // class pixel
-            1.0, 0.0, 0.0, // instance 3
-            0.0, 1.0, 0.0, // instance 5
-            f32::NAN, 0.0, 0.0, // instance 3 but NaN
-            1.0, 1.0, 1.0, // label 9 is unknown
+            0.0,
+            0.0,
+            0.0, // class pixel
+            1.0,
+            0.0,
+            0.0, // instance 3
+            0.0,
+            1.0,
+            0.0, // instance 5
+            f32::NAN,
+            0.0,
+            0.0, // instance 3 but NaN
+            1.0,
+            1.0,
+            1.0, // label 9 is unknown
         ];
         let pts = unwhiten_image(&labels, &coords, None, &table).unwrap();
         assert_eq!(pts.len(), 2);

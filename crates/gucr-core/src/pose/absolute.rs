@@ -1,0 +1,492 @@
+//! The absolute-pose estimator for RANSAC, and the facade that composes
+//! validation, RANSAC, refinement and the quality figures.
+
+use nalgebra::{Matrix3, Matrix3x6, SymmetricEigen, Vector3};
+use serde::{Deserialize, Serialize};
+
+use super::epnp::epnp;
+use super::p3p::p3p;
+use super::ransac::{
+    Estimator, MinimalSolver, PREFIX_LEN, RansacOptions, Score, ScoreBound, ransac,
+};
+use super::refine::{RefineOptions, refine_pose};
+use crate::error::GeometryError;
+use crate::rigid::Pose;
+use crate::rng::Rng;
+
+/// Options of [`estimate_absolute_pose`].
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct AbsolutePoseOptions {
+    /// Robust estimation.
+    pub ransac: RansacOptions,
+    /// Final refinement on the inliers.
+    pub refine: RefineOptions,
+}
+
+/// Figures that let a caller decide whether to trust a pose.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Quality {
+    /// Inliers over correspondences.
+    pub inlier_ratio: f64,
+    /// Mean angular error of the inliers, degrees.
+    pub mean_inlier_error_deg: f64,
+    /// Standard deviation of the camera centre (root of the covariance trace),
+    /// from the refinement's Hessian and residuals, in world units. Infinite
+    /// when the inliers do not constrain the pose.
+    pub position_sigma_m: f64,
+    /// Standard deviation of the rotation, degrees (same model).
+    pub rotation_sigma_deg: f64,
+}
+
+/// The estimated pose and its support.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct AbsolutePoseResult {
+    /// `camera_from_world`.
+    pub pose: Pose,
+    /// One flag per input correspondence.
+    #[serde(skip)]
+    pub inliers: Vec<bool>,
+    /// Number of inliers.
+    pub num_inliers: usize,
+    /// RANSAC iterations run.
+    pub iterations: usize,
+    /// Refinement iterations run (0 when refinement is off).
+    pub refine_iterations: usize,
+    /// Trust figures.
+    pub quality: Quality,
+}
+
+/// Structure-of-arrays data in random order, for fast scoring.
+#[derive(Debug, Clone)]
+struct Soa {
+    x: Vec<f64>,
+    y: Vec<f64>,
+    z: Vec<f64>,
+}
+
+impl Soa {
+    fn gather(v: &[Vector3<f64>], order: &[usize]) -> Self {
+        Self {
+            x: order.iter().map(|&i| v[i].x).collect(),
+            y: order.iter().map(|&i| v[i].y).collect(),
+            z: order.iter().map(|&i| v[i].z).collect(),
+        }
+    }
+
+    fn get(&self, i: usize) -> Vector3<f64> {
+        Vector3::new(self.x[i], self.y[i], self.z[i])
+    }
+}
+
+/// Absolute pose from bearings and world points, for [`ransac`].
+///
+/// World points are stored relative to their centroid so that scoring in
+/// far-from-origin coordinates (UTM, say) keeps its precision; models are
+/// poses of the centred frame and are shifted back at the end.
+#[derive(Debug, Clone)]
+pub struct AbsolutePoseEstimator {
+    bearings: Soa,
+    points: Soa,
+    /// `order[k]` is the input index of the `k`-th stored datum.
+    order: Vec<usize>,
+    centroid: Vector3<f64>,
+    /// `sin²` of the inlier threshold.
+    threshold_sin2: f64,
+    solver: MinimalSolver,
+    refine: RefineOptions,
+}
+
+impl AbsolutePoseEstimator {
+    /// Builds the estimator. Inputs must already be validated (finite, unit bearings).
+    fn new(
+        bearings: &[Vector3<f64>],
+        points: &[Vector3<f64>],
+        options: &AbsolutePoseOptions,
+    ) -> Self {
+        let n = points.len();
+        let mut order: Vec<usize> = (0..n).collect();
+        // Fisher-Yates with the run's seed: the prefix test needs random order.
+        let mut rng = Rng::new(options.ransac.seed ^ 0x005E_ED0F_DA7A);
+        for i in (1..n).rev() {
+            order.swap(i, rng.below(i + 1));
+        }
+        let centroid = points.iter().sum::<Vector3<f64>>() / n as f64;
+        let centred: Vec<Vector3<f64>> = points.iter().map(|p| p - centroid).collect();
+        let sin = options.ransac.threshold_deg.to_radians().sin();
+        Self {
+            bearings: Soa::gather(bearings, &order),
+            points: Soa::gather(&centred, &order),
+            order,
+            centroid,
+            threshold_sin2: sin * sin,
+            solver: options.ransac.solver,
+            refine: RefineOptions {
+                max_iterations: 5,
+                ..options.refine.clone()
+            },
+        }
+    }
+
+    /// Indices (in stored order) of the inliers of a model.
+    fn inlier_indices(&self, model: &Pose) -> Vec<usize> {
+        (0..self.order.len())
+            .filter(|&i| {
+                self.sin2_error(model, i)
+                    .is_some_and(|s| s < self.threshold_sin2)
+            })
+            .collect()
+    }
+
+    /// `sin²` of the angular error of datum `i`, `None` when behind its bearing.
+    #[inline]
+    fn sin2_error(&self, model: &Pose, i: usize) -> Option<f64> {
+        let q = model.transform_point(&self.points.get(i));
+        let b = self.bearings.get(i);
+        let c = b.dot(&q);
+        if c <= 0.0 {
+            return None;
+        }
+        Some(b.cross(&q).norm_squared() / q.norm_squared())
+    }
+
+    fn gather(&self, indices: &[usize]) -> (Vec<Vector3<f64>>, Vec<Vector3<f64>>) {
+        (
+            indices.iter().map(|&i| self.bearings.get(i)).collect(),
+            indices.iter().map(|&i| self.points.get(i)).collect(),
+        )
+    }
+
+    /// Converts a pose of the centred frame back to the input frame.
+    fn uncentre(&self, model: &Pose) -> Pose {
+        Pose::new(
+            model.rotation,
+            model.translation - model.rotation * self.centroid,
+        )
+    }
+
+    /// Converts a pose of the input frame to the centred frame.
+    fn centre(&self, pose: &Pose) -> Pose {
+        Pose::new(
+            pose.rotation,
+            pose.translation + pose.rotation * self.centroid,
+        )
+    }
+}
+
+impl Estimator for AbsolutePoseEstimator {
+    type Model = Pose;
+
+    fn sample_size(&self) -> usize {
+        match self.solver {
+            MinimalSolver::P3p => 3,
+            MinimalSolver::Epnp { sample_size } => sample_size,
+        }
+    }
+
+    fn num_data(&self) -> usize {
+        self.order.len()
+    }
+
+    fn generate(&self, sample: &[usize], models: &mut Vec<Pose>) {
+        match self.solver {
+            MinimalSolver::P3p => {
+                let b = [
+                    self.bearings.get(sample[0]),
+                    self.bearings.get(sample[1]),
+                    self.bearings.get(sample[2]),
+                ];
+                let x = [
+                    self.points.get(sample[0]),
+                    self.points.get(sample[1]),
+                    self.points.get(sample[2]),
+                ];
+                p3p(&b, &x, models);
+            }
+            MinimalSolver::Epnp { .. } => {
+                let (b, x) = self.gather(sample);
+                if let Ok(pose) = epnp(&b, &x) {
+                    models.push(pose);
+                }
+            }
+        }
+    }
+
+    fn score(&self, model: &Pose, bound: &ScoreBound) -> Option<Score> {
+        let r = model.rotation.matrix();
+        let (r00, r01, r02) = (r[(0, 0)], r[(0, 1)], r[(0, 2)]);
+        let (r10, r11, r12) = (r[(1, 0)], r[(1, 1)], r[(1, 2)]);
+        let (r20, r21, r22) = (r[(2, 0)], r[(2, 1)], r[(2, 2)]);
+        let (tx, ty, tz) = (
+            model.translation.x,
+            model.translation.y,
+            model.translation.z,
+        );
+        let thr = self.threshold_sin2;
+        let n = self.order.len();
+        let (px, py, pz) = (
+            &self.points.x[..n],
+            &self.points.y[..n],
+            &self.points.z[..n],
+        );
+        let (bx, by, bz) = (
+            &self.bearings.x[..n],
+            &self.bearings.y[..n],
+            &self.bearings.z[..n],
+        );
+
+        let mut inliers = 0usize;
+        let mut cost = 0.0f64;
+        // Chunks keep the loop branch-free so that it vectorises; the bounds
+        // are checked between chunks.
+        const CHUNK: usize = 16;
+        let mut start = 0;
+        while start < n {
+            let end = (start + CHUNK).min(n);
+            let mut chunk_cost = 0.0;
+            let mut chunk_inliers = 0usize;
+            for i in start..end {
+                let qx = r00 * px[i] + r01 * py[i] + r02 * pz[i] + tx;
+                let qy = r10 * px[i] + r11 * py[i] + r12 * pz[i] + ty;
+                let qz = r20 * px[i] + r21 * py[i] + r22 * pz[i] + tz;
+                let dot = bx[i] * qx + by[i] * qy + bz[i] * qz;
+                let cx = by[i] * qz - bz[i] * qy;
+                let cy = bz[i] * qx - bx[i] * qz;
+                let cz = bx[i] * qy - by[i] * qx;
+                let cross2 = cx * cx + cy * cy + cz * cz;
+                let norm2 = qx * qx + qy * qy + qz * qz;
+                // sin² θ < thr  ⇔  |b × q|² < thr |q|², and in front: b·q > 0.
+                let inlier = dot > 0.0 && cross2 < thr * norm2;
+                let sin2 = if norm2 > 0.0 { cross2 / norm2 } else { thr };
+                chunk_cost += if inlier { sin2 } else { thr };
+                chunk_inliers += usize::from(inlier);
+            }
+            cost += chunk_cost;
+            inliers += chunk_inliers;
+            if cost > bound.max_cost {
+                return None;
+            }
+            if end == PREFIX_LEN && inliers < bound.prefix_min_inliers {
+                return None;
+            }
+            start = end;
+        }
+        Some(Score { inliers, cost })
+    }
+
+    fn refine(&self, model: &Pose) -> Option<Pose> {
+        let idx = self.inlier_indices(model);
+        if idx.len() < 6 {
+            return None;
+        }
+        let (b, x) = self.gather(&idx);
+        let refined = refine_pose(model, &b, &x, &self.refine);
+        refined.pose.is_finite().then_some(refined.pose)
+    }
+}
+
+/// Checks the inputs and returns unit bearings.
+fn validate(
+    bearings: &[Vector3<f64>],
+    points: &[Vector3<f64>],
+    required: usize,
+) -> Result<Vec<Vector3<f64>>, GeometryError> {
+    crate::error::check_same_len("bearings", bearings.len(), "points", points.len())?;
+    if points.len() < required {
+        return Err(GeometryError::InsufficientCorrespondences {
+            required,
+            actual: points.len(),
+        });
+    }
+    if let Some(index) = points.iter().position(|p| !p.iter().all(|v| v.is_finite())) {
+        return Err(GeometryError::NonFinite {
+            what: "points",
+            index,
+        });
+    }
+    let mut unit = Vec::with_capacity(bearings.len());
+    for (index, b) in bearings.iter().enumerate() {
+        let n = b.norm();
+        if !(n.is_finite() && n > 0.0) {
+            return Err(GeometryError::NonFinite {
+                what: "bearings",
+                index,
+            });
+        }
+        unit.push(b / n);
+    }
+    // Degeneracy: the points' spread must not be concentrated on a line or a point.
+    let n = points.len() as f64;
+    let centroid = points.iter().sum::<Vector3<f64>>() / n;
+    let mut scatter = Matrix3::zeros();
+    for p in points {
+        let d = p - centroid;
+        scatter += d * d.transpose();
+    }
+    let mut eigenvalues: Vec<f64> = SymmetricEigen::new(scatter / n)
+        .eigenvalues
+        .iter()
+        .copied()
+        .collect();
+    eigenvalues.sort_by(|a, b| b.total_cmp(a));
+    let scale = centroid.norm().max(1.0);
+    if eigenvalues[0] <= (1e-9 * scale).powi(2) {
+        return Err(GeometryError::Degenerate {
+            reason: "all points coincide",
+        });
+    }
+    if eigenvalues[1] <= 1e-12 * eigenvalues[0] {
+        return Err(GeometryError::Degenerate {
+            reason: "all points are collinear",
+        });
+    }
+    Ok(unit)
+}
+
+/// Estimates `camera_from_world` from bearings and world points: RANSAC with
+/// a minimal solver, local optimisation, then Levenberg-Marquardt refinement
+/// on the inliers with a robust loss.
+///
+/// ```
+/// use gucr_core::pose::{estimate_absolute_pose, AbsolutePoseOptions};
+/// use gucr_core::pose::problems::{ProblemSpec, generate};
+/// let problem = generate(&ProblemSpec { n: 500, outlier_ratio: 0.5, ..ProblemSpec::default() }, 1);
+/// let result = estimate_absolute_pose(&problem.bearings, &problem.points, &AbsolutePoseOptions::default()).unwrap();
+/// assert!(result.pose.rotation_error_deg(&problem.pose) < 0.05);
+/// ```
+pub fn estimate_absolute_pose(
+    bearings: &[Vector3<f64>],
+    points_in_world: &[Vector3<f64>],
+    options: &AbsolutePoseOptions,
+) -> Result<AbsolutePoseResult, GeometryError> {
+    options.ransac.validate()?;
+    let estimator_probe = match options.ransac.solver {
+        MinimalSolver::P3p => 3,
+        MinimalSolver::Epnp { sample_size } => sample_size,
+    };
+    let required = estimator_probe.max(options.ransac.min_inliers);
+    let unit = validate(bearings, points_in_world, required)?;
+    let estimator = AbsolutePoseEstimator::new(&unit, points_in_world, options);
+    let n = points_in_world.len();
+
+    let Some(found) = ransac(&estimator, &options.ransac) else {
+        return Err(GeometryError::NoConsensus {
+            best_inliers: 0,
+            total: n,
+            min_inliers: options.ransac.min_inliers,
+        });
+    };
+    let mut model = found.model;
+    let mut score = found.score;
+    let mut refine_iterations = 0;
+    let mut hessian_and_residuals = None;
+
+    if options.refine.enabled {
+        let idx = estimator.inlier_indices(&model);
+        if idx.len() >= 6 {
+            let (b, x) = estimator.gather(&idx);
+            let refined = refine_pose(&model, &b, &x, &options.refine);
+            refine_iterations = refined.iterations;
+            if let Some(new_score) = estimator.score(&refined.pose, &ScoreBound::NONE)
+                && (new_score.cost <= score.cost || new_score.inliers >= score.inliers)
+            {
+                model = refined.pose;
+                score = new_score;
+                hessian_and_residuals = Some((refined.hessian, refined.weighted_sq_sum, idx.len()));
+            }
+        }
+    }
+    if score.inliers < options.ransac.min_inliers {
+        return Err(GeometryError::NoConsensus {
+            best_inliers: score.inliers,
+            total: n,
+            min_inliers: options.ransac.min_inliers,
+        });
+    }
+
+    // Inlier mask in input order, and the mean inlier error.
+    let mut inliers = vec![false; n];
+    let mut error_sum = 0.0;
+    for k in 0..n {
+        if let Some(s2) = estimator.sin2_error(&model, k)
+            && s2 < estimator.threshold_sin2
+        {
+            inliers[estimator.order[k]] = true;
+            error_sum += s2.sqrt().asin();
+        }
+    }
+    let num_inliers = inliers.iter().filter(|&&b| b).count();
+    let (hessian, wsq, m) = hessian_and_residuals.unwrap_or_else(|| {
+        let idx = estimator.inlier_indices(&model);
+        let (b, x) = estimator.gather(&idx);
+        let r = refine_pose(
+            &model,
+            &b,
+            &x,
+            &RefineOptions {
+                max_iterations: 0,
+                ..options.refine.clone()
+            },
+        );
+        (r.hessian, r.weighted_sq_sum, idx.len())
+    });
+    let pose = estimator.uncentre(&model);
+    let (position_sigma_m, rotation_sigma_deg) = sigmas(&estimator.centre(&pose), &hessian, wsq, m);
+    Ok(AbsolutePoseResult {
+        pose,
+        inliers,
+        num_inliers,
+        iterations: found.iterations,
+        refine_iterations,
+        quality: Quality {
+            inlier_ratio: num_inliers as f64 / n as f64,
+            mean_inlier_error_deg: if num_inliers > 0 {
+                (error_sum / num_inliers as f64).to_degrees()
+            } else {
+                f64::NAN
+            },
+            position_sigma_m,
+            rotation_sigma_deg,
+        },
+    })
+}
+
+/// Standard deviations of the camera centre and rotation from the Gauss-Newton
+/// Hessian (in the centred frame, whose centre differs by a shift only).
+fn sigmas(
+    model: &Pose,
+    hessian: &nalgebra::Matrix6<f64>,
+    weighted_sq_sum: f64,
+    m: usize,
+) -> (f64, f64) {
+    let dof = (2 * m).saturating_sub(6);
+    if dof == 0 {
+        return (f64::INFINITY, f64::INFINITY);
+    }
+    let sigma2 = weighted_sq_sum / dof as f64;
+    let Some(inv) = hessian.try_inverse() else {
+        return (f64::INFINITY, f64::INFINITY);
+    };
+    let cov = inv * sigma2;
+    // c = -Rᵀ t; under R ← exp(ω) R, t ← t + δt to first order
+    // dc = -Rᵀ [t]× ω - Rᵀ δt.
+    let rt = model.rotation.matrix().transpose();
+    let t = model.translation;
+    let mut jc = Matrix3x6::zeros();
+    jc.fixed_view_mut::<3, 3>(0, 0)
+        .copy_from(&(-rt * t.cross_matrix()));
+    jc.fixed_view_mut::<3, 3>(0, 3).copy_from(&(-rt));
+    let cov_c = jc * cov * jc.transpose();
+    let position = cov_c.trace().max(0.0).sqrt();
+    let rotation = cov
+        .fixed_view::<3, 3>(0, 0)
+        .trace()
+        .max(0.0)
+        .sqrt()
+        .to_degrees();
+    if position.is_finite() && rotation.is_finite() {
+        (position, rotation)
+    } else {
+        (f64::INFINITY, f64::INFINITY)
+    }
+}

@@ -1,0 +1,375 @@
+//! EPnP generalised to bearing vectors (Lepetit, Moreno-Noguer & Fua 2009).
+//!
+//! Each world point is written in barycentric coordinates of four control
+//! points, `X_i = Σ_j α_ij C_j`. In the camera frame the same weights hold, and
+//! the constraint "`Σ_j α_ij C_j^c` is parallel to the bearing `y_i`" is the
+//! cross product `[y_i]_× Σ_j α_ij C_j^c = 0`: three (rank-two) linear
+//! equations per point that hold for points anywhere on the sphere, behind
+//! the camera too. With unit bearings, `[y]_×ᵀ[y]_× = I - y yᵀ`, so the
+//! 12x12 normal matrix is accumulated directly as
+//! `Σ_i (α_i α_iᵀ) ⊗ (I - y_i y_iᵀ)`, in `O(N)` with no `3N x 12` matrix.
+//!
+//! The solution lies in the span of the eigenvectors of the smallest
+//! eigenvalues; the scale and the combination come from the preserved
+//! distances between control points (the paper's N = 1, 2, 3 cases, each
+//! polished by Gauss-Newton on four betas). The case with the smallest
+//! angular error wins, and the pose comes from aligning the camera-frame
+//! points with the world points. Depths must be positive: the sign of the
+//! null vector is chosen so that most points lie along their bearings.
+
+use nalgebra::{
+    DMatrix, DVector, Matrix3, SMatrix, SVector, SymmetricEigen, Vector3, Vector4, Vector6,
+};
+
+use crate::error::GeometryError;
+use crate::rigid::{Pose, nearest_rotation};
+
+type Matrix12 = SMatrix<f64, 12, 12>;
+type Vector12 = SVector<f64, 12>;
+type Matrix6x10 = SMatrix<f64, 6, 10>;
+
+/// Minimum number of correspondences.
+pub const EPNP_MIN_POINTS: usize = 4;
+
+/// Gauss-Newton iterations on the betas.
+const BETA_ITERATIONS: usize = 25;
+
+/// Ratio of the smallest to the largest principal spread below which the
+/// points are taken as coplanar (EPnP's four control points then do not
+/// span space).
+const PLANAR_RATIO: f64 = 1e-7;
+
+/// Solves the absolute pose from 4 or more bearing/point pairs.
+///
+/// Bearings must be unit vectors. Returns the pose with the smallest mean
+/// angular error among EPnP's candidate solutions.
+pub fn epnp(bearings: &[Vector3<f64>], points: &[Vector3<f64>]) -> Result<Pose, GeometryError> {
+    crate::error::check_same_len("bearings", bearings.len(), "points", points.len())?;
+    let n = points.len();
+    if n < EPNP_MIN_POINTS {
+        return Err(GeometryError::InsufficientCorrespondences {
+            required: EPNP_MIN_POINTS,
+            actual: n,
+        });
+    }
+
+    // Control points: the centroid and the principal axes.
+    let centroid = points.iter().sum::<Vector3<f64>>() / n as f64;
+    let mut scatter = Matrix3::zeros();
+    for p in points {
+        let d = p - centroid;
+        scatter += d * d.transpose();
+    }
+    let eig = SymmetricEigen::new(scatter / n as f64);
+    let largest = eig.eigenvalues.max();
+    if !(largest > 0.0) || !largest.is_finite() {
+        return Err(GeometryError::Degenerate {
+            reason: "all points coincide",
+        });
+    }
+    if eig.eigenvalues.min() <= PLANAR_RATIO * largest {
+        return Err(GeometryError::Degenerate {
+            reason: "points are coplanar or collinear; EPnP needs points spanning 3D",
+        });
+    }
+    let mut controls = [centroid; 4];
+    for k in 0..3 {
+        controls[k + 1] = centroid + eig.eigenvectors.column(k) * eig.eigenvalues[k].sqrt();
+    }
+
+    // Barycentric coordinates: X - C0 = [C1-C0 C2-C0 C3-C0] (α1 α2 α3).
+    let basis = Matrix3::from_columns(&[
+        controls[1] - centroid,
+        controls[2] - centroid,
+        controls[3] - centroid,
+    ]);
+    let Some(basis_inv) = basis.try_inverse() else {
+        return Err(GeometryError::Degenerate {
+            reason: "control points do not span space",
+        });
+    };
+    let alphas: Vec<Vector4<f64>> = points
+        .iter()
+        .map(|p| {
+            let a = basis_inv * (p - centroid);
+            Vector4::new(1.0 - a.x - a.y - a.z, a.x, a.y, a.z)
+        })
+        .collect();
+
+    // Normal matrix Σ (α αᵀ) ⊗ (I - y yᵀ).
+    let mut mtm = Matrix12::zeros();
+    for (alpha, y) in alphas.iter().zip(bearings) {
+        let projector = Matrix3::identity() - y * y.transpose();
+        for j in 0..4 {
+            for k in j..4 {
+                let block = projector * (alpha[j] * alpha[k]);
+                let mut view = mtm.fixed_view_mut::<3, 3>(3 * j, 3 * k);
+                view += block;
+            }
+        }
+    }
+    for j in 0..4 {
+        for k in 0..j {
+            let block = mtm.fixed_view::<3, 3>(3 * k, 3 * j).transpose();
+            mtm.fixed_view_mut::<3, 3>(3 * j, 3 * k).copy_from(&block);
+        }
+    }
+    let eig12 = SymmetricEigen::new(mtm);
+    let mut order: Vec<usize> = (0..12).collect();
+    order.sort_by(|&a, &b| eig12.eigenvalues[a].total_cmp(&eig12.eigenvalues[b]));
+    // v[0] belongs to the smallest eigenvalue.
+    let v: [Vector12; 4] =
+        std::array::from_fn(|k| eig12.eigenvectors.column(order[k]).into_owned());
+
+    let l = distance_matrix(&v);
+    let rho = control_distances(&controls);
+
+    let mut best: Option<(f64, Pose)> = None;
+    let candidates = [
+        betas_one(&l, &rho),
+        betas_two(&l, &rho),
+        betas_three(&l, &rho),
+        betas_four(&l, &rho),
+    ];
+    for betas in candidates.into_iter().flatten() {
+        let betas = gauss_newton_betas(&l, &rho, betas);
+        let Some(pose) = pose_from_betas(&v, &betas, &alphas, bearings, points) else {
+            continue;
+        };
+        let error = mean_angular_error(&pose, bearings, points);
+        if error.is_finite() && best.as_ref().is_none_or(|(e, _)| error < *e) {
+            best = Some((error, pose));
+        }
+    }
+    // With exactly four points the 4-dimensional null space leaves the beta
+    // equations with local minima that Gauss-Newton does not always escape
+    // (about one random configuration in ten). P3P on three of the points,
+    // disambiguated by the fourth, has no such failure: keep whichever fits best.
+    if n == EPNP_MIN_POINTS {
+        let mut solutions = Vec::with_capacity(4);
+        super::p3p::p3p(
+            &[bearings[0], bearings[1], bearings[2]],
+            &[points[0], points[1], points[2]],
+            &mut solutions,
+        );
+        for pose in solutions {
+            let error = mean_angular_error(&pose, bearings, points);
+            if error.is_finite() && best.as_ref().is_none_or(|(e, _)| error < *e) {
+                best = Some((error, pose));
+            }
+        }
+    }
+    best.map(|(_, pose)| pose).ok_or(GeometryError::Degenerate {
+        reason: "EPnP found no finite solution",
+    })
+}
+
+/// Pairs of control points, in the order of the rows of `L` and `rho`.
+const PAIRS: [(usize, usize); 6] = [(0, 1), (0, 2), (0, 3), (1, 2), (1, 3), (2, 3)];
+
+/// The 6x10 matrix mapping the beta products
+/// `(b11, b12, b22, b13, b23, b33, b14, b24, b34, b44)` to squared control-point distances.
+fn distance_matrix(v: &[Vector12; 4]) -> Matrix6x10 {
+    let mut l = Matrix6x10::zeros();
+    for (row, &(a, b)) in PAIRS.iter().enumerate() {
+        let dv: [Vector3<f64>; 4] = std::array::from_fn(|k| {
+            v[k].fixed_rows::<3>(3 * a).into_owned() - v[k].fixed_rows::<3>(3 * b).into_owned()
+        });
+        let entries = [
+            dv[0].dot(&dv[0]),
+            2.0 * dv[0].dot(&dv[1]),
+            dv[1].dot(&dv[1]),
+            2.0 * dv[0].dot(&dv[2]),
+            2.0 * dv[1].dot(&dv[2]),
+            dv[2].dot(&dv[2]),
+            2.0 * dv[0].dot(&dv[3]),
+            2.0 * dv[1].dot(&dv[3]),
+            2.0 * dv[2].dot(&dv[3]),
+            dv[3].dot(&dv[3]),
+        ];
+        for (col, e) in entries.into_iter().enumerate() {
+            l[(row, col)] = e;
+        }
+    }
+    l
+}
+
+/// Squared distances between the world control points.
+fn control_distances(controls: &[Vector3<f64>; 4]) -> Vector6<f64> {
+    Vector6::from_iterator(
+        PAIRS
+            .iter()
+            .map(|&(a, b)| (controls[a] - controls[b]).norm_squared()),
+    )
+}
+
+/// N = 1: only the null vector of the smallest eigenvalue, scaled.
+fn betas_one(l: &Matrix6x10, rho: &Vector6<f64>) -> Option<Vector4<f64>> {
+    // L[:, b11] β1² = ρ in least squares.
+    let col = l.column(0);
+    let denom = col.norm_squared();
+    if denom <= 0.0 {
+        return None;
+    }
+    let b11 = col.dot(rho) / denom;
+    (b11 > 0.0).then(|| Vector4::new(b11.sqrt(), 0.0, 0.0, 0.0))
+}
+
+/// N = 2: two null vectors, from (b11, b12, b22).
+fn betas_two(l: &Matrix6x10, rho: &Vector6<f64>) -> Option<Vector4<f64>> {
+    let a = DMatrix::from_fn(6, 3, |r, c| l[(r, c)]);
+    let b = least_squares(&a, rho)?;
+    let (b11, b12, b22) = (b[0], b[1], b[2]);
+    if b11 <= 0.0 && b22 <= 0.0 {
+        return None;
+    }
+    let (b11, b22) = (b11.abs(), b22.abs());
+    let beta1 = b11.sqrt();
+    let beta2 = b22.sqrt() * b12.signum();
+    Some(Vector4::new(beta1, beta2, 0.0, 0.0))
+}
+
+/// N = 3: three null vectors, from (b11, b12, b22, b13, b23, b33).
+fn betas_three(l: &Matrix6x10, rho: &Vector6<f64>) -> Option<Vector4<f64>> {
+    let a = DMatrix::from_fn(6, 6, |r, c| l[(r, c)]);
+    let b = least_squares(&a, rho)?;
+    let b11 = b[0].abs();
+    let beta1 = b11.sqrt();
+    if beta1 == 0.0 {
+        return None;
+    }
+    let beta2 = b[2].abs().sqrt() * b[1].signum();
+    let beta3 = b[3] / beta1;
+    Some(Vector4::new(beta1, beta2, beta3, 0.0))
+}
+
+/// N = 4 (EPnP's first approximation): from (b11, b12, b13, b14), assuming β1 dominates.
+fn betas_four(l: &Matrix6x10, rho: &Vector6<f64>) -> Option<Vector4<f64>> {
+    let cols = [0usize, 1, 3, 6];
+    let a = DMatrix::from_fn(6, 4, |r, c| l[(r, cols[c])]);
+    let b = least_squares(&a, rho)?;
+    let (b1, sign) = if b[0] < 0.0 {
+        ((-b[0]).sqrt(), -1.0)
+    } else {
+        (b[0].sqrt(), 1.0)
+    };
+    if b1 == 0.0 {
+        return None;
+    }
+    Some(Vector4::new(
+        b1,
+        sign * b[1] / b1,
+        sign * b[2] / b1,
+        sign * b[3] / b1,
+    ))
+}
+
+/// Least squares `argmin |A x - b|` through the SVD (tiny, so dynamic sizes are fine).
+fn least_squares(a: &DMatrix<f64>, b: &Vector6<f64>) -> Option<DVector<f64>> {
+    let svd = a.clone().svd(true, true);
+    let rhs = DVector::from_column_slice(b.as_slice());
+    let x = svd.solve(&rhs, 1e-12).ok()?;
+    x.iter().all(|v| v.is_finite()).then_some(x)
+}
+
+/// Gauss-Newton on the four betas: `Σ_pairs (|Σ_k β_k Δv_k|² - ρ)²`.
+fn gauss_newton_betas(l: &Matrix6x10, rho: &Vector6<f64>, mut betas: Vector4<f64>) -> Vector4<f64> {
+    for _ in 0..BETA_ITERATIONS {
+        let [b1, b2, b3, b4] = [betas[0], betas[1], betas[2], betas[3]];
+        let products = SVector::<f64, 10>::from([
+            b1 * b1,
+            b1 * b2,
+            b2 * b2,
+            b1 * b3,
+            b2 * b3,
+            b3 * b3,
+            b1 * b4,
+            b2 * b4,
+            b3 * b4,
+            b4 * b4,
+        ]);
+        let residual = l * products - rho;
+        let mut jac = SMatrix::<f64, 6, 4>::zeros();
+        for row in 0..6 {
+            let r = l.row(row);
+            jac[(row, 0)] = 2.0 * r[0] * b1 + r[1] * b2 + r[3] * b3 + r[6] * b4;
+            jac[(row, 1)] = r[1] * b1 + 2.0 * r[2] * b2 + r[4] * b3 + r[7] * b4;
+            jac[(row, 2)] = r[3] * b1 + r[4] * b2 + 2.0 * r[5] * b3 + r[8] * b4;
+            jac[(row, 3)] = r[6] * b1 + r[7] * b2 + r[8] * b3 + 2.0 * r[9] * b4;
+        }
+        let jtj = jac.transpose() * jac;
+        let jtr = jac.transpose() * residual;
+        let Some(step) = jtj.cholesky().map(|c| c.solve(&jtr)) else {
+            break;
+        };
+        let next = betas - step;
+        if !next.iter().all(|v| v.is_finite()) {
+            break;
+        }
+        betas = next;
+        if step.norm() <= 1e-13 * betas.norm() {
+            break;
+        }
+    }
+    betas
+}
+
+/// Camera-frame control points from betas, then the pose by alignment.
+fn pose_from_betas(
+    v: &[Vector12; 4],
+    betas: &Vector4<f64>,
+    alphas: &[Vector4<f64>],
+    bearings: &[Vector3<f64>],
+    points: &[Vector3<f64>],
+) -> Option<Pose> {
+    let x = v[0] * betas[0] + v[1] * betas[1] + v[2] * betas[2] + v[3] * betas[3];
+    let controls_cam: [Vector3<f64>; 4] =
+        std::array::from_fn(|j| x.fixed_rows::<3>(3 * j).into_owned());
+    let points_cam: Vec<Vector3<f64>> = alphas
+        .iter()
+        .map(|a| controls_cam.iter().zip(a.iter()).map(|(c, w)| c * *w).sum())
+        .collect();
+    // Depths must be positive along the bearings. The null-space solution is
+    // defined up to sign: with few points both signs can put some points
+    // behind, so both are aligned and the one with the smaller error is kept.
+    let flipped: Vec<Vector3<f64>> = points_cam.iter().map(|p| -p).collect();
+    [points_cam, flipped]
+        .iter()
+        .filter_map(|cam| align(points, cam))
+        .map(|pose| (mean_angular_error(&pose, bearings, points), pose))
+        .filter(|(e, _)| e.is_finite())
+        .min_by(|a, b| a.0.total_cmp(&b.0))
+        .map(|(_, pose)| pose)
+}
+
+/// The rigid transform (no scale) taking `world` to `camera` in least squares
+/// (Kabsch / Umeyama without scale).
+pub(crate) fn align(world: &[Vector3<f64>], camera: &[Vector3<f64>]) -> Option<Pose> {
+    let n = world.len() as f64;
+    let cw = world.iter().sum::<Vector3<f64>>() / n;
+    let cc = camera.iter().sum::<Vector3<f64>>() / n;
+    let mut cov = Matrix3::zeros();
+    for (w, c) in world.iter().zip(camera) {
+        cov += (c - cc) * (w - cw).transpose();
+    }
+    if !cov.iter().all(|v| v.is_finite()) {
+        return None;
+    }
+    let r = nearest_rotation(&cov);
+    let t = cc - r * cw;
+    let pose = Pose::new(r, t);
+    pose.is_finite().then_some(pose)
+}
+
+/// Mean angle between bearings and the transformed points, radians.
+fn mean_angular_error(pose: &Pose, bearings: &[Vector3<f64>], points: &[Vector3<f64>]) -> f64 {
+    let sum: f64 = bearings
+        .iter()
+        .zip(points)
+        .map(|(y, p)| {
+            let q = pose.transform_point(p);
+            y.cross(&q).norm().atan2(y.dot(&q))
+        })
+        .sum();
+    sum / bearings.len() as f64
+}

@@ -1,0 +1,508 @@
+//! RANSAC, written once, generic over an [`Estimator`].
+//!
+//! The loop is MSAC (truncated quadratic cost) with three accelerations that
+//! do not change the answer in distribution:
+//!
+//! * **Exact bail-out**: a model's cost is a sum of non-negative terms, so
+//!   scoring stops as soon as the partial sum exceeds the best cost so far.
+//! * **Preemptive prefix test**: the estimator's data are in random order, so
+//!   the inliers among the first [`PREFIX_LEN`] data of a model at least as
+//!   good as the best follow a binomial law with the best inlier ratio. A
+//!   model far below that (4.5 standard deviations, a false rejection
+//!   probability of about 3e-6) is dropped after those few data.
+//! * **Parallel, deterministic blocks**: iteration `i` always draws its
+//!   sample from a generator seeded by `(seed, i)`. Iterations run in waves
+//!   of [`WAVE_LEN`], split into blocks of [`BLOCK_LEN`] that run in parallel,
+//!   each bounded by the best model of the earlier waves. After each wave the
+//!   best model is merged (ties go to the earlier iteration), improved by
+//!   local optimisation, and the adaptive iteration count is updated. The
+//!   result for a seed is therefore the same on any number of threads.
+
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use crate::error::GeometryError;
+use crate::rng::Rng;
+
+/// Data scored before the preemptive test decides.
+pub const PREFIX_LEN: usize = 64;
+/// Iterations per parallel block.
+pub const BLOCK_LEN: usize = 16;
+/// Iterations per wave (between merges, local optimisation and adaptive updates).
+pub const WAVE_LEN: usize = 128;
+/// Standard deviations below the expected prefix inlier count at which a model is dropped.
+const PREFIX_SIGMAS: f64 = 4.5;
+
+/// The cost and support of a model.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Score {
+    /// Number of inliers.
+    pub inliers: usize,
+    /// MSAC cost: sum over data of `min(error², threshold²)`.
+    pub cost: f64,
+}
+
+/// Limits under which scoring may stop early.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ScoreBound {
+    /// Stop (return `None`) once the partial cost exceeds this.
+    pub max_cost: f64,
+    /// Stop if fewer than this many of the first [`PREFIX_LEN`] data are inliers.
+    pub prefix_min_inliers: usize,
+}
+
+impl ScoreBound {
+    /// No early stopping.
+    pub const NONE: Self = Self {
+        max_cost: f64::INFINITY,
+        prefix_min_inliers: 0,
+    };
+}
+
+/// A problem RANSAC can solve: PoseLib's estimator interface.
+pub trait Estimator: Sync {
+    /// The model type (a pose, say).
+    type Model: Clone + Send + Sync;
+
+    /// Size of a minimal sample.
+    fn sample_size(&self) -> usize;
+
+    /// Number of data.
+    fn num_data(&self) -> usize;
+
+    /// Fits the data at `sample`; appends every model to `models`.
+    fn generate(&self, sample: &[usize], models: &mut Vec<Self::Model>);
+
+    /// Scores a model over all data; `None` when `bound` stops it early.
+    /// Data must be in random order for the prefix test to be sound.
+    fn score(&self, model: &Self::Model, bound: &ScoreBound) -> Option<Score>;
+
+    /// Local optimisation: a better model from this model's inliers, or `None`.
+    fn refine(&self, model: &Self::Model) -> Option<Self::Model>;
+}
+
+/// RANSAC settings. Defaults are the paper's (1000 iterations, 0.22°) with
+/// adaptive stopping on.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct RansacOptions {
+    /// Upper bound on iterations (default 1000, the paper's count).
+    pub max_iterations: usize,
+    /// Lower bound on iterations in adaptive mode (default 0).
+    pub min_iterations: usize,
+    /// A correspondence is an inlier when its angular error is below this (default 0.22°).
+    pub threshold_deg: f64,
+    /// The minimal solver (default P3P).
+    pub solver: MinimalSolver,
+    /// Stop once `confidence` is reached (default on; off reproduces the paper).
+    pub adaptive: bool,
+    /// Probability of having drawn an all-inlier sample, for adaptive stopping (default 0.9999).
+    pub confidence: f64,
+    /// Local optimisation of each new best model on its inliers (default on).
+    pub local_optimisation: bool,
+    /// Seed of the sampling; equal seeds give equal results (default 0).
+    pub seed: u64,
+    /// Run blocks of iterations in parallel with rayon (default on). Results do not depend on it.
+    pub parallel: bool,
+    /// A pose with fewer inliers is rejected as no consensus (default 6).
+    pub min_inliers: usize,
+}
+
+impl Default for RansacOptions {
+    fn default() -> Self {
+        Self {
+            max_iterations: 1000,
+            min_iterations: 0,
+            threshold_deg: 0.22,
+            solver: MinimalSolver::P3p,
+            adaptive: true,
+            confidence: 0.9999,
+            local_optimisation: true,
+            seed: 0,
+            parallel: true,
+            min_inliers: 6,
+        }
+    }
+}
+
+impl RansacOptions {
+    /// The paper's setting: exactly 1000 iterations, no adaptive stopping.
+    pub fn paper() -> Self {
+        Self {
+            adaptive: false,
+            ..Self::default()
+        }
+    }
+
+    /// Checks ranges.
+    pub fn validate(&self) -> Result<(), GeometryError> {
+        let bad = |name, reason: String| Err(GeometryError::InvalidOption { name, reason });
+        if self.max_iterations == 0 {
+            return bad("max_iterations", "must be at least 1".into());
+        }
+        if !(self.threshold_deg.is_finite()
+            && self.threshold_deg > 0.0
+            && self.threshold_deg < 90.0)
+        {
+            return bad(
+                "threshold_deg",
+                format!("must be in (0, 90) degrees, got {}", self.threshold_deg),
+            );
+        }
+        if !(self.confidence > 0.0 && self.confidence < 1.0) {
+            return bad(
+                "confidence",
+                format!("must be in (0, 1), got {}", self.confidence),
+            );
+        }
+        if let MinimalSolver::Epnp { sample_size } = self.solver
+            && !(4..=6).contains(&sample_size)
+        {
+            return bad(
+                "solver",
+                format!("EPnP sample size must be 4, 5 or 6, got {sample_size}"),
+            );
+        }
+        Ok(())
+    }
+}
+
+/// The solver run on each RANSAC sample.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum MinimalSolver {
+    /// Lambda Twist P3P on 3 points (up to 4 models per sample).
+    P3p,
+    /// EPnP on 4 to 6 points (one model per sample), as in the paper.
+    Epnp {
+        /// Points per sample, 4..=6.
+        sample_size: usize,
+    },
+}
+
+/// The outcome of a RANSAC run.
+#[derive(Debug, Clone)]
+pub struct RansacOutput<M> {
+    /// The best model.
+    pub model: M,
+    /// Its score.
+    pub score: Score,
+    /// Iterations run.
+    pub iterations: usize,
+}
+
+/// Runs RANSAC. `None` when no sample produced a model.
+pub fn ransac<E: Estimator>(
+    estimator: &E,
+    options: &RansacOptions,
+) -> Option<RansacOutput<E::Model>> {
+    let n = estimator.num_data();
+    let s = estimator.sample_size();
+    if n < s || s == 0 {
+        return None;
+    }
+    let mut best: Option<(Score, usize, E::Model)> = None;
+    let mut done = 0usize;
+    let mut required = options.max_iterations;
+
+    while done < required {
+        let wave_end = (done + WAVE_LEN).min(required);
+        let bound_cost = best.as_ref().map_or(f64::INFINITY, |(sc, _, _)| sc.cost);
+        let best_ratio = best
+            .as_ref()
+            .map_or(0.0, |(sc, _, _)| sc.inliers as f64 / n as f64);
+        let blocks: Vec<(usize, usize)> = (done..wave_end)
+            .step_by(BLOCK_LEN)
+            .map(|start| (start, (start + BLOCK_LEN).min(wave_end)))
+            .collect();
+        let run = |&(start, end): &(usize, usize)| {
+            run_block(estimator, options, start, end, bound_cost, best_ratio)
+        };
+        let results: Vec<Option<(Score, usize, E::Model)>> = if options.parallel {
+            blocks.par_iter().map(run).collect()
+        } else {
+            blocks.iter().map(run).collect()
+        };
+        let mut improved = false;
+        for candidate in results.into_iter().flatten() {
+            if is_better(&candidate, best.as_ref()) {
+                best = Some(candidate);
+                improved = true;
+            }
+        }
+        done = wave_end;
+
+        if improved
+            && options.local_optimisation
+            && let Some((score, iteration, model)) = best.take()
+        {
+            best = Some(local_optimisation(estimator, score, iteration, model));
+        }
+        if options.adaptive
+            && let Some((score, _, _)) = &best
+        {
+            let needed = adaptive_iterations(score.inliers, n, s, options.confidence);
+            required = needed.clamp(options.min_iterations.max(1), options.max_iterations);
+        }
+    }
+    best.map(|(score, _, model)| RansacOutput {
+        model,
+        score,
+        iterations: done,
+    })
+}
+
+fn is_better<M>(candidate: &(Score, usize, M), best: Option<&(Score, usize, M)>) -> bool {
+    match best {
+        None => true,
+        Some((score, iteration, _)) => {
+            candidate.0.cost < score.cost
+                || (candidate.0.cost == score.cost && candidate.1 < *iteration)
+        }
+    }
+}
+
+/// Iterations `i` in `start..end`, bounded by the earlier waves' best.
+fn run_block<E: Estimator>(
+    estimator: &E,
+    options: &RansacOptions,
+    start: usize,
+    end: usize,
+    bound_cost: f64,
+    best_ratio: f64,
+) -> Option<(Score, usize, E::Model)> {
+    let n = estimator.num_data();
+    let mut sample = vec![0usize; estimator.sample_size()];
+    let mut models = Vec::with_capacity(4);
+    let mut local_best: Option<(Score, usize, E::Model)> = None;
+    let mut local_cost = bound_cost;
+    let mut ratio = best_ratio;
+    for iteration in start..end {
+        let mut rng = Rng::fork(options.seed, iteration as u64);
+        rng.distinct_indices(n, &mut sample);
+        models.clear();
+        estimator.generate(&sample, &mut models);
+        for model in models.drain(..) {
+            let bound = ScoreBound {
+                max_cost: local_cost,
+                prefix_min_inliers: prefix_min_inliers(ratio, n),
+            };
+            let Some(score) = estimator.score(&model, &bound) else {
+                continue;
+            };
+            if score.cost < local_cost || local_best.is_none() && score.cost <= local_cost {
+                local_cost = score.cost;
+                ratio = ratio.max(score.inliers as f64 / n as f64);
+                local_best = Some((score, iteration, model));
+            }
+        }
+    }
+    local_best
+}
+
+/// Refines the best model until it stops improving.
+fn local_optimisation<E: Estimator>(
+    estimator: &E,
+    mut score: Score,
+    iteration: usize,
+    mut model: E::Model,
+) -> (Score, usize, E::Model) {
+    for _ in 0..3 {
+        let Some(candidate) = estimator.refine(&model) else {
+            break;
+        };
+        let Some(new_score) = estimator.score(&candidate, &ScoreBound::NONE) else {
+            break;
+        };
+        if new_score.cost < score.cost {
+            let gain = score.cost - new_score.cost;
+            score = new_score;
+            model = candidate;
+            if gain < 1e-3 * score.cost {
+                break;
+            }
+        } else {
+            break;
+        }
+    }
+    (score, iteration, model)
+}
+
+/// The least prefix inlier count a model at least as good as `ratio` shows.
+pub fn prefix_min_inliers(ratio: f64, n: usize) -> usize {
+    if n < 2 * PREFIX_LEN || ratio <= 0.0 {
+        return 0;
+    }
+    let k = PREFIX_LEN as f64;
+    let mean = k * ratio;
+    let sd = (k * ratio * (1.0 - ratio)).sqrt();
+    (mean - PREFIX_SIGMAS * sd).floor().max(0.0) as usize
+}
+
+/// Iterations needed to draw an all-inlier sample with probability `confidence`.
+pub fn adaptive_iterations(inliers: usize, n: usize, sample_size: usize, confidence: f64) -> usize {
+    if n == 0 || inliers == 0 {
+        return usize::MAX;
+    }
+    let ratio = inliers as f64 / n as f64;
+    let p_good = ratio.powi(sample_size as i32);
+    if p_good >= 1.0 - f64::EPSILON {
+        return 1;
+    }
+    let k = (1.0 - confidence).ln() / (1.0 - p_good).ln();
+    if k.is_finite() {
+        k.ceil() as usize
+    } else {
+        usize::MAX
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Line fitting y = a x + b with outliers: a second estimator proves the loop is generic.
+    struct LineEstimator {
+        x: Vec<f64>,
+        y: Vec<f64>,
+        threshold: f64,
+    }
+
+    impl Estimator for LineEstimator {
+        type Model = (f64, f64);
+        fn sample_size(&self) -> usize {
+            2
+        }
+        fn num_data(&self) -> usize {
+            self.x.len()
+        }
+        fn generate(&self, sample: &[usize], models: &mut Vec<(f64, f64)>) {
+            let (i, j) = (sample[0], sample[1]);
+            let dx = self.x[j] - self.x[i];
+            if dx.abs() > 1e-12 {
+                let a = (self.y[j] - self.y[i]) / dx;
+                models.push((a, self.y[i] - a * self.x[i]));
+            }
+        }
+        fn score(&self, &(a, b): &(f64, f64), bound: &ScoreBound) -> Option<Score> {
+            let t2 = self.threshold * self.threshold;
+            let mut score = Score {
+                inliers: 0,
+                cost: 0.0,
+            };
+            for (k, (x, y)) in self.x.iter().zip(&self.y).enumerate() {
+                let r2 = (y - a * x - b).powi(2);
+                if r2 < t2 {
+                    score.inliers += 1;
+                    score.cost += r2;
+                } else {
+                    score.cost += t2;
+                }
+                if score.cost > bound.max_cost
+                    || (k + 1 == PREFIX_LEN && score.inliers < bound.prefix_min_inliers)
+                {
+                    return None;
+                }
+            }
+            Some(score)
+        }
+        fn refine(&self, _: &(f64, f64)) -> Option<(f64, f64)> {
+            None
+        }
+    }
+
+    fn line_problem() -> LineEstimator {
+        let mut rng = Rng::new(11);
+        let (mut x, mut y) = (Vec::new(), Vec::new());
+        for i in 0..400 {
+            let xi = rng.unit_f64() * 10.0;
+            x.push(xi);
+            if i % 2 == 0 {
+                y.push(2.0 * xi - 1.0 + (rng.unit_f64() - 0.5) * 0.01);
+            } else {
+                y.push(rng.unit_f64() * 40.0 - 20.0);
+            }
+        }
+        LineEstimator {
+            x,
+            y,
+            threshold: 0.05,
+        }
+    }
+
+    #[test]
+    fn fits_a_line_with_half_outliers() {
+        let est = line_problem();
+        let out = ransac(&est, &RansacOptions::default()).unwrap();
+        assert!((out.model.0 - 2.0).abs() < 0.01, "{:?}", out.model);
+        assert!((out.model.1 + 1.0).abs() < 0.05, "{:?}", out.model);
+        assert!(out.score.inliers >= 195, "{:?}", out.score);
+        assert!(
+            out.iterations < 1000,
+            "adaptive should stop early: {}",
+            out.iterations
+        );
+    }
+
+    #[test]
+    fn fixed_mode_runs_exactly_max_iterations() {
+        let est = line_problem();
+        let opts = RansacOptions {
+            max_iterations: 300,
+            ..RansacOptions::paper()
+        };
+        assert_eq!(ransac(&est, &opts).unwrap().iterations, 300);
+    }
+
+    #[test]
+    fn same_result_parallel_or_not() {
+        let est = line_problem();
+        let par = ransac(&est, &RansacOptions::paper()).unwrap();
+        let seq = ransac(
+            &est,
+            &RansacOptions {
+                parallel: false,
+                ..RansacOptions::paper()
+            },
+        )
+        .unwrap();
+        assert_eq!(par.model, seq.model);
+        assert_eq!(par.score, seq.score);
+    }
+
+    #[test]
+    fn adaptive_iteration_counts() {
+        // 50% inliers, 3-point samples, 99.99%: log(1e-4)/log(0.875) = 68.97.
+        assert_eq!(adaptive_iterations(500, 1000, 3, 0.9999), 69);
+        assert_eq!(adaptive_iterations(1000, 1000, 3, 0.9999), 1);
+        assert_eq!(adaptive_iterations(0, 1000, 3, 0.9999), usize::MAX);
+    }
+
+    #[test]
+    fn prefix_threshold_is_conservative() {
+        assert_eq!(prefix_min_inliers(0.5, 100), 0, "too few data for the test");
+        // 64 * 0.5 - 4.5 * 4 = 14.
+        assert_eq!(prefix_min_inliers(0.5, 2000), 14);
+        assert_eq!(prefix_min_inliers(0.0, 2000), 0);
+    }
+
+    #[test]
+    fn options_validate() {
+        assert!(RansacOptions::default().validate().is_ok());
+        let bad = RansacOptions {
+            threshold_deg: f64::NAN,
+            ..RansacOptions::default()
+        };
+        assert!(bad.validate().is_err());
+        let bad = RansacOptions {
+            solver: MinimalSolver::Epnp { sample_size: 3 },
+            ..RansacOptions::default()
+        };
+        assert!(bad.validate().is_err());
+        let bad = RansacOptions {
+            confidence: 1.0,
+            ..RansacOptions::default()
+        };
+        assert!(bad.validate().is_err());
+    }
+}

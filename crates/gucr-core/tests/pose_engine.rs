@@ -1,0 +1,404 @@
+//! Property tests of the pose engine over random poses and points all around
+//! the sphere (seeded, so failures reproduce): P3P, EPnP, RANSAC + refinement.
+
+use gucr_core::Pose;
+use gucr_core::camera::Camera;
+use gucr_core::error::GeometryError;
+use gucr_core::nalgebra::Vector3;
+use gucr_core::pose::problems::{Coverage, ProblemSpec, generate};
+use gucr_core::pose::{
+    AbsolutePoseOptions, MinimalSolver, RansacOptions, epnp, estimate_absolute_pose, p3p,
+};
+
+fn best_error(solutions: &[Pose], truth: &Pose) -> (f64, f64) {
+    solutions
+        .iter()
+        .map(|s| (s.rotation_error_deg(truth), s.position_error(truth)))
+        .min_by(|a, b| a.0.total_cmp(&b.0))
+        .unwrap_or((f64::INFINITY, f64::INFINITY))
+}
+
+#[test]
+fn p3p_recovers_the_pose_exactly_anywhere_on_the_sphere() {
+    let mut failures = 0;
+    let trials = 2000;
+    let mut behind = 0;
+    for seed in 0..trials {
+        let problem = generate(
+            &ProblemSpec {
+                n: 3,
+                ..ProblemSpec::default()
+            },
+            seed,
+        );
+        behind += problem.bearings.iter().filter(|b| b.z < 0.0).count();
+        let b = [
+            problem.bearings[0],
+            problem.bearings[1],
+            problem.bearings[2],
+        ];
+        let x = [problem.points[0], problem.points[1], problem.points[2]];
+        let mut out = Vec::new();
+        let count = p3p(&b, &x, &mut out);
+        assert_eq!(count, out.len());
+        assert!(count <= 4);
+        let (rot, pos) = best_error(&out, &problem.pose);
+        if !(rot < 1e-6 && pos < 1e-6) {
+            failures += 1;
+        }
+    }
+    // Random triangles include a few near-degenerate ones (nearly collinear
+    // points, a near double root): allow 0.25% of them to lose precision.
+    assert!(
+        failures * 400 <= trials,
+        "{failures} of {trials} P3P problems not recovered"
+    );
+    assert!(
+        behind > 2000,
+        "the test must exercise points behind the camera"
+    );
+}
+
+#[test]
+fn p3p_handles_degenerate_triangles_without_panicking() {
+    let b = [Vector3::x(), Vector3::y(), Vector3::z()];
+    let collinear = [
+        Vector3::new(0.0, 0.0, 1.0),
+        Vector3::new(0.0, 0.0, 2.0),
+        Vector3::new(0.0, 0.0, 3.0),
+    ];
+    let mut out = Vec::new();
+    assert_eq!(p3p(&b, &collinear, &mut out), 0);
+    let coincident = [Vector3::new(1.0, 1.0, 1.0); 3];
+    assert_eq!(p3p(&b, &coincident, &mut out), 0);
+    let nan = [Vector3::new(f64::NAN, 0.0, 1.0), Vector3::y(), Vector3::z()];
+    p3p(&b, &nan, &mut out);
+    assert!(out.iter().all(Pose::is_finite));
+}
+
+#[test]
+fn epnp_recovers_the_pose_exactly_for_4_to_many_points() {
+    for n in [4usize, 5, 6, 10, 100, 1000] {
+        let mut worst: f64 = 0.0;
+        let trials = if n >= 100 { 20 } else { 200 };
+        let mut failures = 0;
+        for seed in 0..trials {
+            let problem = generate(
+                &ProblemSpec {
+                    n,
+                    ..ProblemSpec::default()
+                },
+                1000 + seed,
+            );
+            let pose = epnp(&problem.bearings, &problem.points).unwrap();
+            let rot = pose.rotation_error_deg(&problem.pose);
+            let pos = pose.position_error(&problem.pose);
+            if rot < 1e-6 && pos < 1e-6 {
+                worst = worst.max(rot);
+            } else {
+                failures += 1;
+            }
+        }
+        // A very few random 4-point configurations are ill-conditioned.
+        let allowed = if n == 4 { trials / 100 } else { 0 };
+        assert!(
+            failures <= allowed,
+            "n={n}: {failures} of {trials} not recovered"
+        );
+        assert!(worst < 1e-6, "n={n}: worst rotation error {worst}");
+    }
+}
+
+#[test]
+fn epnp_errors_are_typed() {
+    let problem = generate(
+        &ProblemSpec {
+            n: 3,
+            ..ProblemSpec::default()
+        },
+        5,
+    );
+    assert_eq!(
+        epnp(&problem.bearings, &problem.points),
+        Err(GeometryError::InsufficientCorrespondences {
+            required: 4,
+            actual: 3
+        })
+    );
+    let problem = generate(
+        &ProblemSpec {
+            n: 10,
+            ..ProblemSpec::default()
+        },
+        5,
+    );
+    let planar: Vec<_> = problem
+        .points
+        .iter()
+        .map(|p| Vector3::new(p.x, p.y, 0.0))
+        .collect();
+    assert!(matches!(
+        epnp(&problem.bearings, &planar),
+        Err(GeometryError::Degenerate { .. })
+    ));
+    assert!(matches!(
+        epnp(&problem.bearings[..9], &problem.points),
+        Err(GeometryError::MismatchedLengths { .. })
+    ));
+}
+
+fn options(solver: MinimalSolver, max_iterations: usize) -> AbsolutePoseOptions {
+    AbsolutePoseOptions {
+        ransac: RansacOptions {
+            solver,
+            max_iterations,
+            ..RansacOptions::default()
+        },
+        ..AbsolutePoseOptions::default()
+    }
+}
+
+#[test]
+fn ransac_is_exact_without_noise_for_0_to_90_percent_outliers() {
+    for solver in [MinimalSolver::P3p, MinimalSolver::Epnp { sample_size: 5 }] {
+        for (k, outliers) in [0.0, 0.3, 0.5, 0.7, 0.9].into_iter().enumerate() {
+            // 90% outliers need ~10^4 samples for 99.99% confidence with P3P.
+            let max_iterations = if outliers > 0.8 { 200_000 } else { 20_000 };
+            if matches!(solver, MinimalSolver::Epnp { .. }) && outliers > 0.8 {
+                continue; // 0.1^5: 10^5 samples per problem, too slow for a unit test.
+            }
+            for seed in 0..3u64 {
+                let spec = ProblemSpec {
+                    n: 1000,
+                    outlier_ratio: outliers,
+                    ..ProblemSpec::default()
+                };
+                let problem = generate(&spec, 100 * k as u64 + seed);
+                let result = estimate_absolute_pose(
+                    &problem.bearings,
+                    &problem.points,
+                    &options(solver, max_iterations),
+                )
+                .unwrap();
+                let rot = result.pose.rotation_error_deg(&problem.pose);
+                let pos = result.pose.position_error(&problem.pose);
+                assert!(
+                    rot < 1e-6 && pos < 1e-6,
+                    "{solver:?} {outliers}: rot {rot} pos {pos}"
+                );
+                let truth_inliers = problem.is_inlier.iter().filter(|&&b| b).count();
+                // Outliers can fall inside the threshold by chance, never fewer inliers.
+                assert!(
+                    result.num_inliers >= truth_inliers,
+                    "{} < {truth_inliers}",
+                    result.num_inliers
+                );
+                for (found, truth) in result.inliers.iter().zip(&problem.is_inlier) {
+                    assert!(!truth || *found, "a true inlier was rejected");
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn ransac_error_is_bounded_with_noise_and_outliers() {
+    for (k, coverage) in [
+        Coverage::Sphere,
+        Coverage::Pinhole(Camera::pinhole(640, 480, 500.0, 500.0, 320.0, 240.0)),
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        for seed in 0..5u64 {
+            let spec = ProblemSpec {
+                n: 2000,
+                outlier_ratio: 0.5,
+                noise_deg: 0.05,
+                coverage,
+                ..ProblemSpec::default()
+            };
+            let problem = generate(&spec, 7000 + 10 * k as u64 + seed);
+            for paper in [false, true] {
+                let opts = AbsolutePoseOptions {
+                    ransac: if paper {
+                        RansacOptions::paper()
+                    } else {
+                        RansacOptions::default()
+                    },
+                    ..AbsolutePoseOptions::default()
+                };
+                let result =
+                    estimate_absolute_pose(&problem.bearings, &problem.points, &opts).unwrap();
+                let rot = result.pose.rotation_error_deg(&problem.pose);
+                let pos = result.pose.position_error(&problem.pose);
+                // 1000 inliers with 0.05° noise at 2-50 m: the pose is known to
+                // a few thousandths of a degree and millimetres; bound it loosely.
+                assert!(
+                    rot < 0.02,
+                    "{coverage:?} paper={paper}: rotation error {rot}°"
+                );
+                assert!(
+                    pos < 0.02,
+                    "{coverage:?} paper={paper}: position error {pos}"
+                );
+                assert!(result.quality.inlier_ratio > 0.45 && result.quality.inlier_ratio < 0.56);
+                assert!(result.quality.mean_inlier_error_deg < 0.1);
+                assert!(
+                    result.quality.position_sigma_m < 0.05,
+                    "{:?}",
+                    result.quality
+                );
+                assert!(
+                    result.quality.rotation_sigma_deg < 0.05,
+                    "{:?}",
+                    result.quality
+                );
+                if paper {
+                    assert_eq!(result.iterations, 1000);
+                } else {
+                    assert!(result.iterations < 1000);
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn results_are_deterministic_for_a_seed() {
+    let spec = ProblemSpec {
+        n: 500,
+        outlier_ratio: 0.6,
+        noise_deg: 0.05,
+        ..ProblemSpec::default()
+    };
+    let problem = generate(&spec, 42);
+    let run = |parallel| {
+        let opts = AbsolutePoseOptions {
+            ransac: RansacOptions {
+                seed: 9,
+                parallel,
+                ..RansacOptions::default()
+            },
+            ..AbsolutePoseOptions::default()
+        };
+        estimate_absolute_pose(&problem.bearings, &problem.points, &opts).unwrap()
+    };
+    let a = run(true);
+    let b = run(true);
+    let c = run(false);
+    assert_eq!(a, b);
+    assert_eq!(a, c, "the thread count must not change the result");
+}
+
+#[test]
+fn bad_input_gives_typed_errors() {
+    let problem = generate(
+        &ProblemSpec {
+            n: 50,
+            ..ProblemSpec::default()
+        },
+        3,
+    );
+    let opts = AbsolutePoseOptions::default();
+    let (b, x) = (&problem.bearings, &problem.points);
+
+    assert!(matches!(
+        estimate_absolute_pose(&b[..49], x, &opts),
+        Err(GeometryError::MismatchedLengths {
+            len_a: 49,
+            len_b: 50,
+            ..
+        })
+    ));
+    assert!(matches!(
+        estimate_absolute_pose(&b[..4], &x[..4], &opts),
+        Err(GeometryError::InsufficientCorrespondences { actual: 4, .. })
+    ));
+    let mut nan = x.clone();
+    nan[7].y = f64::NAN;
+    assert_eq!(
+        estimate_absolute_pose(b, &nan, &opts),
+        Err(GeometryError::NonFinite {
+            what: "points",
+            index: 7
+        })
+    );
+    let mut zero = b.clone();
+    zero[3] = Vector3::zeros();
+    assert_eq!(
+        estimate_absolute_pose(&zero, x, &opts),
+        Err(GeometryError::NonFinite {
+            what: "bearings",
+            index: 3
+        })
+    );
+    let coincident = vec![Vector3::new(5.0, 5.0, 5.0); 50];
+    assert!(matches!(
+        estimate_absolute_pose(b, &coincident, &opts),
+        Err(GeometryError::Degenerate { .. })
+    ));
+    let collinear: Vec<_> = (0..50)
+        .map(|i| Vector3::new(f64::from(i), 2.0 * f64::from(i), 1.0))
+        .collect();
+    assert!(matches!(
+        estimate_absolute_pose(b, &collinear, &opts),
+        Err(GeometryError::Degenerate { .. })
+    ));
+    // Pure noise: no model reaches the minimum support.
+    let spec = ProblemSpec {
+        n: 200,
+        outlier_ratio: 1.0,
+        ..ProblemSpec::default()
+    };
+    let garbage = generate(&spec, 8);
+    let strict = AbsolutePoseOptions {
+        ransac: RansacOptions {
+            min_inliers: 20,
+            ..RansacOptions::default()
+        },
+        ..AbsolutePoseOptions::default()
+    };
+    assert!(matches!(
+        estimate_absolute_pose(&garbage.bearings, &garbage.points, &strict),
+        Err(GeometryError::NoConsensus { .. })
+    ));
+    let invalid = AbsolutePoseOptions {
+        ransac: RansacOptions {
+            threshold_deg: -1.0,
+            ..RansacOptions::default()
+        },
+        ..AbsolutePoseOptions::default()
+    };
+    assert!(matches!(
+        estimate_absolute_pose(b, x, &invalid),
+        Err(GeometryError::InvalidOption {
+            name: "threshold_deg",
+            ..
+        })
+    ));
+}
+
+#[test]
+fn far_from_origin_coordinates_keep_precision() {
+    // SfM maps in UTM-like coordinates: a million metres from the origin.
+    let problem = generate(
+        &ProblemSpec {
+            n: 300,
+            outlier_ratio: 0.3,
+            ..ProblemSpec::default()
+        },
+        12,
+    );
+    let offset = Vector3::new(6.0e5, 5.2e6, 30.0);
+    let points: Vec<_> = problem.points.iter().map(|p| p + offset).collect();
+    let truth = Pose::new(
+        problem.pose.rotation,
+        problem.pose.translation - problem.pose.rotation * offset,
+    );
+    let result =
+        estimate_absolute_pose(&problem.bearings, &points, &AbsolutePoseOptions::default())
+            .unwrap();
+    assert!(result.pose.rotation_error_deg(&truth) < 1e-6);
+    assert!(result.pose.position_error(&truth) < 1e-5);
+}
