@@ -57,6 +57,9 @@ pub struct AbsolutePoseResult {
     pub quality: Quality,
 }
 
+/// Inliers used by each local optimisation at most.
+const LO_MAX_DATA: usize = 1024;
+
 /// Structure-of-arrays data in random order, for fast scoring.
 #[derive(Debug, Clone)]
 struct Soa {
@@ -275,10 +278,13 @@ impl Estimator for AbsolutePoseEstimator {
     }
 
     fn refine(&self, model: &Pose) -> Option<Pose> {
-        let idx = self.inlier_indices(model);
+        let mut idx = self.inlier_indices(model);
         if idx.len() < 6 {
             return None;
         }
+        // Data are in random order, so the first inliers are a random subset:
+        // enough to improve the model, at a bounded cost on huge images.
+        idx.truncate(LO_MAX_DATA);
         let (b, x) = self.gather(&idx);
         let refined = refine_pose(model, &b, &x, &self.refine);
         refined.pose.is_finite().then_some(refined.pose)

@@ -113,24 +113,124 @@ fn cauchy(s: f64, c2: f64) -> (f64, f64) {
     (c2 * (s / c2).ln_1p(), 1.0 / (1.0 + s / c2))
 }
 
-/// Residual value of a correspondence that cannot be linearised: the loss at
-/// a residual of one radian, with zero weight.
+/// Squared residual charged to a correspondence that cannot be linearised
+/// (behind its bearing or at the camera centre): one radian², zero weight.
 const BEHIND_PENALTY: f64 = 1.0;
 
-fn robust_cost(pose: &Pose, bearings: &[Vector3<f64>], points: &[Vector3<f64>], c2: f64) -> f64 {
-    bearings
-        .iter()
-        .zip(points)
-        .map(|(y, x)| {
-            let p = pose.transform_point(x);
-            let n = p.norm();
-            if !(n > 0.0) || p.dot(y) <= 0.0 {
-                return cauchy(BEHIND_PENALTY, c2).0;
+/// Correspondences per partial sum; above [`PARALLEL_MIN`] the partial sums
+/// run on rayon and are added in a fixed order, so results do not depend on
+/// the thread count.
+const CHUNK: usize = 2048;
+const PARALLEL_MIN: usize = 8192;
+
+/// Robust cost, Gauss-Newton Hessian (upper triangle filled) and gradient
+/// at a pose, and the weighted squared residual sum.
+#[derive(Debug, Clone, Copy)]
+struct Linearisation {
+    cost: f64,
+    h: Matrix6<f64>,
+    g: Vector6<f64>,
+    wsq: f64,
+}
+
+impl Linearisation {
+    fn zero() -> Self {
+        Self {
+            cost: 0.0,
+            h: Matrix6::zeros(),
+            g: Vector6::zeros(),
+            wsq: 0.0,
+        }
+    }
+
+    fn add(&mut self, other: &Self) {
+        self.cost += other.cost;
+        self.h += other.h;
+        self.g += other.g;
+        self.wsq += other.wsq;
+    }
+}
+
+/// One pass over the data: cost and normal equations together.
+fn linearise_chunk(
+    pose: &Pose,
+    bearings: &[Vector3<f64>],
+    bases: &[(Vector3<f64>, Vector3<f64>)],
+    points: &[Vector3<f64>],
+    c2: f64,
+) -> Linearisation {
+    let mut acc = Linearisation::zero();
+    let r = pose.rotation.matrix();
+    for ((y, (e1, e2)), x) in bearings.iter().zip(bases).zip(points) {
+        let q = r * x;
+        let p = q + pose.translation;
+        let norm = p.norm();
+        if !(norm > 0.0) || p.dot(y) <= 0.0 {
+            acc.cost += cauchy(BEHIND_PENALTY, c2).0;
+            continue;
+        }
+        let inv = 1.0 / norm;
+        let p_hat = p * inv;
+        let r1 = e1.dot(&p_hat);
+        let r2 = e2.dot(&p_hat);
+        let s = r1 * r1 + r2 * r2;
+        let (loss, w) = cauchy(s, c2);
+        acc.cost += loss;
+        acc.wsq += w * s;
+        // d r_k / d p = (e_k - r_k p̂) / |p|; d p / d ω = -[q]×, so the ω row is q × j.
+        let j1 = (e1 - p_hat * r1) * inv;
+        let j2 = (e2 - p_hat * r2) * inv;
+        let a1 = q.cross(&j1);
+        let a2 = q.cross(&j2);
+        let row1 = [a1.x, a1.y, a1.z, j1.x, j1.y, j1.z];
+        let row2 = [a2.x, a2.y, a2.z, j2.x, j2.y, j2.z];
+        for i in 0..6 {
+            let (u1, u2) = (w * row1[i], w * row2[i]);
+            acc.g[i] += u1 * r1 + u2 * r2;
+            for k in i..6 {
+                acc.h[(i, k)] += u1 * row1[k] + u2 * row2[k];
             }
-            let s = y.cross(&(p / n)).norm_squared();
-            cauchy(s, c2).0
-        })
-        .sum()
+        }
+    }
+    acc
+}
+
+fn linearise(
+    pose: &Pose,
+    bearings: &[Vector3<f64>],
+    bases: &[(Vector3<f64>, Vector3<f64>)],
+    points: &[Vector3<f64>],
+    c2: f64,
+) -> Linearisation {
+    let mut total = if bearings.len() >= PARALLEL_MIN {
+        use rayon::prelude::*;
+        let parts: Vec<Linearisation> = (0..bearings.len().div_ceil(CHUNK))
+            .into_par_iter()
+            .map(|k| {
+                let range = k * CHUNK..((k + 1) * CHUNK).min(bearings.len());
+                linearise_chunk(
+                    pose,
+                    &bearings[range.clone()],
+                    &bases[range.clone()],
+                    &points[range],
+                    c2,
+                )
+            })
+            .collect();
+        let mut total = Linearisation::zero();
+        for part in &parts {
+            total.add(part);
+        }
+        total
+    } else {
+        linearise_chunk(pose, bearings, bases, points, c2)
+    };
+    for i in 0..6 {
+        for k in 0..i {
+            total.h[(i, k)] = total.h[(k, i)];
+        }
+    }
+    total
 }
 
 /// Refines `initial` on the given correspondences (typically the inliers).
@@ -144,49 +244,34 @@ pub fn refine_pose(
     let c2 = c * c;
     let bases: Vec<_> = bearings.iter().map(tangent_basis).collect();
     let mut pose = *initial;
-    let mut cost = robust_cost(&pose, bearings, points, c2);
+    let mut lin = linearise(&pose, bearings, &bases, points, c2);
     let mut lambda = 1e-4;
     let mut iterations = 0;
-
-    let normal_equations = |pose: &Pose| {
-        let mut h = Matrix6::zeros();
-        let mut g = Vector6::zeros();
-        let mut wsq = 0.0;
-        for ((y, basis), x) in bearings.iter().zip(&bases).zip(points) {
-            if let Some((r, j)) = residual_and_jacobian(pose, y, basis, x) {
-                let (_, w) = cauchy(r.norm_squared(), c2);
-                h += j.transpose() * j * w;
-                g += j.transpose() * r * w;
-                wsq += w * r.norm_squared();
-            }
-        }
-        (h, g, wsq)
-    };
-
-    let (mut h, mut g, mut wsq) = normal_equations(&pose);
     while iterations < options.max_iterations {
         iterations += 1;
-        let mut damped = h;
+        let mut damped = lin.h;
         for k in 0..6 {
-            damped[(k, k)] += lambda * h[(k, k)].max(1e-12);
+            damped[(k, k)] += lambda * lin.h[(k, k)].max(1e-12);
         }
         let Some(chol) = damped.cholesky() else {
             lambda *= 10.0;
+            if lambda > 1e8 {
+                break;
+            }
             continue;
         };
-        let delta = -chol.solve(&g);
+        let delta = -chol.solve(&lin.g);
         if !delta.iter().all(|v| v.is_finite()) {
             break;
         }
         let candidate = apply_update(&pose, &delta);
-        let candidate_cost = robust_cost(&candidate, bearings, points, c2);
-        if candidate_cost < cost {
-            let gain = cost - candidate_cost;
+        let next = linearise(&candidate, bearings, &bases, points, c2);
+        if next.cost < lin.cost {
+            let gain = lin.cost - next.cost;
             pose = candidate;
-            cost = candidate_cost;
+            lin = next;
             lambda = (lambda * 0.1).max(1e-12);
-            (h, g, wsq) = normal_equations(&pose);
-            if gain <= 1e-12 * cost.max(f64::MIN_POSITIVE) || delta.norm() < 1e-12 {
+            if gain <= 1e-10 * lin.cost || delta.norm() < 1e-10 {
                 break;
             }
         } else {
@@ -199,9 +284,9 @@ pub fn refine_pose(
     Refined {
         pose,
         iterations,
-        cost,
-        hessian: h,
-        weighted_sq_sum: wsq,
+        cost: lin.cost,
+        hessian: lin.h,
+        weighted_sq_sum: lin.wsq,
     }
 }
 
@@ -258,6 +343,31 @@ mod tests {
             }
             assert!(r0.norm() < 0.05);
         }
+    }
+
+    #[test]
+    fn normal_equations_match_the_jacobian() {
+        let mut rng = Rng::new(31);
+        let pose = Pose::from_axis_angle(Vector3::new(0.2, 0.1, -0.4), Vector3::new(0.5, 0.2, 1.0));
+        let (mut bearings, mut points) = (Vec::new(), Vec::new());
+        for _ in 0..20 {
+            let pc = random_unit(&mut rng) * 5.0;
+            bearings.push((pc.normalize() + random_unit(&mut rng) * 1e-3).normalize());
+            points.push(pose.inverse().transform_point(&pc));
+        }
+        let bases: Vec<_> = bearings.iter().map(tangent_basis).collect();
+        let c2 = 1e-6;
+        let lin = linearise(&pose, &bearings, &bases, &points, c2);
+        let mut h = Matrix6::zeros();
+        let mut g = Vector6::zeros();
+        for ((y, b), x) in bearings.iter().zip(&bases).zip(&points) {
+            let (r, j) = residual_and_jacobian(&pose, y, b, x).unwrap();
+            let w = cauchy(r.norm_squared(), c2).1;
+            h += j.transpose() * j * w;
+            g += j.transpose() * r * w;
+        }
+        assert_relative_eq!(lin.h, h, max_relative = 1e-9, epsilon = 1e-12);
+        assert_relative_eq!(lin.g, g, max_relative = 1e-9, epsilon = 1e-15);
     }
 
     #[test]

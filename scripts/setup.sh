@@ -1,0 +1,54 @@
+#!/usr/bin/env bash
+# Installs what gucr needs on a fresh Debian/Ubuntu machine, idempotently:
+# the Rust components (rustfmt, clippy), system packages, and the Python
+# virtual environment (.venv, with onnxruntime, numpy, pytest and the
+# benchmark peers) through scripts/setup-python.sh.
+#
+# Usage: scripts/setup.sh [--no-python]
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+say() { printf '\033[1;34m[setup]\033[0m %s\n' "$*"; }
+
+# --- Rust -------------------------------------------------------------------
+if ! command -v cargo >/dev/null 2>&1; then
+  if [ -x "$HOME/.cargo/bin/cargo" ]; then
+    export PATH="$HOME/.cargo/bin:$PATH"
+  else
+    say "installing the Rust toolchain with rustup (stable, minimal profile)"
+    curl --proto '=https' --tlsv1.2 -sSf https://sh.rustup.rs | sh -s -- -y --profile minimal
+    export PATH="$HOME/.cargo/bin:$PATH"
+  fi
+fi
+if command -v rustup >/dev/null 2>&1; then
+  for component in rustfmt clippy; do
+    if ! rustup component list --installed 2>/dev/null | grep -q "^${component}"; then
+      say "adding rust component ${component}"
+      rustup component add "${component}"
+    fi
+  done
+fi
+
+# --- System packages --------------------------------------------------------
+# Listed once here; later parts of the product add theirs to this list.
+APT_PACKAGES=(pkg-config)
+missing=()
+for pkg in "${APT_PACKAGES[@]}"; do
+  dpkg -s "$pkg" >/dev/null 2>&1 || missing+=("$pkg")
+done
+if [ ${#missing[@]} -gt 0 ]; then
+  if command -v apt-get >/dev/null 2>&1; then
+    SUDO=""; [ "$(id -u)" -ne 0 ] && SUDO="sudo"
+    say "installing system packages: ${missing[*]}"
+    $SUDO apt-get update -qq
+    DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq "${missing[@]}"
+  else
+    say "warning: cannot install ${missing[*]} (no apt-get); install them by hand"
+  fi
+fi
+
+# --- Python -----------------------------------------------------------------
+if [ "${1:-}" != "--no-python" ]; then
+  scripts/setup-python.sh
+fi
+say "ready"
