@@ -15,6 +15,8 @@
 pub mod camera;
 pub mod error;
 pub mod labels;
+pub mod localise;
+pub mod metrics;
 pub mod pointcloud;
 pub mod pose;
 pub mod rigid;

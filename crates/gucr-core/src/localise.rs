@@ -1,0 +1,201 @@
+//! The localisation facade: per-pixel predictions to a camera pose.
+//!
+//! Given a query's per-pixel labels and whitened instance coordinates (from
+//! the network, or from ground truth for the oracle), unwhitens the instance
+//! pixels (`S = W_l C + M_l`), pairs each with its pixel's bearing vector,
+//! optionally subsamples, and estimates the pose with RANSAC and refinement.
+
+use nalgebra::Vector3;
+use serde::{Deserialize, Serialize};
+
+use crate::camera::BearingTable;
+use crate::error::GeometryError;
+use crate::labels::LabelId;
+use crate::pose::{AbsolutePoseOptions, AbsolutePoseResult, estimate_absolute_pose};
+use crate::unwhiten::{InstanceTable, ScenePoint, unwhiten_image};
+
+/// Options of [`localise`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct LocaliseOptions {
+    /// Pose estimation.
+    pub pose: AbsolutePoseOptions,
+    /// Use at most this many correspondences, evenly spread over the
+    /// instance pixels (default 20,000; `None` uses all).
+    pub max_correspondences: Option<usize>,
+}
+
+impl Default for LocaliseOptions {
+    fn default() -> Self {
+        Self {
+            pose: AbsolutePoseOptions::default(),
+            max_correspondences: Some(20_000),
+        }
+    }
+}
+
+/// A localised query.
+#[derive(Debug, Clone)]
+pub struct Localised {
+    /// The pose estimate and its support.
+    pub result: AbsolutePoseResult,
+    /// Every unwhitened instance pixel (before subsampling): the query's
+    /// predicted 3D scene points.
+    pub scene_points: Vec<ScenePoint>,
+    /// For each correspondence used by RANSAC, its index in `scene_points`.
+    pub used: Vec<usize>,
+}
+
+/// Localises one query from per-pixel predictions.
+///
+/// `labels` and `keep` have one entry per pixel of `bearings`' image,
+/// `whitened_xyz` three. Fails with [`GeometryError::InsufficientCorrespondences`]
+/// when too few instance pixels remain (an image of sky and road, say).
+pub fn localise(
+    bearings: &BearingTable,
+    labels: &[LabelId],
+    whitened_xyz: &[f32],
+    keep: Option<&[bool]>,
+    table: &InstanceTable,
+    options: &LocaliseOptions,
+) -> Result<Localised, GeometryError> {
+    let pixels = bearings.width() as usize * bearings.height() as usize;
+    if labels.len() != pixels {
+        return Err(GeometryError::WrongShape {
+            what: "labels",
+            expected: format!(
+                "{}x{} = {pixels} pixels",
+                bearings.width(),
+                bearings.height()
+            ),
+            actual: format!("{} values", labels.len()),
+        });
+    }
+    let scene_points = unwhiten_image(labels, whitened_xyz, keep, table)?;
+    let used = spread_subset(scene_points.len(), options.max_correspondences);
+    let width = bearings.width() as usize;
+    let (rays, points): (Vec<Vector3<f64>>, Vec<Vector3<f64>>) = used
+        .iter()
+        .map(|&k| {
+            let sp = &scene_points[k];
+            let (col, row) = (sp.pixel_index % width, sp.pixel_index / width);
+            (bearings.get(col as u32, row as u32), sp.point_in_world)
+        })
+        .unzip();
+    let result = estimate_absolute_pose(&rays, &points, &options.pose)?;
+    Ok(Localised {
+        result,
+        scene_points,
+        used,
+    })
+}
+
+/// `n` indices evenly spread over `0..len` (all of them when `len <= n`).
+fn spread_subset(len: usize, max: Option<usize>) -> Vec<usize> {
+    match max {
+        Some(m) if m > 0 && len > m => (0..m).map(|k| k * len / m).collect(),
+        _ => (0..len).collect(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::camera::Camera;
+    use crate::rigid::Pose;
+    use crate::unwhiten::InstanceStats;
+    use nalgebra::Matrix3;
+
+    #[test]
+    fn subset_is_spread_and_bounded() {
+        assert_eq!(spread_subset(5, Some(10)), vec![0, 1, 2, 3, 4]);
+        assert_eq!(spread_subset(10, Some(5)), vec![0, 2, 4, 6, 8]);
+        assert_eq!(spread_subset(10, None).len(), 10);
+    }
+
+    /// A panorama inside a box room of two "instances" (walls in x, the rest
+    /// in y): predictions equal to the whitened truth give back the pose.
+    #[test]
+    fn localises_a_synthetic_panorama() {
+        let camera = Camera::equirectangular(128, 64);
+        let truth =
+            Pose::from_axis_angle(Vector3::new(0.0, 0.0, 0.7), Vector3::new(0.3, -0.2, 0.1));
+        let world_from_camera = truth.inverse();
+        let stats = |label| {
+            let w = Matrix3::from_diagonal(&Vector3::new(3.0, 2.0, 1.5));
+            InstanceStats {
+                label,
+                mean: Vector3::new(0.5, 0.5, 0.0),
+                unwhitening: w,
+                whitening: w.try_inverse().unwrap(),
+            }
+        };
+        let table = InstanceTable::new(&[stats(1), stats(2)]);
+        let bearings = camera.bearing_table();
+        let mut labels = vec![0u16; 128 * 64];
+        let mut coords = vec![0f32; 128 * 64 * 3];
+        for row in 0..64 {
+            for col in 0..128 {
+                let dir = world_from_camera.rotation * bearings.get(col, row);
+                let origin = world_from_camera.translation;
+                // Walls of a 10 m box centred at the origin: x = ±5 (label 1), y = ±5 (label 2).
+                let tx = if dir.x.abs() > 1e-9 {
+                    (5.0f64.copysign(dir.x) - origin.x) / dir.x
+                } else {
+                    f64::INFINITY
+                };
+                let ty = if dir.y.abs() > 1e-9 {
+                    (5.0f64.copysign(dir.y) - origin.y) / dir.y
+                } else {
+                    f64::INFINITY
+                };
+                let (t, label) = if tx < ty { (tx, 1) } else { (ty, 2) };
+                let hit = origin + dir * t;
+                if hit.z.abs() > 3.0 {
+                    continue; // floor and ceiling stay "class" pixels
+                }
+                let i = row as usize * 128 + col as usize;
+                labels[i] = label;
+                let c = stats(label).whiten(&hit);
+                coords[3 * i..3 * i + 3].copy_from_slice(&[c.x as f32, c.y as f32, c.z as f32]);
+            }
+        }
+        let out = localise(
+            &bearings,
+            &labels,
+            &coords,
+            None,
+            &table,
+            &LocaliseOptions::default(),
+        )
+        .unwrap();
+        assert!(
+            out.result.pose.rotation_error_deg(&truth) < 1e-3,
+            "{}",
+            out.result.pose.rotation_error_deg(&truth)
+        );
+        assert!(out.result.pose.position_error(&truth) < 1e-3);
+        assert!(out.scene_points.len() > 4000);
+        let wrong = localise(
+            &bearings,
+            &labels[1..],
+            &coords,
+            None,
+            &table,
+            &LocaliseOptions::default(),
+        );
+        assert!(matches!(wrong, Err(GeometryError::WrongShape { .. })));
+        let sky = vec![0u16; 128 * 64];
+        assert!(matches!(
+            localise(
+                &bearings,
+                &sky,
+                &coords,
+                None,
+                &table,
+                &LocaliseOptions::default()
+            ),
+            Err(GeometryError::InsufficientCorrespondences { .. })
+        ));
+    }
+}
