@@ -117,6 +117,7 @@ pub struct PoseMetrics {
 }
 
 /// Writes non-finite floats as JSON `null` (JSON has no infinity).
+#[allow(clippy::trivially_copy_pass_by_ref)] // serde's `serialize_with` passes a reference
 fn finite_or_null<S: Serializer>(value: &f64, serializer: S) -> Result<S::Ok, S::Error> {
     if value.is_finite() {
         serializer.serialize_f64(*value)
@@ -147,16 +148,13 @@ pub fn pose_metrics(estimates: &[Option<Pose>], truth: &[Pose]) -> PoseMetrics {
     let (mut position, mut rotation) = (Vec::new(), Vec::new());
     let mut n_failed = 0;
     for (estimate, gt) in estimates.iter().zip(truth) {
-        match estimate {
-            Some(pose) => {
-                position.push(pose.position_error(gt));
-                rotation.push(pose.rotation_error_deg(gt));
-            }
-            None => {
-                n_failed += 1;
-                position.push(f64::INFINITY);
-                rotation.push(f64::INFINITY);
-            }
+        if let Some(pose) = estimate {
+            position.push(pose.position_error(gt));
+            rotation.push(pose.rotation_error_deg(gt));
+        } else {
+            n_failed += 1;
+            position.push(f64::INFINITY);
+            rotation.push(f64::INFINITY);
         }
     }
     PoseMetrics {
