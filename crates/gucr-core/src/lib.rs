@@ -8,6 +8,7 @@
 //! * [`pose`]: P3P, EPnP, generic RANSAC and Levenberg-Marquardt refinement,
 //!   all on bearing vectors so that points behind the camera work.
 //! * [`unwhiten`]: `S = W_l C + M_l` for whole images.
+//! * [`map`]: whitening statistics, cuboid maps and the `.gmap` file.
 //!
 //! No UI, no Python, no argument parsing lives here.
 #![warn(missing_docs)]
@@ -15,6 +16,7 @@
 pub mod camera;
 pub mod error;
 pub mod labels;
+pub mod map;
 pub mod pointcloud;
 pub mod pose;
 pub mod rigid;

@@ -1,0 +1,27 @@
+//! Maps: whitening statistics, cuboid maps and the `.gmap` file.
+//!
+//! * [`whitening`]: per-instance means and PCA whitening matrices
+//!   (`S = W_l C + M_l`, filling [`crate::InstanceStats`]).
+//! * [`cuboid`]: upright minimum-footprint cuboids fitted to instances
+//!   (the paper's approximate maps).
+//! * [`cuboid_targets`]: training targets by ray casting those cuboids.
+//! * [`gmap`]: the versioned, checksummed `.gmap` container ([`GMap`]).
+//!
+//! Everything takes in-memory inputs ([`crate::LabelTable`],
+//! [`crate::PointCloud`], [`crate::Camera`], JSON provenance), so that
+//! `gucr map build` only glues a dataset reader to these functions.
+
+pub mod cuboid;
+pub mod cuboid_targets;
+mod error;
+pub mod gmap;
+pub mod whitening;
+
+pub use cuboid::{Cuboid, CuboidFitOptions, fit_cuboid, fit_cuboids};
+pub use cuboid_targets::{CuboidTargets, cuboid_targets};
+pub use error::MapError;
+pub use gmap::{GMap, GMapBuilder, MapInfo, NetworkInput, SectionInfo, provenance_now};
+pub use whitening::{
+    InstanceSummary, InstanceWhitening, WhiteningOptions, cuboid_stats, instance_stats,
+    stats_from_points, whiten_instances,
+};
