@@ -86,6 +86,27 @@ pub mod section {
     pub const CUBOID_HALF_EXTENTS: &str = "cuboids.half_extents";
     /// Cuboid yaws, radians (`f64 [K]`).
     pub const CUBOID_YAW: &str = "cuboids.yaw";
+
+    /// Every section name of version 1.
+    pub const ALL: [&str; 17] = [
+        LABELS,
+        CAMERA,
+        INPUT,
+        RANSAC,
+        PROVENANCE,
+        INSTANCE_LABEL,
+        INSTANCE_MEAN,
+        INSTANCE_UNWHITENING,
+        INSTANCE_WHITENING,
+        NETWORK_ONNX,
+        POINT_POSITION,
+        POINT_COLOUR,
+        POINT_LABEL,
+        CUBOID_LABEL,
+        CUBOID_CENTRE,
+        CUBOID_HALF_EXTENTS,
+        CUBOID_YAW,
+    ];
 }
 
 /// The element type of a section.
@@ -327,7 +348,7 @@ impl Payload<'_> {
 }
 
 struct Pending<'a> {
-    name: &'static str,
+    name: String,
     dtype: Dtype,
     shape: Vec<u64>,
     payload: Payload<'a>,
@@ -338,7 +359,7 @@ fn json_section<T: Serialize>(name: &'static str, value: &T) -> Pending<'static>
     // non-finite floats: those were rejected by validation).
     let bytes = serde_json::to_vec(value).unwrap_or_default();
     Pending {
-        name,
+        name: name.to_owned(),
         dtype: Dtype::Json,
         shape: vec![bytes.len() as u64],
         payload: Payload::Owned(bytes),
@@ -351,7 +372,7 @@ fn f64_section(
     values: impl Iterator<Item = f64>,
 ) -> Pending<'static> {
     Pending {
-        name,
+        name: name.to_owned(),
         dtype: Dtype::F64,
         shape,
         payload: Payload::Owned(values.flat_map(f64::to_le_bytes).collect()),
@@ -361,7 +382,7 @@ fn f64_section(
 fn u16_owned(name: &'static str, values: impl Iterator<Item = u16>) -> Pending<'static> {
     let bytes: Vec<u8> = values.flat_map(u16::to_le_bytes).collect();
     Pending {
-        name,
+        name: name.to_owned(),
         dtype: Dtype::U16,
         shape: vec![bytes.len() as u64 / 2],
         payload: Payload::Owned(bytes),
@@ -380,6 +401,20 @@ fn row_major(m: &Matrix3<f64>) -> [f64; 9] {
         m[(2, 1)],
         m[(2, 2)],
     ]
+}
+
+/// Whether `length` bytes hold an array of this dtype and shape.
+fn shape_matches(dtype: Dtype, shape: &[u64], length: u64) -> bool {
+    match dtype {
+        Dtype::Json => shape == [length],
+        dtype => {
+            shape
+                .iter()
+                .try_fold(1u64, |acc, &d| acc.checked_mul(d))
+                .and_then(|e| e.checked_mul(dtype.size()))
+                == Some(length)
+        }
+    }
 }
 
 fn align_up(x: u64) -> u64 {
@@ -417,7 +452,7 @@ fn assemble(pending: &[Pending<'_>]) -> (Vec<u64>, usize) {
             .zip(&relative)
             .zip(&crcs)
             .map(|((p, &r), &crc32)| SectionInfo {
-                name: p.name.to_owned(),
+                name: p.name.clone(),
                 dtype: p.dtype,
                 shape: p.shape.clone(),
                 offset: data_start + r,
@@ -482,6 +517,7 @@ pub struct GMapBuilder<'a> {
     network_onnx: Option<&'a [u8]>,
     points: Option<&'a PointCloud>,
     cuboids: Option<&'a [Cuboid]>,
+    extras: Vec<(String, Dtype, Vec<u64>, &'a [u8])>,
 }
 
 impl<'a> GMapBuilder<'a> {
@@ -497,6 +533,7 @@ impl<'a> GMapBuilder<'a> {
             network_onnx: None,
             points: None,
             cuboids: None,
+            extras: Vec::new(),
         }
     }
 
@@ -536,6 +573,20 @@ impl<'a> GMapBuilder<'a> {
         self
     }
 
+    /// A section this version does not interpret, for tools that extend the
+    /// format (readers list unknown sections and otherwise ignore them). The
+    /// name must be new and `bytes` must match `dtype` and `shape`.
+    pub fn extra_section(
+        mut self,
+        name: impl Into<String>,
+        dtype: Dtype,
+        shape: Vec<u64>,
+        bytes: &'a [u8],
+    ) -> Self {
+        self.extras.push((name.into(), dtype, shape, bytes));
+        self
+    }
+
     /// Validates the parts and lays out the file in memory.
     pub fn build(self) -> Result<GMap, MapError> {
         self.camera.validate()?;
@@ -549,12 +600,13 @@ impl<'a> GMapBuilder<'a> {
         check_object(&self.ransac).map_err(|r| MapError::content("ransac", r))?;
         check_object(&self.provenance).map_err(|r| MapError::content("provenance", r))?;
         check_instances(self.labels, self.instances)
-            .map_err(|r| MapError::content("instance statistics", r))?;
+            .map_err(|(_, r)| MapError::content("instance statistics", r))?;
         if let Some(cloud) = self.points {
             check_points(cloud).map_err(|r| MapError::content("point cloud", r))?;
         }
         if let Some(cuboids) = self.cuboids {
-            check_cuboids(self.labels, cuboids).map_err(|r| MapError::content("cuboids", r))?;
+            check_cuboids(self.labels, cuboids)
+                .map_err(|(_, r)| MapError::content("cuboids", r))?;
         }
 
         let n = self.instances.len() as u64;
@@ -617,19 +669,19 @@ impl<'a> GMapBuilder<'a> {
         if let Some(cloud) = self.points {
             let p = cloud.len() as u64;
             pending.push(Pending {
-                name: section::POINT_POSITION,
+                name: section::POINT_POSITION.to_owned(),
                 dtype: Dtype::F32,
                 shape: vec![p, 3],
                 payload: Payload::Vec3F32(&cloud.positions),
             });
             pending.push(Pending {
-                name: section::POINT_COLOUR,
+                name: section::POINT_COLOUR.to_owned(),
                 dtype: Dtype::U8,
                 shape: vec![p, 3],
                 payload: Payload::Bytes(cloud.colours.as_flattened()),
             });
             pending.push(Pending {
-                name: section::POINT_LABEL,
+                name: section::POINT_LABEL.to_owned(),
                 dtype: Dtype::U16,
                 shape: vec![p],
                 payload: Payload::U16(&cloud.labels),
@@ -637,10 +689,38 @@ impl<'a> GMapBuilder<'a> {
         }
         if let Some(onnx) = self.network_onnx {
             pending.push(Pending {
-                name: section::NETWORK_ONNX,
+                name: section::NETWORK_ONNX.to_owned(),
                 dtype: Dtype::U8,
                 shape: vec![onnx.len() as u64],
                 payload: Payload::Bytes(onnx),
+            });
+        }
+        for (name, dtype, shape, bytes) in self.extras {
+            let what = || format!("extra section `{name}`");
+            if name.is_empty() || section::ALL.contains(&name.as_str()) {
+                return Err(MapError::content(
+                    what(),
+                    "the name is empty or a standard section's",
+                ));
+            }
+            if pending.iter().any(|p| p.name == name) {
+                return Err(MapError::content(what(), "the name is used twice"));
+            }
+            if !shape_matches(dtype, &shape, bytes.len() as u64) {
+                return Err(MapError::content(
+                    what(),
+                    format!(
+                        "shape {shape:?} of {} does not make {} bytes",
+                        dtype.name(),
+                        bytes.len()
+                    ),
+                ));
+            }
+            pending.push(Pending {
+                name,
+                dtype,
+                shape,
+                payload: Payload::Bytes(bytes),
             });
         }
         let (buffer, len) = assemble(&pending);
@@ -677,31 +757,48 @@ fn check_object(value: &Value) -> Result<(), String> {
     }
 }
 
-fn check_instances(labels: &LabelTable, instances: &[InstanceStats]) -> Result<(), String> {
+/// A content problem and the section it belongs to.
+type Blame = (&'static str, String);
+
+fn check_instances(labels: &LabelTable, instances: &[InstanceStats]) -> Result<(), Blame> {
     let mask = labels.instance_mask();
     let mut seen = vec![false; mask.len()];
     for s in instances {
         let i = usize::from(s.label);
         if !mask.get(i).copied().unwrap_or(false) {
-            return Err(format!(
-                "label {} is not an instance of the label table",
-                s.label
+            return Err((
+                section::INSTANCE_LABEL,
+                format!("label {} is not an instance of the label table", s.label),
             ));
         }
         if std::mem::replace(&mut seen[i], true) {
-            return Err(format!("label {} has two entries", s.label));
+            return Err((
+                section::INSTANCE_LABEL,
+                format!("label {} has two entries", s.label),
+            ));
         }
-        let finite = s.mean.iter().all(|v| v.is_finite())
-            && s.unwhitening.iter().all(|v| v.is_finite())
-            && s.whitening.iter().all(|v| v.is_finite());
-        if !finite {
-            return Err(format!("statistics of label {} are not finite", s.label));
+        if !s.mean.iter().all(|v| v.is_finite()) {
+            return Err((
+                section::INSTANCE_MEAN,
+                format!("mean of label {} is not finite", s.label),
+            ));
+        }
+        if !(s.unwhitening.iter().all(|v| v.is_finite())
+            && s.whitening.iter().all(|v| v.is_finite()))
+        {
+            return Err((
+                section::INSTANCE_WHITENING,
+                format!("whitening of label {} is not finite", s.label),
+            ));
         }
         let residual = (s.whitening * s.unwhitening - Matrix3::identity()).amax();
         if residual > 1e-6 {
-            return Err(format!(
-                "whitening of label {} is not the inverse of its unwhitening (|W⁻¹W - I| = {residual:e})",
-                s.label
+            return Err((
+                section::INSTANCE_WHITENING,
+                format!(
+                    "whitening of label {} is not the inverse of its unwhitening (|W⁻¹W - I| = {residual:e})",
+                    s.label
+                ),
             ));
         }
     }
@@ -730,20 +827,24 @@ fn check_positions(positions: &[Vector3<f32>]) -> Result<(), String> {
     }
 }
 
-fn check_cuboids(labels: &LabelTable, cuboids: &[Cuboid]) -> Result<(), String> {
+fn check_cuboids(labels: &LabelTable, cuboids: &[Cuboid]) -> Result<(), Blame> {
     let mask = labels.instance_mask();
     let mut seen = vec![false; mask.len()];
     for c in cuboids {
-        c.validate().map_err(|e| e.to_string())?;
+        c.validate()
+            .map_err(|e| (section::CUBOID_HALF_EXTENTS, e.to_string()))?;
         let i = usize::from(c.label);
         if !mask.get(i).copied().unwrap_or(false) {
-            return Err(format!(
-                "label {} is not an instance of the label table",
-                c.label
+            return Err((
+                section::CUBOID_LABEL,
+                format!("label {} is not an instance of the label table", c.label),
             ));
         }
         if std::mem::replace(&mut seen[i], true) {
-            return Err(format!("label {} has two cuboids", c.label));
+            return Err((
+                section::CUBOID_LABEL,
+                format!("label {} has two cuboids", c.label),
+            ));
         }
     }
     Ok(())
@@ -1026,12 +1127,10 @@ impl GMap {
         check_object(&provenance).map_err(|r| reader.invalid(section::PROVENANCE, r))?;
 
         let instances = reader.instances()?;
-        check_instances(&labels, &instances)
-            .map_err(|r| reader.invalid(section::INSTANCE_LABEL, r))?;
+        check_instances(&labels, &instances).map_err(|(name, r)| reader.invalid(name, r))?;
         let cuboids = reader.cuboids()?;
         if let Some(cuboids) = &cuboids {
-            check_cuboids(&labels, cuboids)
-                .map_err(|r| reader.invalid(section::CUBOID_LABEL, r))?;
+            check_cuboids(&labels, cuboids).map_err(|(name, r)| reader.invalid(name, r))?;
         }
         let points = reader.points()?;
         let network = match reader.find(section::NETWORK_ONNX) {
@@ -1237,12 +1336,7 @@ fn read_structure(bytes: &[u8], source: &Path) -> Result<Manifest, MapError> {
                     format!("section `{}` ends after the end of the file", s.name),
                 )
             })?;
-        let elements = s.shape.iter().try_fold(1u64, |acc, &d| acc.checked_mul(d));
-        let shape_ok = match s.dtype {
-            Dtype::Json => s.shape == [s.length],
-            dtype => elements.and_then(|e| e.checked_mul(dtype.size())) == Some(s.length),
-        };
-        if !shape_ok {
+        if !shape_matches(s.dtype, &s.shape, s.length) {
             return Err(invalid(
                 &s.name,
                 format!(
