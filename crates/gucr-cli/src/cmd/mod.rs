@@ -4,6 +4,8 @@ use anyhow::Result;
 
 use crate::cli::{Cli, Command};
 
+mod map;
+
 /// How a subcommand ended when it did not fail outright.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Outcome {
@@ -20,5 +22,6 @@ pub fn run(cli: Cli) -> Result<Outcome> {
             println!("gucr {}", env!("CARGO_PKG_VERSION"));
             Ok(Outcome::Success)
         }
+        Command::Map(args) => map::run(args),
     }
 }
