@@ -221,10 +221,19 @@ pub fn fit_cuboid(
     }
     let rect = min_area_rectangle(&convex_hull(xy));
 
-    let mut z: Vec<f64> = points.iter().map(|p| p.z).collect();
-    z.sort_by(f64::total_cmp);
     let drop_z = dropped / 2;
-    let (z_min, z_max) = (z[drop_z], z[n - 1 - drop_z]);
+    let (z_min, z_max) = if drop_z == 0 {
+        points
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), p| {
+                (lo.min(p.z), hi.max(p.z))
+            })
+    } else {
+        let mut z: Vec<f64> = points.iter().map(|p| p.z).collect();
+        let lo = *z.select_nth_unstable_by(drop_z, f64::total_cmp).1;
+        let hi = *z.select_nth_unstable_by(n - 1 - drop_z, f64::total_cmp).1;
+        (lo, hi)
+    };
 
     let (mut half_x, mut half_y, mut yaw) = (rect.half[0], rect.half[1], rect.angle);
     if half_x < half_y {
@@ -262,9 +271,12 @@ pub fn fit_cuboids(
         cloud.labels.len(),
     )?;
     let mask = labels.instance_mask();
-    let mut groups: Vec<Vec<Vector3<f64>>> = vec![Vec::new(); mask.len()];
+    let is_instance = |l: LabelId| mask.get(usize::from(l)).copied().unwrap_or(false);
+    // Group the points by label with a counting sort into one exact-size
+    // buffer (no per-instance reallocations).
+    let mut start = vec![0usize; mask.len() + 1];
     for (i, (p, &l)) in cloud.positions.iter().zip(&cloud.labels).enumerate() {
-        if !mask.get(usize::from(l)).copied().unwrap_or(false) {
+        if !is_instance(l) {
             continue;
         }
         if !(p.x.is_finite() && p.y.is_finite() && p.z.is_finite()) {
@@ -273,13 +285,28 @@ pub fn fit_cuboids(
                 index: i,
             });
         }
-        groups[usize::from(l)].push(p.cast::<f64>());
+        start[usize::from(l) + 1] += 1;
+    }
+    for k in 1..start.len() {
+        start[k] += start[k - 1];
+    }
+    let mut next = start.clone();
+    let mut grouped = vec![Vector3::zeros(); start[mask.len()]];
+    for (p, &l) in cloud.positions.iter().zip(&cloud.labels) {
+        if is_instance(l) {
+            let slot = &mut next[usize::from(l)];
+            grouped[*slot] = p.cast::<f64>();
+            *slot += 1;
+        }
     }
     labels
         .instance_ids()
         .into_par_iter()
-        .filter(|&l| !groups[usize::from(l)].is_empty())
-        .map(|l| fit_cuboid(l, &groups[usize::from(l)], options))
+        .filter(|&l| start[usize::from(l)] < start[usize::from(l) + 1])
+        .map(|l| {
+            let range = start[usize::from(l)]..start[usize::from(l) + 1];
+            fit_cuboid(l, &grouped[range], options)
+        })
         .collect()
 }
 
@@ -315,7 +342,8 @@ fn dot(p: [f64; 2], u: [f64; 2]) -> f64 {
 /// The convex hull, counter-clockwise, without collinear points (Andrew's
 /// monotone chain). Fewer than three distinct points, or collinear ones,
 /// give the one or two extreme points.
-pub(crate) fn convex_hull(mut points: Vec<[f64; 2]>) -> Vec<[f64; 2]> {
+pub(crate) fn convex_hull(points: Vec<[f64; 2]>) -> Vec<[f64; 2]> {
+    let mut points = without_interior(points);
     points.sort_by(|a, b| a[0].total_cmp(&b[0]).then(a[1].total_cmp(&b[1])));
     points.dedup();
     if points.len() < 3 {
@@ -341,6 +369,60 @@ pub(crate) fn convex_hull(mut points: Vec<[f64; 2]>) -> Vec<[f64; 2]> {
         hull.pop();
     }
     hull
+}
+
+/// Drops the points strictly inside the polygon of the extreme points in
+/// eight directions (Akl-Toussaint): they cannot be hull vertices, and in a
+/// dense cloud they are nearly all points, so the hull's sort stays small.
+fn without_interior(points: Vec<[f64; 2]>) -> Vec<[f64; 2]> {
+    if points.len() < 16 {
+        return points;
+    }
+    // Directions at 0°, 45°, ..., 315°: their extreme points are hull
+    // vertices in counter-clockwise order.
+    let directions: [[f64; 2]; 8] = [
+        [1.0, 0.0],
+        [1.0, 1.0],
+        [0.0, 1.0],
+        [-1.0, 1.0],
+        [-1.0, 0.0],
+        [-1.0, -1.0],
+        [0.0, -1.0],
+        [1.0, -1.0],
+    ];
+    // One pass over the points, plain comparisons (the points are finite).
+    let mut best = [points[0]; 8];
+    let mut score = directions.map(|d| dot(points[0], d));
+    for &p in &points[1..] {
+        for k in 0..8 {
+            let v = dot(p, directions[k]);
+            if v > score[k] {
+                score[k] = v;
+                best[k] = p;
+            }
+        }
+    }
+    let mut octagon: Vec<[f64; 2]> = Vec::with_capacity(8);
+    for b in best {
+        if octagon.last() != Some(&b) {
+            octagon.push(b);
+        }
+    }
+    while octagon.len() > 1 && octagon.first() == octagon.last() {
+        octagon.pop();
+    }
+    let m = octagon.len();
+    // Too few distinct extremes (collinear points), or a polygon that turns
+    // the wrong way (rounding): keep everything rather than risk dropping a
+    // hull vertex.
+    if m < 3 || (0..m).any(|i| cross(octagon[i], octagon[(i + 1) % m], octagon[(i + 2) % m]) < 0.0)
+    {
+        return points;
+    }
+    points
+        .into_iter()
+        .filter(|&p| (0..m).any(|i| cross(octagon[i], octagon[(i + 1) % m], p) <= 0.0))
+        .collect()
 }
 
 /// A rectangle: centre, half sizes along its first axis (at `angle`) and
@@ -482,6 +564,65 @@ mod tests {
             }
             let rect = min_area_rectangle(&hull);
             assert_relative_eq!(rect.area(), brute_force(&hull), max_relative = 1e-9);
+        }
+    }
+
+    fn area(polygon: &[[f64; 2]]) -> f64 {
+        let n = polygon.len();
+        0.5 * (0..n)
+            .map(|i| cross([0.0; 2], polygon[i], polygon[(i + 1) % n]))
+            .sum::<f64>()
+    }
+
+    /// The monotone chain without the interior filter, for comparison.
+    fn plain_hull(points: &[[f64; 2]]) -> Vec<[f64; 2]> {
+        let mut sorted = points.to_vec();
+        sorted.sort_by(|a, b| a[0].total_cmp(&b[0]).then(a[1].total_cmp(&b[1])));
+        sorted.dedup();
+        let few: Vec<[f64; 2]> = sorted.iter().copied().take(15).collect();
+        // Below 16 points the filter is off: split and merge hulls instead.
+        let mut hull = convex_hull(few);
+        for chunk in sorted[15.min(sorted.len())..].chunks(10) {
+            hull.extend_from_slice(chunk);
+            hull = convex_hull(hull.clone());
+        }
+        hull
+    }
+
+    #[test]
+    fn interior_filter_keeps_every_hull_vertex() {
+        let mut rng = Rng::new(12);
+        // Grids (many ties and collinear points), rotated grids and random clouds.
+        for trial in 0..60 {
+            let angle = f64::from(trial) * 0.13;
+            let (s, c) = angle.sin_cos();
+            let pts: Vec<[f64; 2]> = (0..400)
+                .map(|i| {
+                    let (x, y) = if trial % 2 == 0 {
+                        (f64::from(i % 20), f64::from(i / 20))
+                    } else {
+                        (rng.unit_f64() * 30.0, rng.unit_f64() * 5.0)
+                    };
+                    if trial % 3 == 0 {
+                        [x, y]
+                    } else {
+                        [c * x - s * y, s * x + c * y]
+                    }
+                })
+                .collect();
+            // Near-collinear points on rotated grid edges may be kept or
+            // dropped by rounding, so compare what matters: the area, and
+            // that every point is inside.
+            let (hull, plain) = (convex_hull(pts.clone()), plain_hull(&pts));
+            assert_relative_eq!(area(&hull), area(&plain), max_relative = 1e-12);
+            for &p in &pts {
+                for i in 0..hull.len() {
+                    assert!(
+                        cross(hull[i], hull[(i + 1) % hull.len()], p) >= -1e-9,
+                        "trial {trial}"
+                    );
+                }
+            }
         }
     }
 
