@@ -2,9 +2,9 @@
 //!
 //! * [`whitening`]: per-instance means and PCA whitening matrices
 //!   (`S = W_l C + M_l`, filling [`crate::InstanceStats`]).
-//! * [`cuboid`]: upright minimum-footprint cuboids fitted to instances
+//! * [`mod@cuboid`]: upright minimum-footprint cuboids fitted to instances
 //!   (the paper's approximate maps).
-//! * [`cuboid_targets`]: training targets by ray casting those cuboids.
+//! * [`mod@cuboid_targets`]: training targets by ray casting those cuboids.
 //! * [`gmap`]: the versioned, checksummed `.gmap` container ([`GMap`]).
 //!
 //! Everything takes in-memory inputs ([`crate::LabelTable`],
