@@ -11,7 +11,7 @@
 //!   length (`u64`), CRC-32 of the manifest and of header bytes `0..44`
 //!   (`u32`), zeros. All integers little-endian.
 //! * the manifest: UTF-8 JSON naming every section with its dtype, shape,
-//!   byte offset, length and CR-32 (IEEE, as zlib's `crc32`).
+//!   byte offset, length and CRC-32 (IEEE, as zlib's `crc32`).
 //! * the sections, each starting at a multiple of 64 bytes, zero padding
 //!   between them. Arrays are little-endian and C-ordered, so that they can
 //!   be viewed in place: [`GMap::point_positions`] is a slice into the file's
@@ -43,7 +43,7 @@ pub const FORMAT_VERSION: u32 = 1;
 /// The first eight bytes of every `.gmap` file (PNG-style: a non-ASCII byte,
 /// the name, CR LF and Ctrl-Z catch text-mode transfers).
 pub const MAGIC: [u8; 8] = *b"\x89GMAP\r\n\x1a";
-/// The alignment of the manifest's successor sections, bytes.
+/// Every section's offset is a multiple of this, bytes.
 pub const ALIGNMENT: u64 = 64;
 /// The header's length, bytes.
 pub const HEADER_LEN: u64 = 64;
@@ -327,6 +327,18 @@ impl Payload<'_> {
         }
     }
 
+    /// The CRC-32 of the encoded bytes, without encoding them all at once.
+    fn crc32(&self) -> u32 {
+        match self {
+            Self::Owned(v) => crc32fast::hash(v),
+            Self::Bytes(b) => crc32fast::hash(b),
+            Self::Vec3F32(v) => {
+                chunked_crc(v, 12, |chunk, out| Payload::Vec3F32(chunk).write_into(out))
+            }
+            Self::U16(v) => chunked_crc(v, 2, |chunk, out| Payload::U16(chunk).write_into(out)),
+        }
+    }
+
     fn write_into(&self, out: &mut [u8]) {
         match self {
             Self::Owned(v) => out.copy_from_slice(v),
@@ -347,6 +359,18 @@ impl Payload<'_> {
     }
 }
 
+/// CRC-32 of `items` encoded `size` bytes each by `encode`, 4096 at a time.
+fn chunked_crc<T>(items: &[T], size: usize, encode: impl Fn(&[T], &mut [u8])) -> u32 {
+    let mut hasher = crc32fast::Hasher::new();
+    let mut scratch = vec![0u8; 4096 * size];
+    for chunk in items.chunks(4096) {
+        let out = &mut scratch[..chunk.len() * size];
+        encode(chunk, out);
+        hasher.update(out);
+    }
+    hasher.finalize()
+}
+
 struct Pending<'a> {
     name: String,
     dtype: Dtype,
@@ -354,16 +378,15 @@ struct Pending<'a> {
     payload: Payload<'a>,
 }
 
-fn json_section<T: Serialize>(name: &'static str, value: &T) -> Pending<'static> {
-    // Serialising our own plain types to JSON cannot fail (string keys, no
-    // non-finite floats: those were rejected by validation).
-    let bytes = serde_json::to_vec(value).unwrap_or_default();
-    Pending {
+fn json_section<T: Serialize>(name: &'static str, value: &T) -> Result<Pending<'static>, MapError> {
+    let bytes = serde_json::to_vec(value)
+        .map_err(|e| MapError::content(name, format!("cannot be written as JSON: {e}")))?;
+    Ok(Pending {
         name: name.to_owned(),
         dtype: Dtype::Json,
         shape: vec![bytes.len() as u64],
         payload: Payload::Owned(bytes),
-    }
+    })
 }
 
 fn f64_section(
@@ -422,19 +445,15 @@ fn align_up(x: u64) -> u64 {
 }
 
 /// Assembles the file: header, manifest, aligned sections.
-fn assemble(pending: &[Pending<'_>]) -> (Vec<u64>, usize) {
+fn assemble(pending: &[Pending<'_>]) -> Result<(Vec<u64>, usize), MapError> {
     // Checksums and offsets relative to the first section do not depend on
     // where the manifest ends; compute them once.
-    let mut scratch = Vec::new();
     let mut relative = Vec::with_capacity(pending.len());
     let mut crcs = Vec::with_capacity(pending.len());
     let mut cursor = 0u64;
     for p in pending {
         relative.push(cursor);
-        scratch.clear();
-        scratch.resize(p.payload.len(), 0);
-        p.payload.write_into(&mut scratch);
-        crcs.push(crc32fast::hash(&scratch));
+        crcs.push(p.payload.crc32());
         cursor = align_up(cursor + p.payload.len() as u64);
     }
     let last_end = pending
@@ -465,7 +484,9 @@ fn assemble(pending: &[Pending<'_>]) -> (Vec<u64>, usize) {
     // fixed point (offsets only grow, so this ends in a few steps).
     let mut data_start = align_up(HEADER_LEN);
     let manifest_json = loop {
-        let json = serde_json::to_vec(&manifest_for(data_start)).unwrap_or_default();
+        let json = serde_json::to_vec(&manifest_for(data_start)).map_err(|e| {
+            MapError::content("manifest", format!("cannot be written as JSON: {e}"))
+        })?;
         let needed = align_up(HEADER_LEN + json.len() as u64);
         if needed <= data_start {
             break json;
@@ -496,7 +517,7 @@ fn assemble(pending: &[Pending<'_>]) -> (Vec<u64>, usize) {
     bytes[40..44].copy_from_slice(&crc32fast::hash(&manifest_json).to_le_bytes());
     let header_crc = crc32fast::hash(&bytes[0..44]);
     bytes[44..48].copy_from_slice(&header_crc.to_le_bytes());
-    (buffer, file_len as usize)
+    Ok((buffer, file_len as usize))
 }
 
 /// Builds a [`GMap`] from in-memory parts.
@@ -611,11 +632,11 @@ impl<'a> GMapBuilder<'a> {
 
         let n = self.instances.len() as u64;
         let mut pending = vec![
-            json_section(section::LABELS, self.labels),
-            json_section(section::CAMERA, &self.camera),
-            json_section(section::INPUT, &input),
-            json_section(section::RANSAC, &self.ransac),
-            json_section(section::PROVENANCE, &self.provenance),
+            json_section(section::LABELS, self.labels)?,
+            json_section(section::CAMERA, &self.camera)?,
+            json_section(section::INPUT, &input)?,
+            json_section(section::RANSAC, &self.ransac)?,
+            json_section(section::PROVENANCE, &self.provenance)?,
             u16_owned(
                 section::INSTANCE_LABEL,
                 self.instances.iter().map(|s| s.label),
@@ -723,7 +744,7 @@ impl<'a> GMapBuilder<'a> {
                 payload: Payload::Bytes(bytes),
             });
         }
-        let (buffer, len) = assemble(&pending);
+        let (buffer, len) = assemble(&pending)?;
         GMap::parse(buffer, len, PathBuf::from("<memory>"))
     }
 }
