@@ -18,4 +18,7 @@ pub struct Cli {
 pub enum Command {
     /// Print version and build information.
     Version,
+    /// Estimate a camera pose (camera_from_world) from bearings or pixels and
+    /// world points stored in .npy files; prints JSON.
+    Pnp(Box<crate::cmd::pnp::PnpArgs>),
 }

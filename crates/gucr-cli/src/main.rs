@@ -10,6 +10,7 @@ use clap::Parser;
 
 mod cli;
 mod cmd;
+mod npy;
 
 fn main() -> ExitCode {
     let args = cli::Cli::parse();
