@@ -431,6 +431,13 @@ def largest_confidence_below_one() -> float:
     return float(np.nextafter(1.0, 0.0))
 
 
+def opencv_iteration_bound(confidence: float, inlier_ratio: float, sample_size: int, cap: int) -> int:
+    """OpenCV's RANSACUpdateNumIters: log(1 - conf) / log(1 - w^n), at most `cap`."""
+    num = math.log(max(1.0 - confidence, sys.float_info.min))
+    denom = math.log(1.0 - inlier_ratio**sample_size)
+    return min(cap, math.ceil(num / denom))
+
+
 def run_opencv(method: Method, prob: dict[str, Any], s: Settings, seed: int) -> dict[str, Any]:
     import cv2
 
@@ -441,8 +448,14 @@ def run_opencv(method: Method, prob: dict[str, Any], s: Settings, seed: int) -> 
     obj = prob["points"]
     img = prob["pixels"]
     thr = pinhole_threshold_px(s.threshold_deg, 0.5 * (cam["fx"] + cam["fy"]))
-    conf = largest_confidence_below_one() if method.mode == "fixed" else s.confidence
-    flag = getattr(cv2, method.param("flag"))
+    flag_name = method.param("flag")
+    flag = getattr(cv2, flag_name)
+    if method.mode == "adaptive":
+        conf = s.confidence
+    elif flag_name.startswith("USAC"):
+        conf = 1.0  # USAC accepts 1.0 and then runs every one of iterationsCount
+    else:
+        conf = largest_confidence_below_one()  # classic RANSAC asserts confidence < 1
 
     def call():
         cv2.setRNGSeed(seed)
@@ -573,12 +586,11 @@ def library_version(library: str) -> str:
 
 
 def worker_main(args: argparse.Namespace) -> int:
-    """Runs one library's methods on one set, appending JSON lines to a file."""
+    """Runs one library's methods on one problem, appending JSON lines to a file."""
     library = args.worker
     settings = Settings(args.threshold_deg, args.iterations, args.confidence, args.repeats)
     keys = set(args.worker_methods.split(","))
     methods = [m for m in all_methods() if m.key in keys]
-    dirs = [Path(p) for p in args.problems_csv.split(",")]
     with open(args.result_file, "a", encoding="utf-8") as out:
         try:
             version = library_version(library)
@@ -587,17 +599,15 @@ def worker_main(args: argparse.Namespace) -> int:
             return 0
         out.write(json.dumps({"library": library, "version": version}) + "\n")
         out.flush()
-        for i, d in enumerate(dirs):
-            prob = load_problem(d)
-            for m in methods:
-                seed = args.seed + i
-                try:
-                    res = RUNNERS[library](m, prob, settings, seed)
-                except Exception as err:  # noqa: BLE001 - a peer's failure is a result
-                    res = {"status": "failed", "error": f"{type(err).__name__}: {err}"}
-                res.update(method=m.key, problem=str(d))
-                out.write(json.dumps(res) + "\n")
-                out.flush()
+        prob = load_problem(args.problem_dir)
+        for m in methods:
+            try:
+                res = RUNNERS[library](m, prob, settings, args.seed)
+            except Exception as err:  # noqa: BLE001 - a peer's failure is a result
+                res = {"status": "failed", "error": f"{type(err).__name__}: {err}"}
+            res.update(method=m.key, problem=str(args.problem_dir))
+            out.write(json.dumps(res) + "\n")
+            out.flush()
     return 0
 
 
@@ -637,8 +647,9 @@ def run_gucr(gucr: Path, method: Method, prob_dir: Path, geometry: str, s: Setti
 
 def gucr_version(gucr: Path) -> str:
     try:
-        return subprocess.run([str(gucr), "version"], capture_output=True, text=True, check=True,
-                              timeout=30).stdout.strip()
+        out = subprocess.run([str(gucr), "version"], capture_output=True, text=True, check=True,
+                             timeout=30).stdout.strip()
+        return out.removeprefix("gucr ")
     except (OSError, subprocess.SubprocessError):
         return "?"
 
@@ -705,7 +716,11 @@ def machine_info() -> dict[str, Any]:
                                 text=True, check=True).stdout.strip()
     except (OSError, subprocess.SubprocessError):
         commit = "?"
-    return {"cpu": cpu, "nproc": nproc, "host": platform.node(), "os": platform.platform(),
+    try:
+        load = [round(x, 2) for x in os.getloadavg()]
+    except OSError:
+        load = []
+    return {"cpu": cpu, "nproc": nproc, "host": platform.node(), "os": platform.platform(), "loadavg_start": load,
             "python": platform.python_version(), "numpy": np.__version__, "commit": commit}
 
 
@@ -747,7 +762,10 @@ def render_markdown(report: dict[str, Any]) -> str:
     s = report["settings"]
     v = report["versions"]
     out = [f"# gucr pose engine vs peers: {report['date']}{' (quick)' if report['quick'] else ''}", "",
-           f"Machine: {m['cpu']}, nproc {m['nproc']}, {m['os']}; commit {m['commit']}.",
+           f"Machine: {m['cpu']}, nproc {m['nproc']}, {m['os']}; commit {m['commit']}; "
+           f"load average (1, 5, 15 min) {m['loadavg_start']} at the start, {m.get('loadavg_end')} at the end "
+           f"(a load above nproc means other work shared the cores and the times are inflated); "
+           f"run took {report.get('elapsed_s', 0):.0f} s.",
            f"Versions: {', '.join(f'{k} {val}' for k, val in v.items())}.", "",
            f"Settings: threshold {s['threshold_deg']} deg, {s['iterations']} iterations, adaptive confidence "
            f"{s['confidence']}, {s['repeats']} timed repeats per problem; "
@@ -786,10 +804,15 @@ def build_notes(s: Settings) -> list[str]:
         f"{pinhole_threshold_px(s.threshold_deg, CUBE_FACE_F):.3f} px. The camera model PoseLib reports is "
         "checked to be PINHOLE.",
         "Fixed mode: exactly 1000 iterations for gucr (--no-adaptive), PoseLib (min_iterations = max_iterations "
-        "= 1000) and pycolmap (min_num_trials = max_num_trials = 1000). OpenCV rejects confidence = 1.0, so "
-        "exactly 1000 iterations cannot be forced: its fixed mode uses the largest double below 1 "
-        f"({largest_confidence_below_one()!r}) with iterationsCount = 1000, which still stops early once the "
-        "sample count for that confidence is reached.",
+        "= 1000), pycolmap (min_num_trials = max_num_trials = 1000) and OpenCV USAC (confidence = 1.0, "
+        "which USAC accepts and then runs every iteration: 100000 iterations take ~100x as long as 1000). "
+        "OpenCV's classic solvePnPRansac (EPNP, P3P, SQPNP) asserts confidence < 1, so "
+        "exactly 1000 iterations cannot be forced there: its fixed mode uses the largest double below 1 "
+        f"({largest_confidence_below_one()!r}) with iterationsCount = {s.iterations}, which still stops once "
+        "the sample count for that confidence is reached: at 50% inliers about "
+        f"{opencv_iteration_bound(largest_confidence_below_one(), 0.5, 4, s.iterations)} iterations for P3P "
+        f"(4-point samples) and {opencv_iteration_bound(largest_confidence_below_one(), 0.5, 5, s.iterations)} "
+        "for EPNP/SQPNP (5-point samples).",
         f"Adaptive mode: confidence {s.confidence}, at most {s.iterations} iterations, no minimum "
         "(PoseLib min_iterations = 0, pycolmap min_num_trials = 0); each library's own stopping rule "
         "(PoseLib and pycolmap multiply the sample count by their dyn_num_trials_mult of 3).",
@@ -820,7 +843,7 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
     p.add_argument("--no-save", action="store_true", help="print only, write nothing to results-dir")
     # Internal: worker mode.
     p.add_argument("--worker", choices=sorted(RUNNERS), help=argparse.SUPPRESS)
-    p.add_argument("--problem-dirs", dest="problems_csv", help=argparse.SUPPRESS)
+    p.add_argument("--problem-dir", type=Path, help=argparse.SUPPRESS)
     p.add_argument("--worker-methods", help=argparse.SUPPRESS)
     p.add_argument("--result-file", help=argparse.SUPPRESS)
     return p.parse_args(argv)
@@ -830,16 +853,16 @@ def slug(text: str) -> str:
     return re.sub(r"[^a-z0-9]+", "-", text.lower()).strip("-")
 
 
-def run_library_worker(library: str, methods: list[Method], dirs: list[Path], s: Settings,
-                       args: argparse.Namespace) -> tuple[dict[str, Any], list[dict[str, Any]]]:
-    """Runs a worker process; returns its header and its result lines."""
+def run_library_worker(library: str, methods: list[Method], problem_dir: Path, s: Settings,
+                       seed: int) -> tuple[dict[str, Any], list[dict[str, Any]]]:
+    """Runs a worker process on one problem; returns its header and its result lines."""
     with tempfile.NamedTemporaryFile("w+", suffix=".jsonl", delete=False) as f:
         result_file = Path(f.name)
     cmd = [sys.executable, str(Path(__file__).resolve()), "--worker", library,
-           "--problem-dirs", ",".join(str(d) for d in dirs), "--worker-methods", ",".join(m.key for m in methods),
+           "--problem-dir", str(problem_dir), "--worker-methods", ",".join(m.key for m in methods),
            "--result-file", str(result_file), "--threshold-deg", repr(s.threshold_deg),
            "--iterations", str(s.iterations), "--confidence", repr(s.confidence), "--repeats", str(s.repeats),
-           "--seed", str(args.seed)]
+           "--seed", str(seed)]
     proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
     lines = [json.loads(x) for x in result_file.read_text().splitlines() if x.strip()]
     result_file.unlink(missing_ok=True)
@@ -899,35 +922,40 @@ def main(argv: list[str]) -> int:
                     by_lib.setdefault(m.library, []).append(m)
             results: dict[str, list[dict[str, Any]]] = {m.key: [] for m in methods}
             unavailable: dict[str, str] = {}
-            for library, lib_methods in by_lib.items():
-                log(f"{spec.name}: {library} ({len(lib_methods)} methods x {len(dirs)} problems)")
-                if library == "gucr":
-                    if not gucr_ok:
-                        unavailable["gucr"] = f"{args.gucr} missing (cargo build --release -p gucr-cli)"
+            log(f"{spec.name}: {', '.join(f'{lib} ({len(ms)} methods)' for lib, ms in by_lib.items())} "
+                f"x {len(dirs)} problems")
+            # Problem by problem, every library in turn: a change of machine load
+            # during the run then affects all methods alike.
+            for i, d in enumerate(dirs):
+                seed = args.seed + i
+                for library, lib_methods in by_lib.items():
+                    if library in unavailable:
                         continue
-                    for i, d in enumerate(dirs):
+                    if library == "gucr":
+                        if not gucr_ok:
+                            unavailable["gucr"] = f"{args.gucr} missing (cargo build --release -p gucr-cli)"
+                            continue
                         for m in lib_methods:
-                            r = run_gucr(args.gucr, m, d, geometry, s, args.seed + i)
+                            r = run_gucr(args.gucr, m, d, geometry, s, seed)
                             r.update(method=m.key, problem=str(d))
                             results[m.key].append(r)
-                    continue
-                header, lines = run_library_worker(library, lib_methods, dirs, s, args)
-                if "import_error" in header:
-                    unavailable[library] = f"not installed ({header['import_error']}); run scripts/setup-python.sh"
-                    versions[library] = "missing"
-                    continue
-                versions[library] = header.get("version", "?")
-                for x in lines:
-                    results[x["method"]].append(x)
-                if "crash" in header:
-                    log(f"{spec.name}: {library}: {header['crash']}")
-                    for m in lib_methods:
-                        n = len(dirs) - len(results[m.key])
-                        if n:
-                            results[m.key].append({"status": "failed", "method": m.key, "problem": "?",
-                                                   "error": header["crash"]})
-                            if n > 1:
-                                results[m.key][-1]["error"] += f" ({n} problems lost)"
+                        continue
+                    header, lines = run_library_worker(library, lib_methods, d, s, seed)
+                    if "import_error" in header:
+                        unavailable[library] = (f"not installed ({header['import_error']}); "
+                                                "run scripts/setup-python.sh")
+                        versions[library] = "missing"
+                        continue
+                    versions[library] = header.get("version", "?")
+                    for x in lines:
+                        results[x["method"]].append(x)
+                    if "crash" in header:
+                        log(f"{spec.name}: {library} on {d.name}: {header['crash']}")
+                        done = {x["method"] for x in lines}
+                        for m in lib_methods:
+                            if m.key not in done:
+                                results[m.key].append({"status": "failed", "method": m.key, "problem": str(d),
+                                                       "error": header["crash"]})
             for m in methods:
                 if geometry not in m.geometries:
                     if m.library == "opencv":
@@ -937,8 +965,7 @@ def main(argv: list[str]) -> int:
                         rows.append({"method": m.key, "label": m.label, "mode": m.mode,
                                      "skipped": CANNOT_RUN_SPHERE["poselib-absolute"]})
                     continue
-                row = summarise(m, [r for r in results[m.key] if r["problem"] in truths or r["problem"] == "?"],
-                                {k: v for k, v in truths.items()}, len(dirs))
+                row = summarise(m, results[m.key], truths, len(dirs))
                 if m.library in unavailable:
                     row["unavailable"] = unavailable[m.library]
                 rows.append(row)
@@ -946,12 +973,14 @@ def main(argv: list[str]) -> int:
             report["sets"][spec.name] = rows
             report["raw"][spec.name] = raw
     report["elapsed_s"] = time.perf_counter() - started
+    report["machine"]["loadavg_end"] = [round(x, 2) for x in os.getloadavg()]
     print()
     print(render_table(report))
     print()
     for n in report["notes"]:
         print(f"- {n}")
-    print(f"\nmachine: {report['machine']['cpu']}, nproc {report['machine']['nproc']}; "
+    print(f"\nmachine: {report['machine']['cpu']}, nproc {report['machine']['nproc']}, load average "
+          f"{report['machine']['loadavg_start']} -> {report['machine']['loadavg_end']}; "
           f"elapsed {report['elapsed_s']:.0f} s")
     if not args.no_save:
         args.results_dir.mkdir(parents=True, exist_ok=True)

@@ -106,3 +106,12 @@ def test_table_reports_failures_and_missing_peers() -> None:
     assert "1 failed, 1 crashed/missing: boom" in table
     assert "NOT RUN: not installed" in table
     assert "cannot run: why" in table
+
+
+def test_opencv_fixed_mode_iteration_bound() -> None:
+    conf = pp.largest_confidence_below_one()
+    assert conf < 1.0
+    # 5-point samples at 50% inliers need more than 1000: capped, so truly fixed.
+    assert pp.opencv_iteration_bound(conf, 0.5, 5, 1000) == 1000
+    # 4-point samples stop earlier: OpenCV's P3P cannot be held to 1000.
+    assert 500 < pp.opencv_iteration_bound(conf, 0.5, 4, 1000) < 700
