@@ -226,9 +226,14 @@ def generate_problem(geometry: str, size: int, seed: int) -> dict[str, Any]:
 
 
 def generator_fingerprint(spec: SetSpec) -> str:
-    """A hash of everything that shapes a set, to detect stale data on disk."""
+    """A hash of everything that shapes a set's problems, to detect stale data on disk.
+
+    The number of problems is left out: problem i is the same in a 3-problem
+    (quick) and a 10-problem set, so a longer run only adds problems.
+    """
     blob = json.dumps({
-        "v": GENERATOR_VERSION, "spec": dataclasses.asdict(spec), "pinhole": PINHOLE,
+        "v": GENERATOR_VERSION, "geometry": spec.geometry, "size": spec.size, "seed": spec.seed,
+        "pinhole": PINHOLE,
         "panorama": PANORAMA, "noise_px": PIXEL_NOISE_PX, "depth": DEPTH_RANGE_M,
         "centre": CENTRE_RANGE_M, "outliers": OUTLIER_RATIO,
     }, sort_keys=True)
@@ -240,22 +245,28 @@ def problem_dirs(data_dir: Path, spec: SetSpec) -> list[Path]:
 
 
 def ensure_set(data_dir: Path, spec: SetSpec, log: Callable[[str], None]) -> list[Path]:
-    """Writes the set's problems under data_dir unless an identical set exists."""
+    """Writes the set's missing problems under data_dir (all of them if stale)."""
     set_dir = data_dir / spec.name
     meta_path = set_dir / "meta.json"
     fingerprint = generator_fingerprint(spec)
     dirs = problem_dirs(data_dir, spec)
-    if meta_path.exists():
-        try:
-            meta = json.loads(meta_path.read_text())
-        except (OSError, json.JSONDecodeError):
-            meta = {}
-        if meta.get("fingerprint") == fingerprint and all((d / "truth.json").exists() for d in dirs):
-            return dirs
-    log(f"generating {spec.name}: {spec.problems} problems of {spec.size} correspondences")
-    if set_dir.exists():
+    try:
+        meta = json.loads(meta_path.read_text())
+    except (OSError, json.JSONDecodeError):
+        meta = {}
+    if meta.get("fingerprint") != fingerprint and set_dir.exists():
         shutil.rmtree(set_dir)
-    for i, d in enumerate(dirs):
+    todo = [(i, d) for i, d in enumerate(dirs) if not (d / "truth.json").exists()]
+    if not todo:
+        return dirs
+    log(f"generating {spec.name}: {len(todo)} problems of {spec.size} correspondences")
+    set_dir.mkdir(parents=True, exist_ok=True)
+    meta_path.write_text(json.dumps({"fingerprint": fingerprint, "generator_version": GENERATOR_VERSION,
+                                     "geometry": spec.geometry, "size": spec.size, "seed": spec.seed},
+                                    indent=2) + "\n")
+    for i, d in todo:
+        if d.exists():
+            shutil.rmtree(d)
         d.mkdir(parents=True)
         p = generate_problem(spec.geometry, spec.size, spec.seed * 1000 + i)
         np.save(d / "points_in_world.npy", p["points"])
@@ -272,7 +283,6 @@ def ensure_set(data_dir: Path, spec: SetSpec, log: Callable[[str], None]) -> lis
             "num_inliers": int(p["inlier"].sum()),
             "seed": spec.seed * 1000 + i,
         }, indent=2) + "\n")
-    meta_path.write_text(json.dumps({"fingerprint": fingerprint, "spec": dataclasses.asdict(spec)}, indent=2) + "\n")
     return dirs
 
 
@@ -823,6 +833,24 @@ def build_notes(s: Settings) -> list[str]:
     ]
 
 
+def dump_report(report: dict[str, Any]) -> str:
+    """The report as JSON: readable head, one line per raw per-problem result."""
+    head = {k: v for k, v in report.items() if k != "raw"}
+    parts = [json.dumps(head, indent=1, default=str)[:-2], ',\n "raw": {']
+    for si, (set_name, entries) in enumerate(report["raw"].items()):
+        lines = []
+        for e in entries:
+            slim = {k: v for k, v in e.items() if k != "rotation"}
+            if "rotation" in e:
+                slim["quaternion_wxyz"] = matrix_to_quat_wxyz(np.array(e["rotation"])).round(12).tolist()
+            if "problem" in slim:
+                slim["problem"] = Path(slim["problem"]).name
+            lines.append("   " + json.dumps(slim, default=str))
+        parts.append(("," if si else "") + f"\n  {json.dumps(set_name)}: [\n" + ",\n".join(lines) + "\n  ]")
+    parts.append("\n }\n}\n")
+    return "".join(parts)
+
+
 def parse_args(argv: list[str]) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -987,7 +1015,7 @@ def main(argv: list[str]) -> int:
         stem = (f"pnp_peers_{report['date'][:10]}_{slug(report['machine']['cpu'])}-{report['machine']['nproc']}c"
                 + ("_quick" if args.quick else ""))
         (args.results_dir / f"{stem}.md").write_text(render_markdown(report))
-        (args.results_dir / f"{stem}.json").write_text(json.dumps(report, indent=1, default=str) + "\n")
+        (args.results_dir / f"{stem}.json").write_text(dump_report(report))
         log(f"wrote {args.results_dir / stem}.md and .json")
     return 0
 

@@ -115,3 +115,28 @@ def test_opencv_fixed_mode_iteration_bound() -> None:
     assert pp.opencv_iteration_bound(conf, 0.5, 5, 1000) == 1000
     # 4-point samples stop earlier: OpenCV's P3P cannot be held to 1000.
     assert 500 < pp.opencv_iteration_bound(conf, 0.5, 4, 1000) < 700
+
+
+def test_sets_are_extended_not_regenerated_and_reports_are_json(tmp_path) -> None:
+    import json
+
+    logs: list[str] = []
+    small = pp.SetSpec("sphere", 50, problems=2, seed=5)
+    dirs = pp.ensure_set(tmp_path, small, logs.append)
+    first = (dirs[0] / "points_in_world.npy").read_bytes()
+    dirs = pp.ensure_set(tmp_path, pp.SetSpec("sphere", 50, problems=3, seed=5), logs.append)
+    assert logs[-1].startswith("generating sphere-50: 1 problems")
+    assert (dirs[0] / "points_in_world.npy").read_bytes() == first
+    assert len(logs) == 2
+    pp.ensure_set(tmp_path, pp.SetSpec("sphere", 50, problems=3, seed=5), logs.append)
+    assert len(logs) == 2, "nothing to do the third time"
+    truth = {str(d): pp.load_problem(d) for d in dirs}
+    entry = {"status": "ok", "method": "x", "problem": str(dirs[0]), "rotation": np.eye(3).tolist(),
+             "translation": [0.0, 0.0, 0.0], "times": [0.001]}
+    m = pp.Method("x", "poselib", "X", "fixed", ("sphere",))
+    row = pp.summarise(m, [entry], truth, expected=3)
+    report = {"date": "d", "sets": {"sphere-50": [row]}, "raw": {"sphere-50": [entry], "other": []}}
+    back = json.loads(pp.dump_report(report))
+    assert back["raw"]["sphere-50"][0]["problem"] == "problem-00"
+    assert back["raw"]["sphere-50"][0]["quaternion_wxyz"] == [1.0, 0.0, 0.0, 0.0]
+    assert back["sets"]["sphere-50"][0]["solved"] == 1
