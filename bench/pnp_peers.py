@@ -85,6 +85,8 @@ DEPTH_RANGE_M = (2.0, 20.0)
 #: Camera centres are drawn in this cube, metres.
 CENTRE_RANGE_M = 5.0
 OUTLIER_RATIO = 0.5
+#: A peer's worker process (one problem, all its methods) is stopped after this long.
+WORKER_TIMEOUT_S = 900
 #: A solution counts as "found" within these errors of the truth.
 FOUND_ROT_DEG = 1.0
 FOUND_POS_M = 0.1
@@ -642,7 +644,9 @@ def run_gucr(gucr: Path, method: Method, prob_dir: Path, geometry: str, s: Setti
         proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600, check=False)
     except (OSError, subprocess.TimeoutExpired) as err:
         return {"status": "failed", "error": f"{type(err).__name__}: {err}"}
-    if proc.returncode != 0:
+    if proc is None:
+        header["crash"] = timed_out
+    elif proc.returncode != 0:
         msg = proc.stderr.strip().splitlines()
         return {"status": "failed", "error": f"exit {proc.returncode}: {msg[0] if msg else ''}"}
     try:
@@ -891,11 +895,18 @@ def run_library_worker(library: str, methods: list[Method], problem_dir: Path, s
            "--result-file", str(result_file), "--threshold-deg", repr(s.threshold_deg),
            "--iterations", str(s.iterations), "--confidence", repr(s.confidence), "--repeats", str(s.repeats),
            "--seed", str(seed)]
-    proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
+    try:
+        proc = subprocess.run(cmd, capture_output=True, text=True, check=False, timeout=WORKER_TIMEOUT_S)
+        timed_out = None
+    except subprocess.TimeoutExpired as err:
+        proc = None
+        timed_out = f"worker timed out after {err.timeout:.0f} s"
     lines = [json.loads(x) for x in result_file.read_text().splitlines() if x.strip()]
     result_file.unlink(missing_ok=True)
     header = lines[0] if lines and "library" in lines[0] else {"library": library}
-    if proc.returncode != 0:
+    if proc is None:
+        header["crash"] = timed_out
+    elif proc.returncode != 0:
         reason = f"signal {-proc.returncode}" if proc.returncode < 0 else f"exit {proc.returncode}"
         tail = proc.stderr.strip().splitlines()[-1:] if proc.stderr.strip() else []
         header["crash"] = f"worker crashed ({reason}){': ' + tail[0][:120] if tail else ''}"

@@ -140,3 +140,21 @@ def test_sets_are_extended_not_regenerated_and_reports_are_json(tmp_path) -> Non
     assert back["raw"]["sphere-50"][0]["problem"] == "problem-00"
     assert back["raw"]["sphere-50"][0]["quaternion_wxyz"] == [1.0, 0.0, 0.0, 0.0]
     assert back["sets"]["sphere-50"][0]["solved"] == 1
+
+
+def test_a_crashed_worker_is_reported(monkeypatch, tmp_path) -> None:
+    import subprocess
+
+    def segfault(cmd, **kwargs):
+        # The worker wrote its header and one result, then died.
+        out = cmd[cmd.index("--result-file") + 1]
+        with open(out, "a", encoding="utf-8") as f:
+            f.write('{"library": "pycolmap", "version": "x"}\n')
+            f.write('{"status": "ok", "method": "pycolmap-fixed", "problem": "p"}\n')
+        return subprocess.CompletedProcess(cmd, -11, "", "Segmentation fault\n")
+
+    monkeypatch.setattr(pp.subprocess, "run", segfault)
+    methods = [m for m in pp.all_methods() if m.library == "pycolmap"]
+    header, lines = pp.run_library_worker("pycolmap", methods, tmp_path, pp.Settings(), seed=1)
+    assert header["crash"] == "worker crashed (signal 11): Segmentation fault"
+    assert [x["method"] for x in lines] == ["pycolmap-fixed"]
