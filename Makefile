@@ -9,7 +9,7 @@ PY := $(VENV)/bin/python
 GUCR := target/release/gucr
 export PATH := $(HOME)/.cargo/bin:$(PATH)
 
-.PHONY: all setup build demo test test-rust test-python lint check-deps bench bench-pnp clean-out help
+.PHONY: all setup build demo test test-rust test-python lint check-deps bench bench-pnp bench-pnp-quick help
 
 all: build
 
@@ -17,7 +17,7 @@ help:
 	@echo "make demo       build and run the main job on built-in data, print results"
 	@echo "make test       every test: fmt, clippy, layering, cargo tests, pytest"
 	@echo "make bench      criterion benchmarks of the pose engine"
-	@echo "make bench-pnp  gucr against OpenCV, PoseLib and pycolmap on the same problems"
+	@echo "make bench-pnp  gucr against OpenCV, PoseLib and pycolmap on the same problems (--quick: make bench-pnp-quick)"
 
 setup:
 	@scripts/setup.sh
@@ -44,10 +44,8 @@ test-rust:
 	@$(CARGO) test --workspace
 
 test-python:
-	@if ls crates/gucr-py/tests/test_*.py >/dev/null 2>&1; then \
-	  echo "[test] pytest crates/gucr-py/tests"; \
-	  $(PY) -m pytest -q crates/gucr-py/tests; \
-	else echo "[test] no Python tests yet"; fi
+	@echo "[test] pytest (gmap reader, peer-benchmark helpers)"
+	@$(PY) -m pytest -q crates/gucr-py/tests bench
 
 test: setup lint check-deps test-rust test-python
 	@echo "[test] all passed"
@@ -57,3 +55,6 @@ bench: setup
 
 bench-pnp: build
 	@$(PY) bench/pnp_peers.py
+
+bench-pnp-quick: build
+	@$(PY) bench/pnp_peers.py --quick --no-save

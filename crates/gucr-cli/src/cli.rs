@@ -22,6 +22,9 @@ pub enum Command {
     Version,
     /// Inspect map files (`.gmap`).
     Map(MapArgs),
+    /// Estimate a camera pose (camera_from_world) from bearings or pixels and
+    /// world points stored in .npy files; prints JSON.
+    Pnp(Box<crate::cmd::pnp::PnpArgs>),
 }
 
 /// `gucr map`: map files.

@@ -5,6 +5,7 @@ use anyhow::Result;
 use crate::cli::{Cli, Command};
 
 mod map;
+pub mod pnp;
 
 /// How a subcommand ended when it did not fail outright.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -23,5 +24,9 @@ pub fn run(cli: Cli) -> Result<Outcome> {
             Ok(Outcome::Success)
         }
         Command::Map(args) => map::run(args),
+        Command::Pnp(args) => {
+            pnp::run(&args)?;
+            Ok(Outcome::Success)
+        }
     }
 }
