@@ -13,6 +13,10 @@ pub enum Outcome {
     /// Everything succeeded.
     Success,
     /// A batch ran to the end but some of its items failed (exit status 2).
+    #[expect(
+        dead_code,
+        reason = "returned by the batch subcommands (gucr localise) as they land"
+    )]
     PartialFailure,
 }
 

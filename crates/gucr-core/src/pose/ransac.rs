@@ -12,7 +12,9 @@
 //!   probability of about 3e-6) is dropped after those few data.
 //! * **Parallel, deterministic blocks**: iteration `i` always draws its
 //!   sample from a generator seeded by `(seed, i)`. Iterations run in waves
-//!   of [`WAVE_LEN`], split into blocks of [`BLOCK_LEN`] that run in parallel,
+//!   of 16, 32, 64 and then [`WAVE_LEN`] iterations (the first wave, one block,
+//!   finds a good model cheaply so that the later waves' prefix tests can
+//!   prune), split into blocks of [`BLOCK_LEN`] that run in parallel,
 //!   each bounded by the best model of the earlier waves. After each wave the
 //!   best model is merged (ties go to the earlier iteration), improved by
 //!   local optimisation, and the adaptive iteration count is updated. The
@@ -205,8 +207,13 @@ pub fn ransac<E: Estimator>(
     let mut done = 0usize;
     let mut required = options.max_iterations;
 
+    let mut wave = 0u32;
     while done < required {
-        let wave_end = (done + WAVE_LEN).min(required);
+        // Waves grow 16, 32, 64, 128, 128, ...: the first, single block finds a
+        // good model cheaply, after which the prefix test prunes bad ones.
+        let wave_len = (BLOCK_LEN << wave.min(8)).min(WAVE_LEN);
+        wave += 1;
+        let wave_end = (done + wave_len).min(required);
         let bound_cost = best.as_ref().map_or(f64::INFINITY, |(sc, _, _)| sc.cost);
         let best_ratio = best
             .as_ref()
