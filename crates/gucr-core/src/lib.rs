@@ -9,12 +9,16 @@
 //!   all on bearing vectors so that points behind the camera work.
 //! * [`unwhiten`]: `S = W_l C + M_l` for whole images.
 //! * [`map`]: whitening statistics, cuboid maps and the `.gmap` file.
+//! * [`import`]: OpenSfM and COLMAP reconstructions, label PNGs, point
+//!   labels by voting.
+//! * [`targets`]: per-pixel training targets by projecting the labelled cloud.
 //!
 //! No UI, no Python, no argument parsing lives here.
 #![warn(missing_docs)]
 
 pub mod camera;
 pub mod error;
+pub mod import;
 pub mod labels;
 pub mod localise;
 pub mod map;
@@ -23,6 +27,7 @@ pub mod pointcloud;
 pub mod pose;
 pub mod rigid;
 pub mod rng;
+pub mod targets;
 pub mod unwhiten;
 
 pub use camera::Camera;
