@@ -178,8 +178,8 @@ impl Projector {
 /// and, on exact ties, the lower index. Positive `f32` bit patterns order as
 /// the numbers do.
 #[inline]
-fn pack(distance: f64, index: usize) -> u64 {
-    (u64::from((distance as f32).to_bits()) << 32) | index as u64
+fn pack(distance: f64, index: u32) -> u64 {
+    (u64::from((distance as f32).to_bits()) << 32) | u64::from(index)
 }
 
 #[inline]
@@ -187,30 +187,12 @@ fn is_instance(mask: &[bool], label: LabelId) -> bool {
     mask.get(usize::from(label)).copied().unwrap_or(false)
 }
 
-/// Projects a labelled point cloud into one image and returns the target
-/// scene coordinate of every pixel (see the module docs for the rule).
-///
-/// * `label_image`: the image's labels, row-major, `width x height` of `camera`.
-/// * `points`, `point_labels`: the cloud, one label per point.
-/// * `instance_mask`: `instance_mask[l]` says whether label `l` is an
-///   instance ([`crate::labels::LabelTable::instance_mask`]); labels beyond
-///   its end are not instances.
-///
-/// # Errors
-/// [`GeometryError::WrongShape`] when the label image does not match the
-/// camera, [`GeometryError::MismatchedLengths`] when points and labels
-/// differ in length, [`GeometryError::NonFinite`] for a non-finite pose or
-/// point, [`GeometryError::InvalidOption`] for an invalid camera or more
-/// than `2^32 - 1` points.
-pub fn project_targets(
+/// Checks the camera, pose and label image of one projection.
+fn check_image(
     camera: &Camera,
     pose: &Pose,
     label_image: &[LabelId],
-    points: &[Vector3<f32>],
-    point_labels: &[LabelId],
-    instance_mask: &[bool],
-    options: &TargetOptions,
-) -> Result<Targets, GeometryError> {
+) -> Result<Projector, GeometryError> {
     let projector = Projector::new(camera, pose)?;
     let (width, height) = (camera.width(), camera.height());
     let pixels = width as usize * height as usize;
@@ -221,6 +203,11 @@ pub fn project_targets(
             actual: format!("{} labels", label_image.len()),
         });
     }
+    Ok(projector)
+}
+
+/// Checks a cloud: equal lengths, finite positions, indexable by `u32`.
+fn check_cloud(points: &[Vector3<f32>], point_labels: &[LabelId]) -> Result<(), GeometryError> {
     check_same_len("points", points.len(), "point labels", point_labels.len())?;
     if points.len() >= NO_POINT as usize {
         return Err(GeometryError::InvalidOption {
@@ -232,78 +219,89 @@ pub fn project_targets(
             ),
         });
     }
+    match points
+        .par_iter()
+        .position_first(|p| !p.iter().all(|v| v.is_finite()))
+    {
+        Some(index) => Err(GeometryError::NonFinite {
+            what: "points",
+            index,
+        }),
+        None => Ok(()),
+    }
+}
+
+/// The projection itself, over points already checked. `index_of(i)` is
+/// the index reported for the `i`-th point (its index in the caller's cloud).
+#[allow(clippy::too_many_arguments)]
+fn project(
+    projector: &Projector,
+    label_image: &[LabelId],
+    points: &[Vector3<f32>],
+    point_labels: &[LabelId],
+    index_of: &(dyn Fn(usize) -> u32 + Sync),
+    position_of: &(dyn Fn(u32) -> Vector3<f32> + Sync),
+    instance_mask: &[bool],
+    splat_radius: u32,
+) -> Targets {
+    let camera = projector.camera;
+    let (width, height) = (camera.width(), camera.height());
+    let pixels = width as usize * height as usize;
     let closest: Vec<AtomicU64> = (0..pixels).map(|_| AtomicU64::new(u64::MAX)).collect();
-    let radius = options.splat_radius as i64;
+    let radius = i64::from(splat_radius);
     let wraps = matches!(camera, Camera::Equirectangular { .. });
 
-    let (point_counts, first_bad) = points
+    let point_counts = points
         .par_iter()
         .zip(point_labels.par_iter())
         .enumerate()
         .with_min_len(4096)
-        .fold(
-            || (TargetCounts::default(), usize::MAX),
-            |(mut counts, mut bad), (index, (point, &label))| {
-                counts.points += 1;
-                if !point.iter().all(|v| v.is_finite()) {
-                    bad = bad.min(index);
-                    return (counts, bad);
+        .fold(TargetCounts::default, |mut counts, (i, (point, &label))| {
+            if !is_instance(instance_mask, label) {
+                return counts;
+            }
+            counts.instance_points += 1;
+            let (col, row, distance) = match projector.land(&point.cast::<f64>()) {
+                Landing::Pixel { col, row, distance } => (col, row, distance),
+                Landing::Behind => {
+                    counts.behind += 1;
+                    return counts;
                 }
-                if !is_instance(instance_mask, label) {
-                    return (counts, bad);
-                }
-                counts.instance_points += 1;
-                let (col, row, distance) = match projector.land(&point.cast::<f64>()) {
-                    Landing::Pixel { col, row, distance } => (col, row, distance),
-                    Landing::Behind => {
-                        counts.behind += 1;
-                        return (counts, bad);
-                    }
-                    Landing::Outside => return (counts, bad),
-                };
-                counts.projected += 1;
-                let key = pack(distance, index);
-                let own = row as usize * width as usize + col as usize;
-                if label_image[own] == label {
-                    counts.label_matches += 1;
-                }
+                Landing::Outside => return counts,
+            };
+            counts.projected += 1;
+            let key = pack(distance, index_of(i));
+            let own = row as usize * width as usize + col as usize;
+            if label_image[own] == label {
+                counts.label_matches += 1;
                 if radius == 0 {
-                    if label_image[own] == label {
-                        closest[own].fetch_min(key, Ordering::Relaxed);
-                    }
-                    return (counts, bad);
+                    closest[own].fetch_min(key, Ordering::Relaxed);
                 }
-                for dr in -radius..=radius {
-                    let r = i64::from(row) + dr;
-                    if r < 0 || r >= i64::from(height) {
+            }
+            if radius == 0 {
+                return counts;
+            }
+            for dr in -radius..=radius {
+                let r = i64::from(row) + dr;
+                if r < 0 || r >= i64::from(height) {
+                    continue;
+                }
+                for dc in -radius..=radius {
+                    let mut c = i64::from(col) + dc;
+                    if wraps {
+                        c = c.rem_euclid(i64::from(width));
+                    } else if c < 0 || c >= i64::from(width) {
                         continue;
                     }
-                    for dc in -radius..=radius {
-                        let mut c = i64::from(col) + dc;
-                        if wraps {
-                            c = c.rem_euclid(i64::from(width));
-                        } else if c < 0 || c >= i64::from(width) {
-                            continue;
-                        }
-                        let pixel = r as usize * width as usize + c as usize;
-                        if label_image[pixel] == label {
-                            closest[pixel].fetch_min(key, Ordering::Relaxed);
-                        }
+                    let pixel = r as usize * width as usize + c as usize;
+                    if label_image[pixel] == label {
+                        closest[pixel].fetch_min(key, Ordering::Relaxed);
                     }
                 }
-                (counts, bad)
-            },
-        )
-        .reduce(
-            || (TargetCounts::default(), usize::MAX),
-            |a, b| (a.0.merge(b.0), a.1.min(b.1)),
-        );
-    if first_bad != usize::MAX {
-        return Err(GeometryError::NonFinite {
-            what: "points",
-            index: first_bad,
-        });
-    }
+            }
+            counts
+        })
+        .reduce(TargetCounts::default, TargetCounts::merge);
 
     let mut coords = vec![[f32::NAN; 3]; pixels];
     let mut point_index = vec![NO_POINT; pixels];
@@ -326,7 +324,7 @@ pub fn project_targets(
                 let key = key.load(Ordering::Relaxed);
                 if key != u64::MAX {
                     let index = (key & u64::from(u32::MAX)) as u32;
-                    let p = points[index as usize];
+                    let p = position_of(index);
                     *c = [p.x, p.y, p.z];
                     *i = index;
                     counts.target_pixels += 1;
@@ -336,18 +334,190 @@ pub fn project_targets(
         })
         .reduce(TargetCounts::default, TargetCounts::merge);
 
-    Ok(Targets {
+    Targets {
         width,
         height,
         coords,
         point_index,
         counts: point_counts.merge(pixel_counts),
-    })
+    }
+}
+
+/// Projects a labelled point cloud into one image and returns the target
+/// scene coordinate of every pixel (see the module docs for the rule).
+///
+/// * `label_image`: the image's labels, row-major, `width x height` of `camera`.
+/// * `points`, `point_labels`: the cloud, one label per point.
+/// * `instance_mask`: `instance_mask[l]` says whether label `l` is an
+///   instance ([`crate::labels::LabelTable::instance_mask`]); labels beyond
+///   its end are not instances.
+///
+/// For many images of one cloud, [`TargetCloud`] is faster: it drops the
+/// class points and orders the rest spatially once, so that each projection
+/// touches memory in order. Both give identical targets.
+///
+/// # Errors
+/// [`GeometryError::WrongShape`] when the label image does not match the
+/// camera, [`GeometryError::MismatchedLengths`] when points and labels
+/// differ in length, [`GeometryError::NonFinite`] for a non-finite pose or
+/// point, [`GeometryError::InvalidOption`] for an invalid camera or more
+/// than `2^32 - 2` points.
+pub fn project_targets(
+    camera: &Camera,
+    pose: &Pose,
+    label_image: &[LabelId],
+    points: &[Vector3<f32>],
+    point_labels: &[LabelId],
+    instance_mask: &[bool],
+    options: &TargetOptions,
+) -> Result<Targets, GeometryError> {
+    let projector = check_image(camera, pose, label_image)?;
+    check_cloud(points, point_labels)?;
+    let mut targets = project(
+        &projector,
+        label_image,
+        points,
+        point_labels,
+        &|i| i as u32,
+        &|i| points[i as usize],
+        instance_mask,
+        options.splat_radius,
+    );
+    targets.counts.points = points.len();
+    Ok(targets)
+}
+
+/// A labelled cloud prepared for projecting into many images: only its
+/// instance points, sorted along a Z-order (Morton) curve so that points
+/// close in space are close in memory. Targets refer to the indices of the
+/// cloud given to [`TargetCloud::new`] and equal those of [`project_targets`].
+#[derive(Debug, Clone)]
+pub struct TargetCloud {
+    positions: Vec<Vector3<f32>>,
+    labels: Vec<LabelId>,
+    original: Vec<u32>,
+    /// Positions by original index, for the target coordinates.
+    by_original: Vec<Vector3<f32>>,
+    instance_mask: Vec<bool>,
+    total: usize,
+}
+
+impl TargetCloud {
+    /// Prepares a cloud (see [`project_targets`] for the arguments).
+    ///
+    /// # Errors
+    /// [`GeometryError::MismatchedLengths`], [`GeometryError::NonFinite`] or
+    /// [`GeometryError::InvalidOption`] as [`project_targets`].
+    pub fn new(
+        points: &[Vector3<f32>],
+        point_labels: &[LabelId],
+        instance_mask: &[bool],
+    ) -> Result<Self, GeometryError> {
+        check_cloud(points, point_labels)?;
+        let kept: Vec<u32> = (0..points.len() as u32)
+            .filter(|&i| is_instance(instance_mask, point_labels[i as usize]))
+            .collect();
+        let (lo, hi) = kept.iter().fold(
+            (
+                Vector3::repeat(f32::INFINITY),
+                Vector3::repeat(f32::NEG_INFINITY),
+            ),
+            |(lo, hi), &i| {
+                let p = points[i as usize];
+                (lo.inf(&p), hi.sup(&p))
+            },
+        );
+        let scale = (hi - lo).map(|extent| {
+            if extent > 0.0 {
+                f64::from((1u32 << 21) - 1) / f64::from(extent)
+            } else {
+                0.0
+            }
+        });
+        let code = |i: u32| {
+            let p = points[i as usize];
+            let q = |axis: usize| (f64::from(p[axis] - lo[axis]) * scale[axis]) as u64;
+            morton3(q(0), q(1), q(2))
+        };
+        let mut keyed: Vec<(u64, u32)> = kept.par_iter().map(|&i| (code(i), i)).collect();
+        keyed.par_sort_unstable();
+        let kept: Vec<u32> = keyed.into_iter().map(|(_, i)| i).collect();
+        Ok(Self {
+            positions: kept.iter().map(|&i| points[i as usize]).collect(),
+            labels: kept.iter().map(|&i| point_labels[i as usize]).collect(),
+            original: kept,
+            by_original: points.to_vec(),
+            instance_mask: instance_mask.to_vec(),
+            total: points.len(),
+        })
+    }
+
+    /// Number of instance points kept.
+    pub fn len(&self) -> usize {
+        self.positions.len()
+    }
+
+    /// Whether no instance point was kept.
+    pub fn is_empty(&self) -> bool {
+        self.positions.is_empty()
+    }
+
+    /// The targets of one image, as [`project_targets`] computes them.
+    ///
+    /// # Errors
+    /// [`GeometryError::WrongShape`] when the label image does not match the
+    /// camera, [`GeometryError::NonFinite`] for a non-finite pose,
+    /// [`GeometryError::InvalidOption`] for an invalid camera.
+    pub fn project(
+        &self,
+        camera: &Camera,
+        pose: &Pose,
+        label_image: &[LabelId],
+        options: &TargetOptions,
+    ) -> Result<Targets, GeometryError> {
+        let projector = check_image(camera, pose, label_image)?;
+        let mut targets = project(
+            &projector,
+            label_image,
+            &self.positions,
+            &self.labels,
+            &|i| self.original[i],
+            &|i| self.by_original[i as usize],
+            &self.instance_mask,
+            options.splat_radius,
+        );
+        targets.counts.points = self.total;
+        Ok(targets)
+    }
+}
+
+/// Interleaves the low 21 bits of three integers (a Z-order code).
+fn morton3(x: u64, y: u64, z: u64) -> u64 {
+    fn spread(mut v: u64) -> u64 {
+        v &= 0x1f_ffff;
+        v = (v | v << 32) & 0x1f_0000_0000_ffff;
+        v = (v | v << 16) & 0x1f_0000_ff00_00ff;
+        v = (v | v << 8) & 0x100f_00f0_0f00_f00f;
+        v = (v | v << 4) & 0x10c3_0c30_c30c_30c3;
+        v = (v | v << 2) & 0x1249_2492_4924_9249;
+        v
+    }
+    spread(x) | spread(y) << 1 | spread(z) << 2
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn morton_interleaves_bits() {
+        assert_eq!(morton3(1, 0, 0), 1);
+        assert_eq!(morton3(0, 1, 0), 2);
+        assert_eq!(morton3(0, 0, 1), 4);
+        assert_eq!(morton3(3, 0, 0), 0b1001);
+        let max = (1 << 21) - 1;
+        assert_eq!(morton3(max, max, max), (1 << 63) - 1);
+    }
 
     #[test]
     fn pack_orders_by_distance_then_index() {

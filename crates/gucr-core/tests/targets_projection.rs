@@ -4,7 +4,7 @@
 mod import_common;
 
 use gucr_core::nalgebra::Vector3;
-use gucr_core::targets::{NO_POINT, TargetOptions, Targets, project_targets};
+use gucr_core::targets::{NO_POINT, TargetCloud, TargetOptions, Targets, project_targets};
 use gucr_core::{Camera, GeometryError, Pose};
 use import_common::{
     BACK, BEHIND, FRONT, ROAD, looking_along_x, render_labels, sample_points, scene_instance_mask,
@@ -364,4 +364,43 @@ fn bad_input_is_a_typed_error() {
     // Empty inputs are fine.
     let t = project_targets(&camera, &pose, &labels, &[], &[], &[], &opts).unwrap();
     assert_eq!(t.counts.target_pixels, 0);
+}
+
+#[test]
+fn a_prepared_cloud_gives_the_same_targets() {
+    for camera in [
+        Camera::equirectangular(256, 128),
+        Camera::pinhole(80, 60, 46.0, 45.0, 40.3, 29.6),
+    ] {
+        let s = scene(camera, 800, 35);
+        let cloud = TargetCloud::new(&s.points, &s.point_labels, &scene_instance_mask())
+            .expect("valid cloud");
+        assert_eq!(cloud.len(), 4 * 800, "class points are dropped");
+        for radius in [0, 1] {
+            let direct = run(&s, radius);
+            let prepared = cloud
+                .project(
+                    &s.camera,
+                    &s.pose,
+                    &s.labels,
+                    &TargetOptions {
+                        splat_radius: radius,
+                    },
+                )
+                .expect("valid image");
+            assert_eq!(direct.point_index, prepared.point_index);
+            assert_eq!(direct.counts, prepared.counts);
+            let bits = |t: &Targets| -> Vec<[u32; 3]> {
+                t.coords.iter().map(|c| c.map(f32::to_bits)).collect()
+            };
+            assert_eq!(bits(&direct), bits(&prepared));
+        }
+    }
+    let nan = [Vector3::new(f32::NAN, 0.0, 0.0)];
+    assert!(TargetCloud::new(&nan, &[0], &[true]).is_err());
+    assert!(
+        TargetCloud::new(&[], &[], &[])
+            .expect("empty is fine")
+            .is_empty()
+    );
 }

@@ -1,0 +1,97 @@
+//! Interoperability with COLMAP itself, through pycolmap (a peer, not a
+//! dependency). Ignored by default; run with a Python that has pycolmap:
+//!
+//! ```text
+//! GUCR_PYCOLMAP_PYTHON=/path/to/venv/bin/python \
+//!   cargo test -p gucr-core --test import_peer -- --ignored --nocapture
+//! ```
+//!
+//! gucr writes a model (binary and text); pycolmap reads each, projects
+//! every track point into its images with COLMAP's camera models, and writes
+//! the model back in both formats; gucr reads those and compares poses,
+//! points and tracks, and its own projections with COLMAP's.
+
+mod import_common;
+
+use std::process::Command;
+
+use gucr_core::import::{Reconstruction, colmap};
+use gucr_core::nalgebra::Vector3;
+use import_common::{Keypoints, TempDir, assert_same, random_reconstruction};
+
+const SCRIPT: &str = r#"
+import sys, pycolmap
+src, out, projections = sys.argv[1], sys.argv[2], sys.argv[3]
+r = pycolmap.Reconstruction(src)
+with open(projections, "w") as f:
+    for pid, p in r.points3D.items():
+        for el in p.track.elements:
+            im = r.images[el.image_id]
+            cam = r.cameras[im.camera_id]
+            pose = im.cam_from_world() if callable(im.cam_from_world) else im.cam_from_world
+            xy = cam.img_from_cam(pose * p.xyz)
+            if xy is not None:
+                values = [float(v) for v in (*p.xyz, *xy)]
+                f.write(im.name + " " + " ".join(repr(v) for v in values) + "\n")
+r.write_binary(out + "/bin")
+r.write_text(out + "/txt")
+print(r.summary())
+"#;
+
+fn pycolmap_round_trip(original: &Reconstruction, binary: bool) {
+    let Ok(python) = std::env::var("GUCR_PYCOLMAP_PYTHON") else {
+        println!("GUCR_PYCOLMAP_PYTHON is not set: skipped");
+        return;
+    };
+    let dir = TempDir::new("peer");
+    let model = dir.join("model");
+    if binary {
+        colmap::write_binary(&model, original).expect("write");
+    } else {
+        colmap::write_text(&model, original).expect("write");
+    }
+    std::fs::create_dir_all(dir.join("out/bin")).expect("folder");
+    std::fs::create_dir_all(dir.join("out/txt")).expect("folder");
+    let projections = dir.join("projections.txt");
+    let status = Command::new(python)
+        .args(["-c", SCRIPT])
+        .arg(&model)
+        .arg(dir.join("out"))
+        .arg(&projections)
+        .status()
+        .expect("run python");
+    assert!(status.success(), "pycolmap failed");
+
+    for format in ["bin", "txt"] {
+        let back = colmap::read(&dir.join("out").join(format)).expect("read pycolmap's model");
+        assert_same(original, &back, true, true);
+    }
+
+    // COLMAP's projections equal gucr's (the cameras' conventions agree).
+    let text = std::fs::read_to_string(&projections).expect("projections");
+    let mut worst: f64 = 0.0;
+    let mut count = 0;
+    for line in text.lines() {
+        let f: Vec<&str> = line.split(' ').collect();
+        let name = f[0];
+        let v: Vec<f64> = f[1..].iter().map(|s| s.parse().expect("number")).collect();
+        let shot = &original.shots[original.shot_index(name).expect("shot")];
+        let camera = original.camera_of(shot).expect("camera");
+        let p = shot.pose.transform_point(&Vector3::new(v[0], v[1], v[2]));
+        let Some(ours) = camera.pixel_from_bearing(p) else {
+            panic!("COLMAP projects a point gucr does not: {line}");
+        };
+        worst = worst.max((ours.x - v[3]).abs()).max((ours.y - v[4]).abs());
+        count += 1;
+    }
+    println!("{count} projections compared with COLMAP's, worst difference {worst:e} px");
+    assert!(count > 50);
+    assert!(worst < 1e-9, "{worst}");
+}
+
+#[test]
+#[ignore = "needs pycolmap (GUCR_PYCOLMAP_PYTHON)"]
+fn pycolmap_reads_and_writes_what_gucr_writes() {
+    pycolmap_round_trip(&random_reconstruction(61, Keypoints::WithUnmatched), true);
+    pycolmap_round_trip(&random_reconstruction(62, Keypoints::WithUnmatched), false);
+}
