@@ -270,3 +270,34 @@ fn poses_survive_every_format_near_half_turns() {
         }
     }
 }
+
+#[test]
+fn the_format_is_detected_from_the_path() {
+    let original = random_reconstruction(14, Keypoints::TrackedOnly);
+    let dir = TempDir::new("detect");
+    colmap::write_binary(&dir.join("project/sparse/0"), &original).unwrap();
+    colmap::write_text(&dir.join("text"), &original).unwrap();
+    let osfm = dir.join("osfm");
+    std::fs::create_dir_all(&osfm).unwrap();
+    opensfm::write(
+        &osfm.join("reconstruction.json"),
+        std::slice::from_ref(&original),
+    )
+    .unwrap();
+    opensfm::write_tracks(&osfm.join("tracks.csv"), &original).unwrap();
+    for path in [
+        dir.join("project"),
+        dir.join("project/sparse/0"),
+        dir.join("text"),
+        osfm.clone(),
+        osfm.join("reconstruction.json"),
+    ] {
+        let back = gucr_core::import::read(&path).unwrap_or_else(|e| panic!("{e}"));
+        assert_same(&original, &back, true, false);
+    }
+    let err = gucr_core::import::read(&dir.join("nothing")).unwrap_err();
+    assert!(
+        err.to_string().contains("nothing") && err.to_string().contains("sparse/0"),
+        "{err}"
+    );
+}

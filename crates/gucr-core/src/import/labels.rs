@@ -98,6 +98,9 @@ impl LabelImage {
     }
 
     /// The label of pixel `(col, row)`.
+    ///
+    /// # Panics
+    /// If the pixel is outside the image.
     #[inline]
     pub fn get(&self, col: u32, row: u32) -> LabelId {
         self.labels[row as usize * self.width as usize + col as usize]

@@ -11,7 +11,7 @@
 //!   binary (`cameras.bin`, `images.bin`, `points3D.bin`) models.
 //! * [`labels`]: 8/16-bit label PNGs and labelling 3D points by voting.
 //!
-//! Every reader checks what it reads; errors ([`ImportError`]) name the
+//! [`read`] picks the format from what the path holds. Every reader checks what it reads; errors ([`ImportError`]) name the
 //! file, the line or record, the problem and what to do about it.
 //!
 //! # Conventions
@@ -252,6 +252,45 @@ impl ImportError {
     }
 }
 
+/// Reads a reconstruction in whichever format `path` holds:
+///
+/// * a `.json` file: OpenSfM, the largest reconstruction, with the
+///   observations of a `tracks.csv` next to it if there is one;
+/// * a folder with `cameras.bin` or `cameras.txt`: a COLMAP model;
+/// * a folder with `reconstruction.json`: as the file above;
+/// * a COLMAP project folder with `sparse/0` or `sparse`: that model.
+pub fn read(path: &Path) -> Result<Reconstruction, ImportError> {
+    let opensfm_file = |file: &Path| {
+        let tracks = file.with_file_name("tracks.csv");
+        if tracks.is_file() {
+            opensfm::read_with_tracks(file, &tracks, Choice::Largest)
+        } else {
+            opensfm::read(file, Choice::Largest)
+        }
+    };
+    if path.is_file() {
+        return opensfm_file(path);
+    }
+    let is_colmap =
+        |dir: &Path| dir.join("cameras.bin").is_file() || dir.join("cameras.txt").is_file();
+    if is_colmap(path) {
+        return colmap::read(path);
+    }
+    if path.join("reconstruction.json").is_file() {
+        return opensfm_file(&path.join("reconstruction.json"));
+    }
+    for sub in ["sparse/0", "sparse"] {
+        if is_colmap(&path.join(sub)) {
+            return colmap::read(&path.join(sub));
+        }
+    }
+    Err(ImportError::Missing {
+        path: path.to_path_buf(),
+        expected: "an OpenSfM reconstruction.json, or a COLMAP model folder (cameras, images, \
+                   points3D as .bin or .txt, possibly under sparse/0)",
+    })
+}
+
 /// Which reconstruction of a multi-reconstruction file to take.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum Choice {
@@ -314,7 +353,9 @@ impl Reconstruction {
     }
 
     /// The labelled point cloud: the points with a label, in order, with
-    /// their colours. Points labelled `None` are left out.
+    /// their colours. `labels` has one entry per point (as
+    /// [`labels::PointLabels::labels`]); points labelled `None`, or beyond
+    /// the end of `labels`, are left out.
     pub fn labelled_point_cloud(&self, labels: &[Option<LabelId>]) -> PointCloud {
         let mut cloud = PointCloud::default();
         for (point, label) in self.points.iter().zip(labels) {
