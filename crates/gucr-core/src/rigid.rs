@@ -112,9 +112,9 @@ impl Pose {
         UnitQuaternion::from_rotation_matrix(&self.rotation)
     }
 
-    /// The rotation as an axis-angle vector (radians).
+    /// The rotation as an axis-angle vector (radians, angle in `[0, π]`).
     pub fn axis_angle(&self) -> Vector3<f64> {
-        self.rotation.scaled_axis()
+        axis_angle(&self.rotation)
     }
 
     /// The homogeneous 4x4 matrix.
@@ -151,6 +151,23 @@ impl Pose {
         self.rotation.matrix().iter().all(|v| v.is_finite())
             && self.translation.iter().all(|v| v.is_finite())
     }
+}
+
+/// The axis-angle vector (radians, angle in `[0, π]`) of a rotation, through
+/// the quaternion: exact near a half turn, where `Rotation3::scaled_axis`
+/// returns NaN or zero, and near the identity, where it loses digits.
+pub fn axis_angle(rotation: &Rotation3<f64>) -> Vector3<f64> {
+    let q = UnitQuaternion::from_rotation_matrix(rotation);
+    let (w, v) = if q.w < 0.0 {
+        (-q.w, -q.imag())
+    } else {
+        (q.w, q.imag())
+    };
+    let s = v.norm();
+    if s == 0.0 {
+        return Vector3::zeros();
+    }
+    v * (2.0 * s.atan2(w) / s)
 }
 
 /// The rotation closest to `m` in the Frobenius norm (polar decomposition by SVD).
@@ -250,6 +267,26 @@ mod tests {
         let p = Vector3::new(1.0, 1.0, 1.0);
         let h = m * p.push(1.0);
         assert_relative_eq!(h.xyz(), pose.transform_point(&p), epsilon = 1e-12);
+    }
+
+    #[test]
+    fn axis_angle_is_exact_near_a_half_turn_and_the_identity() {
+        for angle in [
+            std::f64::consts::PI,
+            std::f64::consts::PI - 1e-9,
+            1e-12,
+            0.0,
+        ] {
+            let aa = Vector3::new(0.6, -0.8, 0.0) * angle;
+            let pose = Pose::from_axis_angle(aa, Vector3::zeros());
+            let back = pose.axis_angle();
+            assert!(back.iter().all(|v| v.is_finite()), "{angle}: {back}");
+            let again = Pose::from_axis_angle(back, Vector3::zeros());
+            assert!(again.rotation_error_deg(&pose) < 1e-9, "{angle}");
+            if angle < 3.0 {
+                assert_relative_eq!(back, aa, epsilon = 1e-15);
+            }
+        }
     }
 
     #[test]

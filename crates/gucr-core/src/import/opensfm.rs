@@ -34,7 +34,7 @@ use std::fs;
 use std::io::{BufRead, BufReader, BufWriter, Write};
 use std::path::Path;
 
-use nalgebra::{Rotation3, UnitQuaternion, Vector2, Vector3};
+use nalgebra::{Vector2, Vector3};
 use serde::{Deserialize, Serialize};
 
 use super::{Choice, ImportError, Observation, Point, Reconstruction, Shot, image_size};
@@ -459,24 +459,7 @@ fn attach_tracks(
         .map_err(|e| ImportError::invalid(path, "tracks", e.to_string()))
 }
 
-/// The axis-angle vector of a rotation, accurate at every angle.
-///
-/// Goes through the quaternion (Shepperd's method) and `atan2`, so angles
-/// near 0 and near π keep their digits; the trace-and-`acos` route loses
-/// half of them near 0 and breaks down (NaN or a zero vector) near π.
-pub fn axis_angle(rotation: &Rotation3<f64>) -> Vector3<f64> {
-    let q = UnitQuaternion::from_rotation_matrix(rotation);
-    let (w, v) = if q.w < 0.0 {
-        (-q.w, -q.imag())
-    } else {
-        (q.w, q.imag())
-    };
-    let s = v.norm();
-    if s == 0.0 {
-        return Vector3::zeros();
-    }
-    v * (2.0 * s.atan2(w) / s)
-}
+pub use crate::rigid::axis_angle;
 
 fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<(), ImportError> {
     let file = fs::File::create(path).map_err(|e| ImportError::io(path, "create", e))?;
