@@ -8,6 +8,8 @@
 //! * [`pose`]: P3P, EPnP, generic RANSAC and Levenberg-Marquardt refinement,
 //!   all on bearing vectors so that points behind the camera work.
 //! * [`unwhiten`]: `S = W_l C + M_l` for whole images.
+//! * [`model`]: the network, run with ONNX Runtime: pre-processing, inference,
+//!   post-processing and the per-image localisation chain.
 //!
 //! No UI, no Python, no argument parsing lives here.
 #![warn(missing_docs)]
@@ -17,6 +19,7 @@ pub mod error;
 pub mod labels;
 pub mod localise;
 pub mod metrics;
+pub mod model;
 pub mod pointcloud;
 pub mod pose;
 pub mod rigid;

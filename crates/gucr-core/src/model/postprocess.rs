@@ -1,0 +1,181 @@
+//! Post-processing: the network's output planes to labels, probabilities and
+//! interleaved whitened coordinates.
+
+use rayon::prelude::*;
+
+use crate::labels::LabelId;
+
+/// Below this, `exp(logit - max)` is under `4e-8` and cannot change an `f32`
+/// sum that is at least 1 by more than rounding.
+const NEGLIGIBLE_LOGIT_GAP: f32 = -17.0;
+
+/// The network's answer for one image, at output resolution.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Prediction {
+    /// Output width (`input_width / stride`).
+    pub width: u32,
+    /// Output height.
+    pub height: u32,
+    /// Per pixel (row-major), the label with the largest logit.
+    pub labels: Vec<LabelId>,
+    /// Per pixel, the softmax probability of that label; NaN where the
+    /// logits are not all finite.
+    pub probability: Vec<f32>,
+    /// Per pixel, the whitened instance coordinates `x, y, z`, interleaved
+    /// (what [`unwhiten_image`](crate::unwhiten::unwhiten_image) takes).
+    pub whitened_xyz: Vec<f32>,
+}
+
+impl Prediction {
+    /// Number of output pixels.
+    pub fn pixels(&self) -> usize {
+        self.labels.len()
+    }
+
+    /// A mask of pixels whose label probability is at least `min_probability`
+    /// (NaN probabilities are never kept).
+    pub fn confident(&self, min_probability: f32) -> Vec<bool> {
+        self.probability
+            .iter()
+            .map(|&p| p >= min_probability)
+            .collect()
+    }
+}
+
+/// Post-processes one image's output planes (`(num_labels + 3) * height *
+/// width` floats, NCHW of one image). The caller checked the length.
+pub fn postprocess(planes: &[f32], num_labels: usize, width: u32, height: u32) -> Prediction {
+    let (w, h) = (width as usize, height as usize);
+    let hw = w * h;
+    debug_assert_eq!(planes.len(), (num_labels + 3) * hw);
+    let mut labels = vec![0 as LabelId; hw];
+    let mut probability = vec![0f32; hw];
+    let mut whitened_xyz = vec![0f32; 3 * hw];
+    labels
+        .par_chunks_mut(w)
+        .zip(probability.par_chunks_mut(w))
+        .zip(whitened_xyz.par_chunks_mut(3 * w))
+        .enumerate()
+        .for_each_init(
+            || vec![0f32; w],
+            |sum, (row, ((lab, prob), xyz))| {
+                let at = |c: usize| &planes[c * hw + row * w..c * hw + (row + 1) * w];
+                // Pass 1: the largest logit and its channel, kept in `prob`.
+                prob.fill(f32::NEG_INFINITY);
+                lab.fill(0);
+                for c in 0..num_labels {
+                    for ((m, l), &x) in prob.iter_mut().zip(lab.iter_mut()).zip(at(c)) {
+                        if x > *m {
+                            *m = x;
+                            *l = c as LabelId;
+                        }
+                    }
+                }
+                // Pass 2: the softmax denominator relative to the maximum.
+                sum.fill(0.0);
+                let mut finite = true;
+                for c in 0..num_labels {
+                    for ((s, &m), &x) in sum.iter_mut().zip(prob.iter()).zip(at(c)) {
+                        let gap = x - m;
+                        if gap > NEGLIGIBLE_LOGIT_GAP {
+                            *s += gap.exp();
+                        }
+                        finite &= x.is_finite();
+                    }
+                }
+                for (p, &s) in prob.iter_mut().zip(sum.iter()) {
+                    *p = if p.is_finite() && s >= 1.0 {
+                        1.0 / s
+                    } else {
+                        f32::NAN
+                    };
+                }
+                if !finite {
+                    // Some pixel of this row had a NaN or infinite logit: find it.
+                    for (i, p) in prob.iter_mut().enumerate() {
+                        if (0..num_labels).any(|c| !at(c)[i].is_finite()) {
+                            *p = f32::NAN;
+                        }
+                    }
+                }
+                for k in 0..3 {
+                    for (dst, &v) in xyz.chunks_exact_mut(3).zip(at(num_labels + k)) {
+                        dst[k] = v;
+                    }
+                }
+            },
+        );
+    Prediction {
+        width,
+        height,
+        labels,
+        probability,
+        whitened_xyz,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A straightforward per-pixel softmax for comparison.
+    fn reference(logits: &[f32]) -> (usize, f32) {
+        let m = logits.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+        let arg = logits.iter().position(|&x| x == m).unwrap();
+        let s: f64 = logits.iter().map(|&x| f64::from(x - m).exp()).sum();
+        (arg, (1.0 / s) as f32)
+    }
+
+    #[test]
+    fn matches_a_per_pixel_softmax_and_interleaves() {
+        let (l, w, h) = (5usize, 3u32, 2u32);
+        let hw = 6;
+        let mut rng = crate::rng::Rng::new(7);
+        let planes: Vec<f32> = (0..(l + 3) * hw)
+            .map(|_| (rng.unit_f64() * 20.0 - 10.0) as f32)
+            .collect();
+        let p = postprocess(&planes, l, w, h);
+        for i in 0..hw {
+            let logits: Vec<f32> = (0..l).map(|c| planes[c * hw + i]).collect();
+            let (arg, prob) = reference(&logits);
+            assert_eq!(usize::from(p.labels[i]), arg);
+            assert!((p.probability[i] - prob).abs() < 1e-6);
+            for k in 0..3 {
+                assert_eq!(p.whitened_xyz[3 * i + k], planes[(l + k) * hw + i]);
+            }
+        }
+        let keep = p.confident(0.5);
+        for (k, prob) in keep.iter().zip(&p.probability) {
+            assert_eq!(*k, *prob >= 0.5);
+        }
+    }
+
+    #[test]
+    fn ties_take_the_first_label_and_nan_is_flagged() {
+        // One row of three pixels, two labels.
+        let planes = [
+            1.0,
+            f32::NAN,
+            0.0, // label 0
+            1.0,
+            2.0,
+            f32::INFINITY, // label 1
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+        ];
+        let p = postprocess(&planes, 2, 3, 1);
+        assert_eq!(p.labels[0], 0);
+        assert!((p.probability[0] - 0.5).abs() < 1e-7);
+        assert_eq!(p.labels[1], 1);
+        assert!(p.probability[1].is_nan());
+        assert!(p.probability[2].is_nan());
+        assert_eq!(p.confident(0.0), vec![true, false, false]);
+    }
+}
