@@ -5,9 +5,37 @@ use rayon::prelude::*;
 
 use crate::labels::LabelId;
 
-/// Below this, `exp(logit - max)` is under `4e-8` and cannot change an `f32`
-/// sum that is at least 1 by more than rounding.
-const NEGLIGIBLE_LOGIT_GAP: f32 = -17.0;
+/// `e^x` for `x <= 0`, branch-free so that the softmax loop vectorises
+/// (`f32::exp` is a library call per value).
+///
+/// `e^x = 2^n e^r` with `n = round(x / ln 2)`, `|r| <= ln 2 / 2`, and a
+/// degree-6 Taylor polynomial for `e^r` (truncation error below `1.3e-7`
+/// relative). `x` is clamped to `-87` (where `e^x` is `1.6e-38`, still a
+/// normal `f32`), which also maps NaN there; callers flag non-finite logits
+/// separately.
+#[inline(always)]
+fn exp_nonpositive(x: f32) -> f32 {
+    const LOG2_E: f32 = std::f32::consts::LOG2_E;
+    // ln 2 split so that `n * LN2_HI` is exact (Cody and Waite).
+    const LN2_HI: f32 = 0.693_145_75;
+    const LN2_LO: f32 = 1.428_606_8e-6;
+    // Adding and subtracting 1.5 * 2^23 rounds to the nearest integer.
+    const ROUND: f32 = 12_582_912.0;
+    // Not `clamp`, which keeps NaN: `max` maps NaN to -87.
+    #[allow(clippy::manual_clamp)]
+    let x = x.max(-87.0).min(0.0);
+    let t = x * LOG2_E + ROUND;
+    let n = t - ROUND;
+    let r = (x - n * LN2_HI) - n * LN2_LO;
+    let p = 1.0
+        + r * (1.0
+            + r * (1.0 / 2.0
+                + r * (1.0 / 6.0 + r * (1.0 / 24.0 + r * (1.0 / 120.0 + r * (1.0 / 720.0))))));
+    // 2^n from the integer n held in t's low mantissa bits (no float-to-int
+    // conversion, which does not vectorise).
+    let scale = f32::from_bits(t.to_bits().wrapping_sub(ROUND.to_bits()).wrapping_add(127) << 23);
+    p * scale
+}
 
 /// The network's answer for one image, at output resolution.
 #[derive(Debug, Clone, PartialEq)]
@@ -64,11 +92,12 @@ pub fn postprocess(planes: &[f32], num_labels: usize, width: u32, height: u32) -
                 prob.fill(f32::NEG_INFINITY);
                 lab.fill(0);
                 for c in 0..num_labels {
-                    for ((m, l), &x) in prob.iter_mut().zip(lab.iter_mut()).zip(at(c)) {
-                        if x > *m {
-                            *m = x;
-                            *l = c as LabelId;
-                        }
+                    let c = c as LabelId;
+                    for ((m, l), &x) in prob.iter_mut().zip(lab.iter_mut()).zip(at(c.into())) {
+                        // Selects, not a branch: random logits mispredict it.
+                        let greater = x > *m;
+                        *m = if greater { x } else { *m };
+                        *l = if greater { c } else { *l };
                     }
                 }
                 // Pass 2: the softmax denominator relative to the maximum.
@@ -76,10 +105,7 @@ pub fn postprocess(planes: &[f32], num_labels: usize, width: u32, height: u32) -
                 let mut finite = true;
                 for c in 0..num_labels {
                     for ((s, &m), &x) in sum.iter_mut().zip(prob.iter()).zip(at(c)) {
-                        let gap = x - m;
-                        if gap > NEGLIGIBLE_LOGIT_GAP {
-                            *s += gap.exp();
-                        }
+                        *s += exp_nonpositive(x - m);
                         finite &= x.is_finite();
                     }
                 }
@@ -148,6 +174,21 @@ mod tests {
         for (k, prob) in keep.iter().zip(&p.probability) {
             assert_eq!(*k, *prob >= 0.5);
         }
+    }
+
+    #[test]
+    fn fast_exp_is_accurate() {
+        let mut worst = 0f64;
+        for k in 0..=200_000 {
+            let x = -87.0 * f64::from(k) / 200_000.0;
+            let got = f64::from(exp_nonpositive(x as f32));
+            let want = (f64::from(x as f32)).exp();
+            worst = worst.max((got - want).abs() / want);
+        }
+        assert!(worst < 5e-7, "{worst}");
+        assert_eq!(exp_nonpositive(0.0), 1.0);
+        assert!(exp_nonpositive(f32::NEG_INFINITY) < 1e-37);
+        assert!(exp_nonpositive(f32::NAN).is_finite());
     }
 
     #[test]
