@@ -9,7 +9,7 @@ use gucr_core::model::{
     decode_image, preprocess_into, read_image,
 };
 use image::{ImageEncoder, Rgb};
-use model_support::{TempDir, contract};
+use model_support::{TempDir, contract, fixtures};
 
 /// A contract whose normalisation leaves raw 0..255 values.
 fn raw_contract(width: u32, height: u32, resize: ResizeFilter) -> NetworkContract {
@@ -156,6 +156,34 @@ fn enlarging_a_panorama_wraps_around_its_seam() {
         Edges::for_camera(&Camera::pinhole(4, 2, 2.0, 2.0, 2.0, 1.0)),
         Edges::Clamp
     );
+}
+
+/// OpenCV's INTER_AREA and INTER_LINEAR and PIL's BILINEAR (in float) on a
+/// 35x17 image, written by `make_test_models.py --resize-golden`.
+#[test]
+fn resizing_matches_opencv_and_pil() {
+    let image = read_image(&fixtures().join("resize_in.png")).expect("resize_in.png");
+    assert_eq!(image.dimensions(), (35, 17));
+    for (name, width, height, filter, tolerance) in [
+        ("area_16x8", 16, 8, ResizeFilter::Area, 1e-4),
+        ("bilinear_16x8", 16, 8, ResizeFilter::Bilinear, 1e-3),
+        ("bilinear_48x24", 48, 24, ResizeFilter::Bilinear, 1e-3),
+    ] {
+        let bytes = std::fs::read(fixtures().join(format!("resize_{name}.f32"))).unwrap();
+        let reference: Vec<f32> = bytes
+            .chunks_exact(4)
+            .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+            .collect();
+        let out = run(&image, &raw_contract(width, height, filter), Edges::Clamp);
+        let hw = (width * height) as usize;
+        let mut worst = 0f32;
+        for (i, px) in reference.chunks_exact(3).enumerate() {
+            for (plane, &want) in px.iter().enumerate() {
+                worst = worst.max((out[plane * hw + i] - want).abs());
+            }
+        }
+        assert!(worst < tolerance, "{name}: worst difference {worst}");
+    }
 }
 
 #[test]

@@ -29,13 +29,15 @@ pub enum ChannelOrder {
 #[serde(rename_all = "snake_case")]
 pub enum ResizeFilter {
     /// Area averaging when shrinking (each output pixel is the mean of the
-    /// input pixels it covers, as OpenCV's `INTER_AREA`), bilinear when
-    /// enlarging.
+    /// input pixels it covers, fractions included), bilinear when enlarging:
+    /// OpenCV's `cv2.resize(..., interpolation=cv2.INTER_AREA)` (tested
+    /// against it).
     #[default]
     Area,
     /// A triangle (bilinear) filter, widened when shrinking so that every
-    /// input pixel contributes (PIL's `BILINEAR`, torchvision's antialiased
-    /// bilinear).
+    /// input pixel contributes: PIL's `Image.resize(..., BILINEAR)` and
+    /// torchvision's antialiased bilinear (tested against PIL); when
+    /// enlarging, the same as OpenCV's `INTER_LINEAR`.
     Bilinear,
 }
 

@@ -59,7 +59,8 @@ pub fn read_image(path: &Path) -> Result<RgbImage, ModelError> {
 /// What resampling does beyond the image's edges.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Edges {
-    /// Repeat the edge pixels (pinhole images).
+    /// Nothing beyond the edges: filter taps outside the image are dropped
+    /// (pinhole images).
     Clamp,
     /// Columns wrap around (360° panoramas); rows clamp.
     WrapHorizontally,
@@ -89,11 +90,14 @@ impl Axis {
     fn new(src: usize, dst: usize, filter: ResizeFilter, wrap: bool) -> Self {
         let scale = src as f64 / dst as f64;
         let mut rows: Vec<Vec<(usize, f64)>> = Vec::with_capacity(dst);
-        let place = |j: i64| -> usize {
+        // Taps beyond the edge wrap around (panoramas) or are dropped and
+        // the rest renormalised (PIL's and torchvision's antialiased
+        // bilinear do the same).
+        let place = |j: i64| -> Option<usize> {
             if wrap {
-                j.rem_euclid(src as i64) as usize
+                Some(j.rem_euclid(src as i64) as usize)
             } else {
-                j.clamp(0, src as i64 - 1) as usize
+                usize::try_from(j).ok().filter(|&j| j < src)
             }
         };
         for i in 0..dst {
@@ -118,8 +122,8 @@ impl Axis {
                 for j in first..=last {
                     let x = (j as f64 + 0.5 - centre) / support;
                     let w = 1.0 - x.abs();
-                    if w > 1e-12 {
-                        taps.push((place(j), w));
+                    if let (true, Some(j)) = (w > 1e-12, place(j)) {
+                        taps.push((j, w));
                     }
                 }
             }
@@ -422,6 +426,14 @@ mod tests {
             .map(|(_, w)| w)
             .sum();
         assert!((on_zero - 1.0).abs() < 1e-6);
+        // Shrinking 12 -> 4 (support 3): output 0 at source 1.5 has triangle
+        // weights 1/3, 2/3, 1, 2/3, 1/3 on pixels -1..=3; pixel -1 is dropped.
+        let shrink = Axis::new(12, 4, ResizeFilter::Bilinear, false);
+        let (idx, w) = shrink.of(0);
+        let total = 2.0 / 3.0 + 1.0 + 2.0 / 3.0 + 1.0 / 3.0;
+        assert_eq!(&idx[..4], &[0, 1, 2, 3]);
+        assert!((w[0] - (2.0 / 3.0) / total).abs() < 1e-6, "{w:?}");
+        assert!((w[3] - (1.0 / 3.0) / total).abs() < 1e-6, "{w:?}");
         sums_to_one(&Axis::new(100, 7, ResizeFilter::Bilinear, true), 7);
         // Same size is the identity.
         let same = Axis::new(5, 5, ResizeFilter::Bilinear, false);
