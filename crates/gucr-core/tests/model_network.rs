@@ -213,12 +213,23 @@ fn contract_mismatches_are_refused_at_load() {
 fn bad_model_bytes_and_paths_are_errors() {
     let err = Network::from_bytes(
         b"definitely not protobuf",
+        "city.gmap",
         contract("conv1x1"),
         &NetworkOptions::default(),
     )
     .unwrap_err();
     assert!(matches!(err, ModelError::InvalidModel { .. }), "{err:?}");
-    assert!(err.to_string().contains("embedded in the map"), "{err}");
+    assert!(err.to_string().contains("city.gmap"), "{err}");
+    // The same bytes as the file load like the file.
+    let bytes = std::fs::read(fixtures().join("conv1x1.onnx")).unwrap();
+    let net = Network::from_bytes(
+        &bytes,
+        "conv1x1",
+        contract("conv1x1"),
+        &NetworkOptions::default(),
+    )
+    .unwrap();
+    assert_eq!(net.contract(), &contract("conv1x1"));
     let tmp = TempDir::new("network-truncated");
     let bytes = std::fs::read(fixtures().join("scene.onnx")).unwrap();
     let truncated = tmp.path().join("truncated.onnx");
@@ -262,6 +273,20 @@ fn dynamic_models_take_the_contract_size_and_thread_options() {
     assert!(matches!(err, ModelError::WrongShape { .. }), "{err:?}");
     // An empty batch is no work.
     assert!(net.run(&InputBatch::new(&c)).unwrap().is_empty());
+}
+
+#[test]
+fn networks_move_between_threads() {
+    fn send<T: Send + Sync>(_: &T) {}
+    let mut net = load("conv1x1");
+    send(&net);
+    let c = net.contract().clone();
+    let batch = batch_of(&c, &images()[..1]);
+    let here = net.run(&batch).unwrap();
+    let there = std::thread::spawn(move || net.run(&batch).unwrap())
+        .join()
+        .unwrap();
+    assert_eq!(here, there);
 }
 
 #[test]

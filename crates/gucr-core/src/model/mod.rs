@@ -14,7 +14,7 @@
 //! use gucr_core::model::{Network, NetworkContract, NetworkOptions, pipeline};
 //! # fn demo(onnx: &[u8], contract: NetworkContract, table: &gucr_core::InstanceTable)
 //! #     -> Result<(), Box<dyn std::error::Error>> {
-//! let mut network = Network::from_bytes(onnx, contract, &NetworkOptions::default())?;
+//! let mut network = Network::from_bytes(onnx, "city.gmap", contract, &NetworkOptions::default())?;
 //! let out = pipeline::localise_image(
 //!     &mut network,
 //!     pipeline::ImageInput::Path("query.jpg".as_ref()),
@@ -206,13 +206,15 @@ fn tensor_info(outlet: &ort::value::Outlet) -> TensorInfo {
 
 impl Network {
     /// Loads a network from ONNX bytes (as the map embeds them) and checks it
-    /// against `contract`.
+    /// against `contract`. `source_name` names the bytes in errors (the map
+    /// file, say).
     pub fn from_bytes(
         onnx: &[u8],
+        source_name: &str,
         contract: NetworkContract,
         options: &NetworkOptions,
     ) -> Result<Self, ModelError> {
-        Self::load(onnx, contract, options, "embedded in the map".into())
+        Self::load(onnx, contract, options, source_name.to_owned())
     }
 
     /// Loads a network from an ONNX file and checks it against `contract`.
