@@ -6,7 +6,7 @@
 //! * finds and loads ONNX Runtime ([`ortlib`]),
 //! * describes and checks what a network takes and gives ([`contract`]),
 //! * turns images into network input ([`preprocess`]) and network output into
-//!   labels, probabilities and coordinates ([`postprocess`]),
+//!   labels, probabilities and coordinates ([`postprocess`](mod@postprocess)),
 //! * runs a [`Network`] on a batch, and chains it all into one localisation
 //!   per image ([`pipeline`]).
 //!
