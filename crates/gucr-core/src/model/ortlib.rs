@@ -26,9 +26,6 @@ use thiserror::Error;
 /// The environment variable that names the library (file or folder).
 pub const ENV_VAR: &str = "ORT_DYLIB_PATH";
 
-/// The ONNX Runtime version the project installs.
-pub const ONNXRUNTIME_VERSION: &str = "1.32.0";
-
 /// How to install the library, appended to every error of this module.
 pub const INSTALL_HINT: &str = "install ONNX Runtime with `make setup` (it creates .venv with \
      onnxruntime 1.32.0), or run `pip install onnxruntime==1.32.0` and set \
