@@ -12,6 +12,8 @@
 //! * [`import`]: OpenSfM and COLMAP reconstructions, label PNGs, point
 //!   labels by voting.
 //! * [`targets`]: per-pixel training targets by projecting the labelled cloud.
+//! * [`model`]: the network, run with ONNX Runtime: pre-processing, inference,
+//!   post-processing and the per-image localisation chain.
 //!
 //! No UI, no Python, no argument parsing lives here.
 #![warn(missing_docs)]
@@ -23,6 +25,7 @@ pub mod labels;
 pub mod localise;
 pub mod map;
 pub mod metrics;
+pub mod model;
 pub mod pointcloud;
 pub mod pose;
 pub mod rigid;
