@@ -26,6 +26,7 @@ pub mod localise;
 pub mod map;
 pub mod metrics;
 pub mod model;
+pub mod oracle;
 pub mod pointcloud;
 pub mod pose;
 pub mod rigid;
