@@ -18,4 +18,7 @@ pub struct Cli {
 pub enum Command {
     /// Print version and build information.
     Version,
+    /// Generate a SceneCity-like synthetic city: a database and three query
+    /// sets (track, missing, othercam) as dataset folders.
+    Synth(crate::cmd::synth::SynthArgs),
 }

@@ -8,17 +8,23 @@
 //! * [`pose`]: P3P, EPnP, generic RANSAC and Levenberg-Marquardt refinement,
 //!   all on bearing vectors so that points behind the camera work.
 //! * [`unwhiten`]: `S = W_l C + M_l` for whole images.
+//! * [`synth`]: a `SceneCity`-like synthetic city, its ray-casting renderer
+//!   and trajectories; [`dataset`]: the dataset folder; [`ply`]: labelled
+//!   point clouds as binary PLY.
 //!
 //! No UI, no Python, no argument parsing lives here.
 #![warn(missing_docs)]
 
 pub mod camera;
+pub mod dataset;
 pub mod error;
 pub mod labels;
+pub mod ply;
 pub mod pointcloud;
 pub mod pose;
 pub mod rigid;
 pub mod rng;
+pub mod synth;
 pub mod unwhiten;
 
 pub use camera::Camera;

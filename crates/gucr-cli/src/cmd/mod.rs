@@ -4,6 +4,8 @@ use anyhow::Result;
 
 use crate::cli::{Cli, Command};
 
+pub mod synth;
+
 /// How a subcommand ended when it did not fail outright.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Outcome {
@@ -18,6 +20,10 @@ pub fn run(cli: Cli) -> Result<Outcome> {
     match cli.command {
         Command::Version => {
             println!("gucr {}", env!("CARGO_PKG_VERSION"));
+            Ok(Outcome::Success)
+        }
+        Command::Synth(args) => {
+            synth::run(&args)?;
             Ok(Outcome::Success)
         }
     }

@@ -1,0 +1,1011 @@
+//! The dataset folder: panoramas with poses, label images and depth.
+//!
+//! Layout (documented for users in `docs/dataset.md`):
+//!
+//! ```text
+//! <root>/
+//!   dataset.json     DatasetInfo: format version, image format, depth encoding, frame count
+//!   camera.json      the Camera (serde form of gucr_core::Camera)
+//!   labels.json      the LabelTable (dense ids 0..L-1: classes, then instances)
+//!   poses.json       per frame: name, camera_from_world and world_from_camera
+//!   images/<name>.png|jpg   8-bit RGB
+//!   labels/<name>.png       16-bit grey PNG of label ids
+//!   depth/<name>.png        16-bit grey PNG, log-encoded distance along the ray
+//!   points.ply       optional labelled point cloud (binary PLY, see crate::ply)
+//! ```
+//!
+//! Scene coordinates are not stored: [`scene_coordinates`] derives them from
+//! depth, camera and pose. [`Dataset::open`] checks every metadata file and
+//! that every frame's three images exist; the `load_*` methods check each
+//! image's format, size and (labels) that every id is in the table. Every
+//! error names the file and says what is wrong.
+
+mod planes;
+
+use std::fs;
+use std::io::Cursor;
+use std::path::{Path, PathBuf};
+
+use image::codecs::jpeg::JpegEncoder;
+use image::codecs::png::{CompressionType, FilterType, PngEncoder};
+use image::{DynamicImage, ExtendedColorType, ImageEncoder};
+use nalgebra::Vector3;
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+use crate::camera::Camera;
+use crate::error::GeometryError;
+use crate::labels::{LabelId, LabelTable};
+use crate::ply::{self, PlyError};
+use crate::pointcloud::PointCloud;
+use crate::rigid::Pose;
+
+pub use planes::{DepthImage, LabelImage, NO_DEPTH, Plane, RgbImage, SceneCoordinateImage};
+
+/// The `format` string of `dataset.json`.
+pub const DATASET_FORMAT: &str = "gucr-dataset";
+/// The dataset layout version this code reads and writes.
+pub const DATASET_VERSION: u32 = 1;
+
+const INFO_FILE: &str = "dataset.json";
+const CAMERA_FILE: &str = "camera.json";
+const LABELS_FILE: &str = "labels.json";
+const POSES_FILE: &str = "poses.json";
+const POINTS_FILE: &str = "points.ply";
+const IMAGES_DIR: &str = "images";
+const LABELS_DIR: &str = "labels";
+const DEPTH_DIR: &str = "depth";
+
+/// The sentence stored in `poses.json` that says which pose is which.
+pub const POSE_CONVENTION: &str = "camera_from_world maps a world point into the camera frame: \
+x_cam = R x_world + t (camera x right, y down, z forward; world metres, z up). \
+world_from_camera is its inverse: its translation is the camera centre in the world.";
+
+/// Errors of dataset reading and writing. Every variant names the file.
+#[derive(Debug, Error)]
+pub enum DatasetError {
+    /// A file or folder could not be read or written (permissions, full disk).
+    #[error("{}: {source}", path.display())]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The underlying error.
+        source: std::io::Error,
+    },
+    /// A file the dataset needs does not exist: the folder is not a dataset,
+    /// was copied incompletely, or a frame listed in `poses.json` lacks an
+    /// image. Re-create or re-copy the dataset.
+    #[error("{}: missing {what}", path.display())]
+    Missing {
+        /// The file that should exist.
+        path: PathBuf,
+        /// What it should hold.
+        what: String,
+    },
+    /// A JSON file does not parse or does not have the expected fields
+    /// (including NaN or null numbers, which JSON cannot hold).
+    #[error("{}: {source}", path.display())]
+    Json {
+        /// The file.
+        path: PathBuf,
+        /// The parser's message, with line and column.
+        source: serde_json::Error,
+    },
+    /// A file parses but its content is invalid (unsupported version, a
+    /// non-finite pose, poses that are not each other's inverse, duplicate
+    /// frame names, label ids that are not dense, ...).
+    #[error("{}: {reason}", path.display())]
+    Invalid {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong.
+        reason: String,
+    },
+    /// An image file cannot be decoded: it is truncated, corrupt or not an
+    /// image. Re-create the dataset or re-copy the file.
+    #[error("{}: cannot decode image (truncated or corrupt?): {source}", path.display())]
+    Decode {
+        /// The file.
+        path: PathBuf,
+        /// The decoder's error.
+        source: image::ImageError,
+    },
+    /// An image has another size than `camera.json` says.
+    #[error(
+        "{}: image is {actual_width}x{actual_height} but camera.json says {expected_width}x{expected_height}",
+        path.display()
+    )]
+    WrongSize {
+        /// The file.
+        path: PathBuf,
+        /// Width from the camera.
+        expected_width: u32,
+        /// Height from the camera.
+        expected_height: u32,
+        /// Width of the file.
+        actual_width: u32,
+        /// Height of the file.
+        actual_height: u32,
+    },
+    /// An image has the wrong pixel format (e.g. an 8-bit label image).
+    #[error("{}: pixel format is {actual}, expected {expected}", path.display())]
+    WrongPixelFormat {
+        /// The file.
+        path: PathBuf,
+        /// What the dataset needs.
+        expected: &'static str,
+        /// What the file holds.
+        actual: String,
+    },
+    /// A label image holds an id that `labels.json` does not list.
+    #[error(
+        "{}: pixel ({col}, {row}) has label id {id}, but labels.json has ids 0..{table_len}",
+        path.display()
+    )]
+    LabelNotInTable {
+        /// The file.
+        path: PathBuf,
+        /// The id found.
+        id: LabelId,
+        /// Column of the first such pixel.
+        col: u32,
+        /// Row of the first such pixel.
+        row: u32,
+        /// Number of labels in the table.
+        table_len: usize,
+    },
+    /// The writer was given a frame whose images do not match the camera or
+    /// each other.
+    #[error("frame {frame}: {reason}")]
+    BadFrame {
+        /// The frame name.
+        frame: String,
+        /// What is wrong.
+        reason: String,
+    },
+    /// The writer's target folder already holds a dataset. Choose another
+    /// folder or delete it first.
+    #[error("{}: a dataset already exists here; delete it or choose another folder", path.display())]
+    AlreadyExists {
+        /// The existing `dataset.json`.
+        path: PathBuf,
+    },
+    /// The point cloud file is unreadable (see [`PlyError`]).
+    #[error(transparent)]
+    Ply(#[from] PlyError),
+}
+
+fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> DatasetError + '_ {
+    move |source| DatasetError::Io {
+        path: path.to_path_buf(),
+        source,
+    }
+}
+
+/// How RGB images are stored.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(tag = "type", rename_all = "snake_case")]
+pub enum ImageFormat {
+    /// Lossless 8-bit RGB PNG (`.png`).
+    Png,
+    /// Baseline JPEG (`.jpg`) at a quality of 1-100.
+    Jpeg {
+        /// Encoder quality, 1-100.
+        quality: u8,
+    },
+}
+
+impl ImageFormat {
+    /// The file extension, without the dot.
+    pub fn extension(self) -> &'static str {
+        match self {
+            Self::Png => "png",
+            Self::Jpeg { .. } => "jpg",
+        }
+    }
+}
+
+/// How depth is stored in the 16-bit depth PNGs.
+///
+/// `Log16`: value 0 means no surface (sky); a value `v` in `1..=65535` means
+/// `depth = min_m * (max_m / min_m)^((v - 1) / 65534)` metres. The relative
+/// step is `ln(max_m / min_m) / 65534` (1.76e-4 for the defaults 0.05-5000 m),
+/// so the rounding error is under 0.9 mm at 10 m and 9 mm at 100 m; depths
+/// outside the range are clamped to it.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "type", rename_all = "snake_case")]
+pub enum DepthEncoding {
+    /// Logarithmic 16-bit depth (see the type docs).
+    Log16 {
+        /// Depth of code 1, metres.
+        min_m: f64,
+        /// Depth of code 65535, metres.
+        max_m: f64,
+    },
+}
+
+impl Default for DepthEncoding {
+    fn default() -> Self {
+        Self::Log16 {
+            min_m: 0.05,
+            max_m: 5000.0,
+        }
+    }
+}
+
+impl DepthEncoding {
+    /// Checks the parameters.
+    pub fn validate(&self) -> Result<(), String> {
+        let Self::Log16 { min_m, max_m } = *self;
+        if min_m.is_finite() && max_m.is_finite() && min_m > 0.0 && max_m > min_m {
+            Ok(())
+        } else {
+            Err(format!(
+                "depth encoding needs 0 < min_m < max_m, got min_m={min_m}, max_m={max_m}"
+            ))
+        }
+    }
+
+    /// The 16-bit code of a depth in metres (0 for no surface: non-positive or
+    /// non-finite depth).
+    #[inline]
+    pub fn encode(&self, depth_m: f32) -> u16 {
+        let Self::Log16 { min_m, max_m } = *self;
+        if !(depth_m.is_finite() && depth_m > 0.0) {
+            return 0;
+        }
+        let d = f64::from(depth_m).clamp(min_m, max_m);
+        let x = (d / min_m).ln() / (max_m / min_m).ln();
+        1 + (x * 65534.0).round() as u16
+    }
+
+    /// The depth in metres of a 16-bit code ([`NO_DEPTH`] for 0).
+    #[inline]
+    pub fn decode(&self, code: u16) -> f32 {
+        let Self::Log16 { min_m, max_m } = *self;
+        if code == 0 {
+            return NO_DEPTH;
+        }
+        let x = f64::from(code - 1) / 65534.0;
+        (min_m * (max_m / min_m).powf(x)) as f32
+    }
+}
+
+/// `dataset.json`: what the folder holds and how.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct DatasetInfo {
+    /// Always [`DATASET_FORMAT`].
+    pub format: String,
+    /// Layout version, [`DATASET_VERSION`].
+    pub version: u32,
+    /// A short name, e.g. `database` or `queries/track`.
+    pub name: String,
+    /// Free text: what the set is.
+    pub description: String,
+    /// How RGB images are stored.
+    pub image_format: ImageFormat,
+    /// How depth is stored.
+    pub depth_encoding: DepthEncoding,
+    /// Number of frames in `poses.json`.
+    pub frame_count: usize,
+    /// The point cloud file, relative to the root, if any.
+    pub point_cloud: Option<String>,
+    /// Free-form provenance (generator, preset, seed, ...).
+    #[serde(default)]
+    pub generator: serde_json::Value,
+}
+
+/// One frame: its name (the file stem of its images) and pose.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Frame {
+    /// File stem, e.g. `000042`.
+    pub name: String,
+    /// The pose, world to camera.
+    pub camera_from_world: Pose,
+}
+
+impl Frame {
+    /// The inverse pose (its translation is the camera centre).
+    pub fn world_from_camera(&self) -> Pose {
+        self.camera_from_world.inverse()
+    }
+}
+
+#[derive(Debug, Serialize, Deserialize)]
+struct PoseEntry {
+    name: String,
+    camera_from_world: Pose,
+    world_from_camera: Pose,
+}
+
+#[derive(Debug, Serialize, Deserialize)]
+struct PosesFile {
+    convention: String,
+    frames: Vec<PoseEntry>,
+}
+
+/// An opened dataset folder.
+#[derive(Debug, Clone)]
+pub struct Dataset {
+    root: PathBuf,
+    info: DatasetInfo,
+    camera: Camera,
+    labels: LabelTable,
+    frames: Vec<Frame>,
+}
+
+fn read_json<T: serde::de::DeserializeOwned>(path: &Path, what: &str) -> Result<T, DatasetError> {
+    let bytes = match fs::read(path) {
+        Ok(b) => b,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+            return Err(DatasetError::Missing {
+                path: path.to_path_buf(),
+                what: what.to_string(),
+            });
+        }
+        Err(source) => {
+            return Err(DatasetError::Io {
+                path: path.to_path_buf(),
+                source,
+            });
+        }
+    };
+    serde_json::from_slice(&bytes).map_err(|source| DatasetError::Json {
+        path: path.to_path_buf(),
+        source,
+    })
+}
+
+/// Checks that a label table has dense, unique ids `0..L-1` in order.
+fn check_labels(table: &LabelTable, path: &Path) -> Result<(), DatasetError> {
+    if table.is_empty() {
+        return Err(DatasetError::Invalid {
+            path: path.to_path_buf(),
+            reason: "the label table is empty".into(),
+        });
+    }
+    for (i, l) in table.labels.iter().enumerate() {
+        if usize::from(l.id) != i {
+            return Err(DatasetError::Invalid {
+                path: path.to_path_buf(),
+                reason: format!(
+                    "label ids must be dense and in order 0..{}: entry {i} ({}) has id {}",
+                    table.len(),
+                    l.name,
+                    l.id
+                ),
+            });
+        }
+    }
+    Ok(())
+}
+
+fn check_name(name: &str) -> Result<(), String> {
+    let ok = !name.is_empty()
+        && name.len() <= 200
+        && name
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || matches!(c, '_' | '-' | '.'))
+        && !name.starts_with('.');
+    if ok {
+        Ok(())
+    } else {
+        Err(format!(
+            "frame name {name:?} must be 1-200 characters of [A-Za-z0-9_.-], not starting with '.'"
+        ))
+    }
+}
+
+fn check_pose(pose: &Pose) -> Result<(), String> {
+    if !pose.is_finite() {
+        return Err("pose holds NaN or infinity".into());
+    }
+    let m = pose.rotation.matrix();
+    let orthogonality = (m.transpose() * m - nalgebra::Matrix3::identity())
+        .abs()
+        .max();
+    if orthogonality > 1e-6 || (m.determinant() - 1.0).abs() > 1e-6 {
+        return Err("rotation is not a proper rotation".into());
+    }
+    Ok(())
+}
+
+impl Dataset {
+    /// Opens a dataset folder and checks its metadata and that every frame's
+    /// files exist.
+    pub fn open(root: impl AsRef<Path>) -> Result<Self, DatasetError> {
+        let root = root.as_ref().to_path_buf();
+        if !root.is_dir() {
+            return Err(DatasetError::Missing {
+                path: root,
+                what: "dataset folder".into(),
+            });
+        }
+        let info_path = root.join(INFO_FILE);
+        let info: DatasetInfo = read_json(&info_path, "dataset description (dataset.json)")?;
+        let invalid = |path: &Path, reason: String| DatasetError::Invalid {
+            path: path.to_path_buf(),
+            reason,
+        };
+        if info.format != DATASET_FORMAT {
+            return Err(invalid(
+                &info_path,
+                format!("format is {:?}, expected {DATASET_FORMAT:?}", info.format),
+            ));
+        }
+        if info.version != DATASET_VERSION {
+            return Err(invalid(
+                &info_path,
+                format!(
+                    "layout version {} is not supported (this gucr reads {DATASET_VERSION})",
+                    info.version
+                ),
+            ));
+        }
+        info.depth_encoding
+            .validate()
+            .map_err(|r| invalid(&info_path, r))?;
+        if let ImageFormat::Jpeg { quality } = info.image_format
+            && !(1..=100).contains(&quality)
+        {
+            return Err(invalid(
+                &info_path,
+                format!("JPEG quality {quality} not in 1-100"),
+            ));
+        }
+
+        let camera_path = root.join(CAMERA_FILE);
+        let camera: Camera = read_json(&camera_path, "camera model (camera.json)")?;
+        camera
+            .validate()
+            .map_err(|e| invalid(&camera_path, e.to_string()))?;
+
+        let labels_path = root.join(LABELS_FILE);
+        let labels: LabelTable = read_json(&labels_path, "label table (labels.json)")?;
+        check_labels(&labels, &labels_path)?;
+
+        let poses_path = root.join(POSES_FILE);
+        let poses: PosesFile = read_json(&poses_path, "frame poses (poses.json)")?;
+        if poses.frames.len() != info.frame_count {
+            return Err(invalid(
+                &poses_path,
+                format!(
+                    "lists {} frames but dataset.json says frame_count = {}",
+                    poses.frames.len(),
+                    info.frame_count
+                ),
+            ));
+        }
+        let mut seen = std::collections::HashSet::new();
+        let mut frames = Vec::with_capacity(poses.frames.len());
+        for (i, entry) in poses.frames.into_iter().enumerate() {
+            let ctx =
+                |r: String| invalid(&poses_path, format!("frame {i} ({:?}): {r}", entry.name));
+            check_name(&entry.name).map_err(ctx)?;
+            if !seen.insert(entry.name.clone()) {
+                return Err(ctx("the name appears twice".into()));
+            }
+            check_pose(&entry.camera_from_world)
+                .map_err(|r| ctx(format!("camera_from_world: {r}")))?;
+            check_pose(&entry.world_from_camera)
+                .map_err(|r| ctx(format!("world_from_camera: {r}")))?;
+            let product = entry.world_from_camera.compose(&entry.camera_from_world);
+            let scale = 1.0 + entry.camera_from_world.translation.norm();
+            if product.rotation_error_deg(&Pose::identity()) > 1e-4
+                || product.translation.norm() > 1e-6 * scale
+            {
+                return Err(ctx(
+                    "world_from_camera is not the inverse of camera_from_world".into(),
+                ));
+            }
+            frames.push(Frame {
+                name: entry.name,
+                camera_from_world: entry.camera_from_world,
+            });
+        }
+        let dataset = Self {
+            root,
+            info,
+            camera,
+            labels,
+            frames,
+        };
+        for i in 0..dataset.frames.len() {
+            for (path, what) in [
+                (dataset.rgb_path(i), "RGB image"),
+                (dataset.labels_path(i), "label image"),
+                (dataset.depth_path(i), "depth image"),
+            ] {
+                if !path.is_file() {
+                    return Err(DatasetError::Missing {
+                        path,
+                        what: format!(
+                            "{what} of frame {:?} listed in poses.json",
+                            dataset.frames[i].name
+                        ),
+                    });
+                }
+            }
+        }
+        if let Some(rel) = &dataset.info.point_cloud {
+            let path = dataset.root.join(rel);
+            if !path.is_file() {
+                return Err(DatasetError::Missing {
+                    path,
+                    what: "point cloud listed in dataset.json".into(),
+                });
+            }
+        }
+        Ok(dataset)
+    }
+
+    /// The folder.
+    pub fn root(&self) -> &Path {
+        &self.root
+    }
+
+    /// `dataset.json`.
+    pub fn info(&self) -> &DatasetInfo {
+        &self.info
+    }
+
+    /// The camera of every frame.
+    pub fn camera(&self) -> &Camera {
+        &self.camera
+    }
+
+    /// The label table.
+    pub fn labels(&self) -> &LabelTable {
+        &self.labels
+    }
+
+    /// All frames, in order.
+    pub fn frames(&self) -> &[Frame] {
+        &self.frames
+    }
+
+    /// Number of frames.
+    pub fn len(&self) -> usize {
+        self.frames.len()
+    }
+
+    /// Whether there are no frames.
+    pub fn is_empty(&self) -> bool {
+        self.frames.is_empty()
+    }
+
+    /// The path of frame `index`'s RGB image.
+    pub fn rgb_path(&self, index: usize) -> PathBuf {
+        rgb_path(&self.root, &self.frames[index].name, self.info.image_format)
+    }
+
+    /// The path of frame `index`'s label image.
+    pub fn labels_path(&self, index: usize) -> PathBuf {
+        labels_path(&self.root, &self.frames[index].name)
+    }
+
+    /// The path of frame `index`'s depth image.
+    pub fn depth_path(&self, index: usize) -> PathBuf {
+        depth_path(&self.root, &self.frames[index].name)
+    }
+
+    fn decode(&self, path: &Path) -> Result<DynamicImage, DatasetError> {
+        let bytes = fs::read(path).map_err(io_err(path))?;
+        let img = image::ImageReader::new(Cursor::new(bytes))
+            .with_guessed_format()
+            .map_err(io_err(path))?
+            .decode()
+            .map_err(|source| DatasetError::Decode {
+                path: path.to_path_buf(),
+                source,
+            })?;
+        let (w, h) = (img.width(), img.height());
+        if (w, h) != (self.camera.width(), self.camera.height()) {
+            return Err(DatasetError::WrongSize {
+                path: path.to_path_buf(),
+                expected_width: self.camera.width(),
+                expected_height: self.camera.height(),
+                actual_width: w,
+                actual_height: h,
+            });
+        }
+        Ok(img)
+    }
+
+    /// Loads frame `index`'s RGB image (8-bit RGB; checks its size).
+    pub fn load_rgb(&self, index: usize) -> Result<RgbImage, DatasetError> {
+        let path = self.rgb_path(index);
+        let img = self.decode(&path)?;
+        let DynamicImage::ImageRgb8(buf) = img else {
+            return Err(DatasetError::WrongPixelFormat {
+                path,
+                expected: "8-bit RGB",
+                actual: format!("{:?}", img.color()),
+            });
+        };
+        let (w, h) = buf.dimensions();
+        let data = buf
+            .into_raw()
+            .chunks_exact(3)
+            .map(|c| [c[0], c[1], c[2]])
+            .collect();
+        Ok(RgbImage {
+            width: w,
+            height: h,
+            data,
+        })
+    }
+
+    fn load_u16(&self, path: &Path) -> Result<Plane<u16>, DatasetError> {
+        let img = self.decode(path)?;
+        let DynamicImage::ImageLuma16(buf) = img else {
+            return Err(DatasetError::WrongPixelFormat {
+                path: path.to_path_buf(),
+                expected: "16-bit greyscale",
+                actual: format!("{:?}", img.color()),
+            });
+        };
+        let (w, h) = buf.dimensions();
+        Ok(Plane {
+            width: w,
+            height: h,
+            data: buf.into_raw(),
+        })
+    }
+
+    /// Loads frame `index`'s label image; checks its format, size and that
+    /// every id is in the label table.
+    pub fn load_labels(&self, index: usize) -> Result<LabelImage, DatasetError> {
+        let path = self.labels_path(index);
+        let plane = self.load_u16(&path)?;
+        let n = self.labels.len();
+        if let Some(at) = plane.data.iter().position(|&id| usize::from(id) >= n) {
+            return Err(DatasetError::LabelNotInTable {
+                path,
+                id: plane.data[at],
+                col: (at % plane.width as usize) as u32,
+                row: (at / plane.width as usize) as u32,
+                table_len: n,
+            });
+        }
+        Ok(plane)
+    }
+
+    /// Loads frame `index`'s depth (metres along each ray, [`NO_DEPTH`] for
+    /// sky); checks its format and size.
+    pub fn load_depth(&self, index: usize) -> Result<DepthImage, DatasetError> {
+        let path = self.depth_path(index);
+        let plane = self.load_u16(&path)?;
+        let enc = self.info.depth_encoding;
+        Ok(DepthImage {
+            width: plane.width,
+            height: plane.height,
+            data: plane.data.iter().map(|&c| enc.decode(c)).collect(),
+        })
+    }
+
+    /// Scene coordinates of frame `index`, from its depth.
+    pub fn load_scene_coordinates(
+        &self,
+        index: usize,
+    ) -> Result<SceneCoordinateImage, DatasetError> {
+        let depth = self.load_depth(index)?;
+        scene_coordinates(&depth, &self.camera, &self.frames[index].camera_from_world).map_err(
+            |e| DatasetError::Invalid {
+                path: self.depth_path(index),
+                reason: e.to_string(),
+            },
+        )
+    }
+
+    /// The point cloud, if the dataset has one (`None` otherwise).
+    pub fn load_point_cloud(&self) -> Result<Option<PointCloud>, DatasetError> {
+        let Some(rel) = &self.info.point_cloud else {
+            return Ok(None);
+        };
+        let path = self.root.join(rel);
+        let cloud = ply::read_ply(&path)?;
+        let n = self.labels.len();
+        if let Some(i) = cloud.labels.iter().position(|&l| usize::from(l) >= n) {
+            return Err(DatasetError::Invalid {
+                path,
+                reason: format!(
+                    "point {i} has label id {}, but labels.json has ids 0..{n}",
+                    cloud.labels[i]
+                ),
+            });
+        }
+        Ok(Some(cloud))
+    }
+}
+
+fn rgb_path(root: &Path, name: &str, format: ImageFormat) -> PathBuf {
+    root.join(IMAGES_DIR)
+        .join(format!("{name}.{}", format.extension()))
+}
+
+fn labels_path(root: &Path, name: &str) -> PathBuf {
+    root.join(LABELS_DIR).join(format!("{name}.png"))
+}
+
+fn depth_path(root: &Path, name: &str) -> PathBuf {
+    root.join(DEPTH_DIR).join(format!("{name}.png"))
+}
+
+/// Scene coordinates (world frame) of every pixel from depth along the rays:
+/// `X = C + d * R^T b` with `b` the pixel's bearing, `C` the camera centre.
+/// Pixels without depth get NaN.
+pub fn scene_coordinates(
+    depth: &DepthImage,
+    camera: &Camera,
+    camera_from_world: &Pose,
+) -> Result<SceneCoordinateImage, GeometryError> {
+    if (depth.width, depth.height) != (camera.width(), camera.height()) {
+        return Err(GeometryError::WrongShape {
+            what: "depth image",
+            expected: format!("{}x{} (the camera)", camera.width(), camera.height()),
+            actual: format!("{}x{}", depth.width, depth.height),
+        });
+    }
+    if !camera_from_world.is_finite() {
+        return Err(GeometryError::NonFinite {
+            what: "camera_from_world",
+            index: 0,
+        });
+    }
+    let table = camera.bearing_table();
+    let world_from_camera = camera_from_world.inverse();
+    let centre = world_from_camera.translation;
+    let r = world_from_camera.rotation;
+    let w = depth.width as usize;
+    let mut out = Plane::filled(depth.width, depth.height, [f32::NAN; 3]);
+    for (i, (&d, o)) in depth.data.iter().zip(out.data.iter_mut()).enumerate() {
+        if d > 0.0 && d.is_finite() {
+            let b = table.get((i % w) as u32, (i / w) as u32);
+            let p: Vector3<f64> = centre + r * (b * f64::from(d));
+            *o = [p.x as f32, p.y as f32, p.z as f32];
+        }
+    }
+    Ok(out)
+}
+
+fn encode_png(bytes: &[u8], w: u32, h: u32, color: ExtendedColorType) -> Vec<u8> {
+    let mut out = Vec::new();
+    // Encoding into memory cannot fail for a buffer of the right size.
+    let _ = PngEncoder::new_with_quality(&mut out, CompressionType::Fast, FilterType::Adaptive)
+        .write_image(bytes, w, h, color);
+    out
+}
+
+/// Encodes an RGB image in the given format.
+pub fn encode_rgb(image: &RgbImage, format: ImageFormat) -> Vec<u8> {
+    let raw: Vec<u8> = image.data.iter().flatten().copied().collect();
+    match format {
+        ImageFormat::Png => encode_png(&raw, image.width, image.height, ExtendedColorType::Rgb8),
+        ImageFormat::Jpeg { quality } => {
+            let mut out = Vec::new();
+            let _ = JpegEncoder::new_with_quality(&mut out, quality.clamp(1, 100)).write_image(
+                &raw,
+                image.width,
+                image.height,
+                ExtendedColorType::Rgb8,
+            );
+            out
+        }
+    }
+}
+
+/// Encodes 16-bit values as a greyscale PNG.
+pub fn encode_u16_png(plane: &Plane<u16>) -> Vec<u8> {
+    let raw: Vec<u8> = plane.data.iter().flat_map(|v| v.to_ne_bytes()).collect();
+    encode_png(&raw, plane.width, plane.height, ExtendedColorType::L16)
+}
+
+/// What a [`DatasetWriter`] needs to know up front.
+#[derive(Debug, Clone)]
+pub struct DatasetSpec {
+    /// Short name, see [`DatasetInfo::name`].
+    pub name: String,
+    /// Free text.
+    pub description: String,
+    /// The camera of every frame.
+    pub camera: Camera,
+    /// The label table (dense ids).
+    pub labels: LabelTable,
+    /// How RGB is stored.
+    pub image_format: ImageFormat,
+    /// How depth is stored.
+    pub depth_encoding: DepthEncoding,
+    /// Provenance, stored in `dataset.json`.
+    pub generator: serde_json::Value,
+}
+
+/// Writes a dataset folder: frames first (from any number of threads), then
+/// [`DatasetWriter::finish`] writes the metadata. `dataset.json` is written
+/// last, so a folder without it is an incomplete write.
+#[derive(Debug)]
+pub struct DatasetWriter {
+    root: PathBuf,
+    spec: DatasetSpec,
+}
+
+impl DatasetWriter {
+    /// Creates the folder and its sub-folders. Fails if it already holds a
+    /// `dataset.json`.
+    pub fn create(root: impl AsRef<Path>, spec: DatasetSpec) -> Result<Self, DatasetError> {
+        let root = root.as_ref().to_path_buf();
+        let info = root.join(INFO_FILE);
+        if info.exists() {
+            return Err(DatasetError::AlreadyExists { path: info });
+        }
+        spec.camera.validate().map_err(|e| DatasetError::Invalid {
+            path: root.join(CAMERA_FILE),
+            reason: e.to_string(),
+        })?;
+        check_labels(&spec.labels, &root.join(LABELS_FILE))?;
+        spec.depth_encoding
+            .validate()
+            .map_err(|reason| DatasetError::Invalid {
+                path: info.clone(),
+                reason,
+            })?;
+        for dir in [IMAGES_DIR, LABELS_DIR, DEPTH_DIR] {
+            let d = root.join(dir);
+            fs::create_dir_all(&d).map_err(io_err(&d))?;
+        }
+        Ok(Self { root, spec })
+    }
+
+    /// The folder being written.
+    pub fn root(&self) -> &Path {
+        &self.root
+    }
+
+    /// Checks, encodes and writes one frame's three images; returns the bytes
+    /// written. Safe to call from several threads at once.
+    pub fn write_frame(
+        &self,
+        name: &str,
+        rgb: &RgbImage,
+        labels: &LabelImage,
+        depth: &DepthImage,
+    ) -> Result<u64, DatasetError> {
+        let bad = |reason: String| DatasetError::BadFrame {
+            frame: name.to_string(),
+            reason,
+        };
+        check_name(name).map_err(bad)?;
+        let (w, h) = (self.spec.camera.width(), self.spec.camera.height());
+        for (what, size, len) in [
+            ("RGB", (rgb.width, rgb.height), rgb.data.len()),
+            ("labels", (labels.width, labels.height), labels.data.len()),
+            ("depth", (depth.width, depth.height), depth.data.len()),
+        ] {
+            if size != (w, h) || len != w as usize * h as usize {
+                return Err(bad(format!(
+                    "{what} image is {}x{} ({len} pixels), camera is {w}x{h}",
+                    size.0, size.1
+                )));
+            }
+        }
+        let n = self.spec.labels.len();
+        if let Some(&id) = labels.data.iter().find(|&&id| usize::from(id) >= n) {
+            return Err(bad(format!(
+                "label id {id} is not in the table of {n} labels"
+            )));
+        }
+        let enc = self.spec.depth_encoding;
+        let depth_codes = Plane {
+            width: w,
+            height: h,
+            data: depth.data.iter().map(|&d| enc.encode(d)).collect(),
+        };
+        let files = [
+            (
+                rgb_path(&self.root, name, self.spec.image_format),
+                encode_rgb(rgb, self.spec.image_format),
+            ),
+            (labels_path(&self.root, name), encode_u16_png(labels)),
+            (depth_path(&self.root, name), encode_u16_png(&depth_codes)),
+        ];
+        let mut total = 0u64;
+        for (path, bytes) in files {
+            fs::write(&path, &bytes).map_err(io_err(&path))?;
+            total += bytes.len() as u64;
+        }
+        Ok(total)
+    }
+
+    /// Writes `camera.json`, `labels.json`, `poses.json`, the point cloud
+    /// (if given) and finally `dataset.json`; checks that every frame's
+    /// images were written. Returns the bytes written.
+    pub fn finish(
+        self,
+        frames: &[Frame],
+        point_cloud: Option<&PointCloud>,
+    ) -> Result<u64, DatasetError> {
+        let mut total = 0u64;
+        let mut seen = std::collections::HashSet::new();
+        for f in frames {
+            if !seen.insert(f.name.as_str()) {
+                return Err(DatasetError::BadFrame {
+                    frame: f.name.clone(),
+                    reason: "the name appears twice".into(),
+                });
+            }
+            check_pose(&f.camera_from_world).map_err(|reason| DatasetError::BadFrame {
+                frame: f.name.clone(),
+                reason,
+            })?;
+            for path in [
+                rgb_path(&self.root, &f.name, self.spec.image_format),
+                labels_path(&self.root, &f.name),
+                depth_path(&self.root, &f.name),
+            ] {
+                if !path.is_file() {
+                    return Err(DatasetError::Missing {
+                        path,
+                        what: format!("image of frame {:?}: write_frame was not called", f.name),
+                    });
+                }
+            }
+        }
+        let write_json = |file: &str, value: &dyn erased::Json| -> Result<u64, DatasetError> {
+            let path = self.root.join(file);
+            let text = value.to_json().map_err(|source| DatasetError::Json {
+                path: path.clone(),
+                source,
+            })?;
+            fs::write(&path, &text).map_err(io_err(&path))?;
+            Ok(text.len() as u64)
+        };
+        total += write_json(CAMERA_FILE, &self.spec.camera)?;
+        total += write_json(LABELS_FILE, &self.spec.labels)?;
+        let poses = PosesFile {
+            convention: POSE_CONVENTION.to_string(),
+            frames: frames
+                .iter()
+                .map(|f| PoseEntry {
+                    name: f.name.clone(),
+                    camera_from_world: f.camera_from_world,
+                    world_from_camera: f.world_from_camera(),
+                })
+                .collect(),
+        };
+        total += write_json(POSES_FILE, &poses)?;
+        let point_cloud_name = if let Some(cloud) = point_cloud {
+            total += ply::write_ply(&self.root.join(POINTS_FILE), cloud)?;
+            Some(POINTS_FILE.to_string())
+        } else {
+            None
+        };
+        let info = DatasetInfo {
+            format: DATASET_FORMAT.to_string(),
+            version: DATASET_VERSION,
+            name: self.spec.name.clone(),
+            description: self.spec.description.clone(),
+            image_format: self.spec.image_format,
+            depth_encoding: self.spec.depth_encoding,
+            frame_count: frames.len(),
+            point_cloud: point_cloud_name,
+            generator: self.spec.generator.clone(),
+        };
+        total += write_json(INFO_FILE, &info)?;
+        Ok(total)
+    }
+}
+
+/// Object-safe JSON serialisation for the writer's small metadata files.
+mod erased {
+    pub(super) trait Json {
+        fn to_json(&self) -> Result<String, serde_json::Error>;
+    }
+    impl<T: serde::Serialize> Json for T {
+        fn to_json(&self) -> Result<String, serde_json::Error> {
+            serde_json::to_string_pretty(self).map(|mut s| {
+                s.push('\n');
+                s
+            })
+        }
+    }
+}
