@@ -961,18 +961,7 @@ impl DatasetWriter {
         };
         total += write_json(CAMERA_FILE, &self.spec.camera)?;
         total += write_json(LABELS_FILE, &self.spec.labels)?;
-        let poses = PosesFile {
-            convention: POSE_CONVENTION.to_string(),
-            frames: frames
-                .iter()
-                .map(|f| PoseEntry {
-                    name: f.name.clone(),
-                    camera_from_world: f.camera_from_world,
-                    world_from_camera: f.world_from_camera(),
-                })
-                .collect(),
-        };
-        total += write_json(POSES_FILE, &poses)?;
+        total += write_poses(&self.root.join(POSES_FILE), frames)?;
         let point_cloud_name = if let Some(cloud) = point_cloud {
             total += ply::write_ply(&self.root.join(POINTS_FILE), cloud)?;
             Some(POINTS_FILE.to_string())
@@ -993,6 +982,30 @@ impl DatasetWriter {
         total += write_json(INFO_FILE, &info)?;
         Ok(total)
     }
+}
+
+/// Writes `poses.json`: one JSON document, one frame per line.
+fn write_poses(path: &Path, frames: &[Frame]) -> Result<u64, DatasetError> {
+    let json = |e| DatasetError::Json {
+        path: path.to_path_buf(),
+        source: e,
+    };
+    let mut text = format!(
+        "{{\"convention\": {},\n\"frames\": [\n",
+        serde_json::to_string(POSE_CONVENTION).map_err(json)?
+    );
+    for (i, f) in frames.iter().enumerate() {
+        let entry = PoseEntry {
+            name: f.name.clone(),
+            camera_from_world: f.camera_from_world,
+            world_from_camera: f.world_from_camera(),
+        };
+        text.push_str(&serde_json::to_string(&entry).map_err(json)?);
+        text.push_str(if i + 1 < frames.len() { ",\n" } else { "\n" });
+    }
+    text.push_str("]}\n");
+    fs::write(path, &text).map_err(io_err(path))?;
+    Ok(text.len() as u64)
 }
 
 /// Object-safe JSON serialisation for the writer's small metadata files.
