@@ -130,19 +130,20 @@ pub fn run(args: &SynthArgs) -> Result<()> {
         summary.route_length_m
     );
     println!(
-        "missing set: {} buildings removed; map point cloud: {} points",
+        "missing set: {} buildings removed; map point cloud: {} points ({:.1} s)",
         summary.removed_buildings.len(),
-        summary.points
+        summary.points,
+        summary.point_cloud_seconds
     );
     for set in &summary.sets {
         println!(
-            "  {:<9} {:>5} frames {}x{}  {:>10}  ({:.0} bytes/frame)  {:.1} s  -> {}",
+            "  {:<9} {:>5} frames {}x{}  {:>10}  ({:.0} image bytes/frame)  {:.1} s  -> {}",
             set.name,
             set.frames,
             set.width,
             set.height,
             human_bytes(set.bytes),
-            set.bytes as f64 / set.frames.max(1) as f64,
+            set.image_bytes as f64 / set.frames.max(1) as f64,
             set.seconds,
             set.path.display()
         );

@@ -183,6 +183,8 @@ pub struct SetSummary {
     pub height: u32,
     /// Bytes written (images and metadata).
     pub bytes: u64,
+    /// Bytes of the frames' images alone (RGB, labels, depth).
+    pub image_bytes: u64,
     /// Wall time to render, encode and write the set, seconds.
     pub seconds: f64,
 }
@@ -206,8 +208,10 @@ pub struct SynthSummary {
     pub sets: Vec<SetSummary>,
     /// Rays cast (one per pixel).
     pub rays: u64,
-    /// Wall time of all rendering, encoding and writing, seconds.
+    /// Wall time of rendering, encoding and writing all frames, seconds.
     pub render_seconds: f64,
+    /// Wall time of sampling the point cloud, seconds.
+    pub point_cloud_seconds: f64,
     /// `rays / render_seconds`: rays per second including PNG encoding and writing.
     pub rays_per_second: f64,
     /// Total bytes written.
@@ -412,7 +416,8 @@ pub fn generate(
     let total: usize = jobs.iter().map(|j| j.poses.len()).sum();
     let done = AtomicUsize::new(0);
     progress(0, total);
-    let start = Instant::now();
+    let mut render_seconds = 0.0;
+    let mut point_cloud_seconds = 0.0;
     let mut sets = Vec::new();
     let mut rays = 0u64;
     let mut bytes = 0u64;
@@ -431,6 +436,7 @@ pub fn generate(
                 progress(done.fetch_add(1, Ordering::Relaxed) + 1, total);
                 Ok(())
             })?;
+        render_seconds += set_start.elapsed().as_secs_f64();
         let frames: Vec<Frame> = job
             .poses
             .iter()
@@ -441,6 +447,7 @@ pub fn generate(
             })
             .collect();
         let cloud = if job.name == "database" {
+            let cloud_start = Instant::now();
             let static_scene = Scene::new(&city, &[], &[])?;
             let cloud = points::sample_point_cloud(
                 &city,
@@ -450,12 +457,14 @@ pub fn generate(
                 seed,
             );
             points = cloud.len();
+            point_cloud_seconds = cloud_start.elapsed().as_secs_f64();
             Some(cloud)
         } else {
             None
         };
         let meta = writer.finish(&frames, cloud.as_ref())?;
-        let set_bytes = written.into_inner() + meta;
+        let image_bytes = written.into_inner();
+        let set_bytes = image_bytes + meta;
         rays +=
             job.poses.len() as u64 * u64::from(job.camera.width()) * u64::from(job.camera.height());
         bytes += set_bytes;
@@ -466,10 +475,10 @@ pub fn generate(
             width: job.camera.width(),
             height: job.camera.height(),
             bytes: set_bytes,
+            image_bytes,
             seconds: set_start.elapsed().as_secs_f64(),
         });
     }
-    let render_seconds = start.elapsed().as_secs_f64();
     Ok(SynthSummary {
         buildings: city.buildings.len(),
         road_segments: city.roads.segments.len(),
@@ -480,6 +489,7 @@ pub fn generate(
         sets,
         rays,
         render_seconds,
+        point_cloud_seconds,
         rays_per_second: rays as f64 / render_seconds.max(1e-9),
         bytes,
     })
