@@ -297,3 +297,61 @@ fn tempdir(name: &str) -> std::path::PathBuf {
     let _ = std::fs::remove_dir_all(&dir);
     dir
 }
+
+#[test]
+fn the_drive_passes_every_segment() {
+    let (config, city) = tiny();
+    let (route, _) = synth::plan_poses(&city, &config, 7);
+    for s in 0..city.roads.segments.len() {
+        let (a, b) = city.roads.segment(s);
+        let mid = (a + b) * 0.5;
+        let on_route = route.points.windows(2).any(|w| {
+            let ab = w[1] - w[0];
+            let len2 = ab.norm_squared();
+            if len2 == 0.0 {
+                return false;
+            }
+            let t = ((mid - w[0]).dot(&ab) / len2).clamp(0.0, 1.0);
+            (w[0] + ab * t - mid).norm() < 1e-6
+        });
+        assert!(on_route, "segment {s} is never driven");
+    }
+}
+
+#[test]
+fn map_points_lie_on_their_static_surfaces() {
+    let (_, city) = tiny();
+    let scene = Scene::new(&city, &[], &[]).unwrap();
+    let cloud = synth::points::sample_point_cloud(&city, &scene, 1.0, 0.2, 7);
+    assert_eq!(cloud.positions.len(), cloud.labels.len());
+    let mut per_building = vec![0usize; city.buildings.len()];
+    let mut ground = 0usize;
+    for (p, &label) in cloud.positions.iter().zip(&cloud.labels) {
+        let p = p.cast::<f64>();
+        assert_ne!(label, CAR, "cars are not static");
+        assert_ne!(label, SKY);
+        if let Some(b) = city.building(label) {
+            assert!(
+                b.parts.iter().any(|part| on_box_surface(part, &p, 1e-3)),
+                "{p:?}"
+            );
+            per_building[usize::from(label - FIRST_BUILDING)] += 1;
+        } else if label == ROAD || label == SIDEWALK {
+            assert!(p.z.abs() < 1e-6);
+            ground += 1;
+        }
+    }
+    // About one point per square metre of wall and roof.
+    for (i, b) in city.buildings.iter().enumerate() {
+        let base = b.parts[0];
+        let area = 2.0 * (base.half_extents.x + base.half_extents.y) * 2.0 * base.z_max;
+        assert!(
+            per_building[i] as f64 > 0.7 * area,
+            "building {i}: {} points",
+            per_building[i]
+        );
+    }
+    assert!(ground > 1000);
+    let distinct: BTreeSet<[u8; 3]> = cloud.colours.iter().copied().collect();
+    assert!(distinct.len() > 1000, "colours should be textured");
+}

@@ -301,8 +301,9 @@ struct SetJob<'a> {
     removed: &'a [LabelId],
 }
 
-/// Generates the city for `seed` and writes `out/database/` and
-/// `out/queries/{track,missing,othercam}/` (see the module docs).
+/// Generates the city for `seed` and writes `out/database/`,
+/// `out/queries/{track,missing,othercam}/` (see the module docs) and
+/// `out/city.json` (the [`City`] itself: roads, boxes, trees, looks).
 /// `progress(done, total)` is called after every frame, from worker threads.
 pub fn generate(
     config: &SynthConfig,
@@ -413,6 +414,17 @@ pub fn generate(
         )?);
     }
 
+    // The city itself, for viewers and checks (boxes, trees, roads, looks).
+    let city_path = out.join("city.json");
+    let city_json = serde_json::to_vec(&city).map_err(|source| DatasetError::Json {
+        path: city_path.clone(),
+        source,
+    })?;
+    std::fs::write(&city_path, &city_json).map_err(|source| DatasetError::Io {
+        path: city_path.clone(),
+        source,
+    })?;
+
     let total: usize = jobs.iter().map(|j| j.poses.len()).sum();
     let done = AtomicUsize::new(0);
     progress(0, total);
@@ -420,7 +432,7 @@ pub fn generate(
     let mut point_cloud_seconds = 0.0;
     let mut sets = Vec::new();
     let mut rays = 0u64;
-    let mut bytes = 0u64;
+    let mut bytes = city_json.len() as u64;
     let mut points = 0;
     for (job, writer) in jobs.iter().zip(writers) {
         let set_start = Instant::now();
