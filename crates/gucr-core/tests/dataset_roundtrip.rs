@@ -422,3 +422,29 @@ fn depth_encoding_precision() {
     assert_eq!(enc.encode(1e9), 65535);
     assert_eq!(enc.encode(1e-9), 1);
 }
+
+/// Checks every frame of a real dataset folder:
+/// `GUCR_CHECK_DATASET=D/database cargo test -p gucr-core --test dataset_roundtrip -- --ignored`.
+#[test]
+#[ignore = "needs GUCR_CHECK_DATASET=<dataset folder>"]
+fn check_a_dataset_folder() {
+    let Ok(root) = std::env::var("GUCR_CHECK_DATASET") else {
+        return;
+    };
+    let start = std::time::Instant::now();
+    let ds = Dataset::open(&root).unwrap();
+    let opened = start.elapsed().as_secs_f64();
+    let start = std::time::Instant::now();
+    for i in 0..ds.len() {
+        ds.load_rgb(i).unwrap();
+        ds.load_labels(i).unwrap();
+        ds.load_scene_coordinates(i).unwrap();
+    }
+    let loaded = start.elapsed().as_secs_f64();
+    let points = ds.load_point_cloud().unwrap().map_or(0, |c| c.len());
+    println!(
+        "{root}: {} frames, opened in {opened:.2} s, all frames loaded in {loaded:.1} s ({:.1} ms/frame), {points} points",
+        ds.len(),
+        1e3 * loaded / ds.len().max(1) as f64
+    );
+}

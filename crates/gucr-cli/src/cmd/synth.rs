@@ -129,11 +129,15 @@ pub fn run(args: &SynthArgs) -> Result<()> {
         summary.triangles,
         summary.route_length_m
     );
+    if summary.sets.iter().any(|s| s.name == "missing") {
+        println!(
+            "missing set: {} buildings removed",
+            summary.removed_buildings.len()
+        );
+    }
     println!(
-        "missing set: {} buildings removed; map point cloud: {} points ({:.1} s)",
-        summary.removed_buildings.len(),
-        summary.points,
-        summary.point_cloud_seconds
+        "map point cloud: {} points ({:.1} s); city.json: the generated city",
+        summary.points, summary.point_cloud_seconds
     );
     for set in &summary.sets {
         println!(
