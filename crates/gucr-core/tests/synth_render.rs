@@ -355,3 +355,34 @@ fn map_points_lie_on_their_static_surfaces() {
     let distinct: BTreeSet<[u8; 3]> = cloud.colours.iter().copied().collect();
     assert!(distinct.len() > 1000, "colours should be textured");
 }
+
+#[test]
+fn shadows_only_darken_and_change_no_geometry() {
+    let (config, city) = tiny();
+    let (_, poses) = synth::plan_poses(&city, &config, 7);
+    let mut unlit = city.clone();
+    unlit.lighting.shadows = false;
+    let camera = Camera::equirectangular(96, 48);
+    let with = Scene::new(&city, &city.cars, &[]).unwrap();
+    let without = Scene::new(&unlit, &city.cars, &[]).unwrap();
+    let mut darker = 0usize;
+    let mut total = 0usize;
+    for pose in poses.database.iter().step_by(10) {
+        let a = with.render(&camera, pose, &RenderOptions::default());
+        let b = without.render(&camera, pose, &RenderOptions::default());
+        assert_eq!(a.labels, b.labels);
+        assert_eq!(a.depth, b.depth);
+        for (pa, pb) in a.rgb.data.iter().zip(&b.rgb.data) {
+            assert!(
+                pa.iter().zip(pb).all(|(x, y)| x <= y),
+                "{pa:?} brighter than {pb:?}"
+            );
+            darker += usize::from(pa != pb);
+            total += 1;
+        }
+    }
+    assert!(
+        darker * 50 > total,
+        "only {darker} of {total} pixels in shadow"
+    );
+}

@@ -569,6 +569,11 @@ impl Dataset {
         self.frames.len()
     }
 
+    /// The index of the frame called `name`.
+    pub fn index_of(&self, name: &str) -> Option<usize> {
+        self.frames.iter().position(|f| f.name == name)
+    }
+
     /// Whether there are no frames.
     pub fn is_empty(&self) -> bool {
         self.frames.is_empty()

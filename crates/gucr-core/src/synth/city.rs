@@ -769,6 +769,7 @@ impl City {
             ),
             ambient: 0.5,
             diffuse: 0.6,
+            shadows: true,
         };
         let mut city = Self {
             params: params.clone(),

@@ -404,14 +404,16 @@ pub struct Lighting {
     pub ambient: f32,
     /// Direct sun light.
     pub diffuse: f32,
+    /// Whether objects cast shadows (a second ray towards the sun per hit).
+    pub shadows: bool,
 }
 
 impl Lighting {
-    /// Shades an albedo for a surface normal.
+    /// Shades an albedo for a surface normal; `sun_visible` is 0 in shadow.
     #[inline]
-    pub(crate) fn shade(&self, albedo: Colour, normal: &Vector3<f32>) -> Colour {
+    pub(crate) fn shade(&self, albedo: Colour, normal: &Vector3<f32>, sun_visible: f32) -> Colour {
         let sun = self.sun.cast::<f32>();
-        let direct = normal.dot(&sun).max(0.0);
+        let direct = normal.dot(&sun).max(0.0) * sun_visible;
         // Upward-facing surfaces see more of the sky.
         let sky = self.ambient * (0.85 + 0.15 * normal.z);
         let k = sky + self.diffuse * direct;

@@ -31,6 +31,9 @@ use crate::rigid::Pose;
 /// Rays longer than this (metres) that hit nothing are sky.
 pub const FAR_M: f64 = 5000.0;
 
+/// How far shadow rays look for an occluder, metres.
+const SHADOW_REACH_M: f32 = 1000.0;
+
 /// Colour rendition of a camera: exposure, white balance and gamma applied
 /// to the rendered radiance. The default is neutral.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -426,7 +429,11 @@ impl Scene {
     pub(crate) fn surface_colour(&self, tri: usize, p: &Vector3<f64>) -> (LabelId, Colour) {
         let info = &self.tris[tri];
         let albedo = self.albedo(info.surface, p);
-        (info.label, self.lighting.shade(albedo, &info.normal))
+        let visible = self.sun_visibility(p, &info.normal);
+        (
+            info.label,
+            self.lighting.shade(albedo, &info.normal, visible),
+        )
     }
 
     /// Triangle `tri`'s vertices, label, and whether it is static (not a car).
@@ -440,7 +447,12 @@ impl Scene {
     /// The lit colour and label of the ground at `p` (z = 0).
     pub(crate) fn ground_colour(&self, p: &Vector3<f64>) -> (LabelId, Colour) {
         let (label, albedo) = self.ground(p);
-        (label, self.lighting.shade(albedo, &Vector3::z()))
+        let up = Vector3::z();
+        (
+            label,
+            self.lighting
+                .shade(albedo, &up, self.sun_visibility(p, &up)),
+        )
     }
 
     /// The roads of the scene.
@@ -491,7 +503,14 @@ impl Scene {
                         distance,
                         point,
                         label: info.label,
-                        colour: Self::haze(self.lighting.shade(albedo, &normal), distance),
+                        colour: Self::haze(
+                            self.lighting.shade(
+                                albedo,
+                                &normal,
+                                self.sun_visibility(&point, &normal),
+                            ),
+                            distance,
+                        ),
                     };
                 }
             }
@@ -512,6 +531,33 @@ impl Scene {
             point: Vector3::repeat(f64::NAN),
             label: SKY,
             colour: look::sky_colour(direction, &self.lighting.sun),
+        }
+    }
+
+    /// 1 where the sun reaches `point` (a surface point with outward
+    /// `normal`), 0 in the shadow of any object.
+    fn sun_visibility(&self, point: &Vector3<f64>, normal: &Vector3<f32>) -> f32 {
+        let sun = self.lighting.sun;
+        let n = normal.cast::<f64>();
+        if !self.lighting.shadows || n.dot(&sun) <= 0.0 {
+            return 1.0;
+        }
+        let Some(mesh) = &self.mesh else {
+            return 1.0;
+        };
+        // Start a few millimetres off the surface so that it does not shadow itself.
+        let o = point + n * 3e-3;
+        let ray = Ray::new(
+            PVec::new(o.x as f32, o.y as f32, o.z as f32),
+            PVec::new(sun.x as f32, sun.y as f32, sun.z as f32),
+        );
+        if CompositeShapeRef(mesh)
+            .cast_local_ray(&ray, SHADOW_REACH_M, true)
+            .is_some()
+        {
+            0.0
+        } else {
+            1.0
         }
     }
 
