@@ -25,6 +25,9 @@ pub enum Command {
     /// Estimate a camera pose (camera_from_world) from bearings or pixels and
     /// world points stored in .npy files; prints JSON.
     Pnp(Box<crate::cmd::pnp::PnpArgs>),
+    /// Generate a SceneCity-like synthetic city: a database and three query
+    /// sets (track, missing, othercam) as dataset folders.
+    Synth(crate::cmd::synth::SynthArgs),
 }
 
 /// `gucr map`: map files.

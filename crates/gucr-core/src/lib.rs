@@ -14,11 +14,15 @@
 //! * [`targets`]: per-pixel training targets by projecting the labelled cloud.
 //! * [`model`]: the network, run with ONNX Runtime: pre-processing, inference,
 //!   post-processing and the per-image localisation chain.
+//! * [`synth`]: a `SceneCity`-like synthetic city, its ray-casting renderer
+//!   and trajectories; [`dataset`]: the dataset folder; [`ply`]: labelled
+//!   point clouds as binary PLY.
 //!
 //! No UI, no Python, no argument parsing lives here.
 #![warn(missing_docs)]
 
 pub mod camera;
+pub mod dataset;
 pub mod error;
 pub mod import;
 pub mod labels;
@@ -27,10 +31,12 @@ pub mod map;
 pub mod metrics;
 pub mod model;
 pub mod oracle;
+pub mod ply;
 pub mod pointcloud;
 pub mod pose;
 pub mod rigid;
 pub mod rng;
+pub mod synth;
 pub mod targets;
 pub mod unwhiten;
 

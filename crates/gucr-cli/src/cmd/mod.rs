@@ -6,6 +6,7 @@ use crate::cli::{Cli, Command};
 
 mod map;
 pub mod pnp;
+pub mod synth;
 
 /// How a subcommand ended when it did not fail outright.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -30,6 +31,10 @@ pub fn run(cli: Cli) -> Result<Outcome> {
         Command::Map(args) => map::run(args),
         Command::Pnp(args) => {
             pnp::run(&args)?;
+            Ok(Outcome::Success)
+        }
+        Command::Synth(args) => {
+            synth::run(&args)?;
             Ok(Outcome::Success)
         }
     }
