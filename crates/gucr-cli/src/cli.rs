@@ -25,6 +25,9 @@ pub enum Command {
     /// Estimate a camera pose (camera_from_world) from bearings or pixels and
     /// world points stored in .npy files; prints JSON.
     Pnp(Box<crate::cmd::pnp::PnpArgs>),
+    /// Localise every query of a folder against a map; writes poses.jsonl,
+    /// poses.tum and metrics.json.
+    Localise(LocaliseArgs),
     /// Generate a SceneCity-like synthetic city: a database and three query
     /// sets (track, missing, othercam) as dataset folders.
     Synth(crate::cmd::synth::SynthArgs),
@@ -41,6 +44,32 @@ pub struct MapArgs {
 /// The `gucr map` subcommands.
 #[derive(Debug, Subcommand)]
 pub enum MapCommand {
+    /// Build a map from a dataset folder: per-instance whitening statistics
+    /// from its labelled point cloud, building-aligned cuboids, the camera and
+    /// the label table, written as one checksummed `.gmap` file.
+    Build {
+        /// The dataset folder (e.g. `D/database` from `gucr synth`).
+        dataset: PathBuf,
+        /// Where to write the map.
+        #[arg(long)]
+        out: PathBuf,
+        /// An approximate map (the paper's cuboid maps): the statistics and,
+        /// later, the training targets come from the fitted cuboids instead
+        /// of the point cloud.
+        #[arg(long)]
+        cuboids: bool,
+        /// Leave the point cloud out of the file (smaller; the viewer then
+        /// shows the cuboids only).
+        #[arg(long)]
+        no_points: bool,
+        /// Floor on each instance's standard deviation along any axis, metres
+        /// (keeps the whitening of flat facades well conditioned).
+        #[arg(long, default_value_t = 0.05)]
+        min_std_m: f64,
+        /// Replace an existing output file.
+        #[arg(long)]
+        overwrite: bool,
+    },
     /// Check a .gmap file and print what it holds.
     ///
     /// Prints the camera, network input, labels, instances, points, cuboids,
@@ -53,4 +82,39 @@ pub enum MapCommand {
         #[arg(long)]
         json: bool,
     },
+}
+
+/// `gucr localise`: batch localisation.
+#[derive(Debug, Args)]
+pub struct LocaliseArgs {
+    /// The map (`.gmap`, from `gucr map build`).
+    #[arg(long)]
+    pub map: PathBuf,
+    /// The queries: a dataset folder (with `--oracle`: with labels and depth).
+    pub queries: PathBuf,
+    /// Output folder for poses.jsonl, poses.tum and metrics.json.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Use the queries' ground truth instead of a network (with the noise
+    /// below): checks the map, unwhitening and pose engine end to end.
+    #[arg(long)]
+    pub oracle: bool,
+    /// Oracle: RMS 3D error added to each scene coordinate, metres.
+    #[arg(long, default_value_t = 0.0)]
+    pub noise_m: f64,
+    /// Oracle: fraction of instance pixels given another instance's label.
+    #[arg(long, default_value_t = 0.0)]
+    pub label_error: f64,
+    /// Seed of RANSAC and of the oracle's noise.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// The paper's RANSAC: exactly 1000 iterations (no adaptive stopping).
+    #[arg(long)]
+    pub paper: bool,
+    /// Use at most this many correspondences per query (0: all instance pixels).
+    #[arg(long, default_value_t = 20_000)]
+    pub max_correspondences: usize,
+    /// No progress bar.
+    #[arg(long)]
+    pub quiet: bool,
 }

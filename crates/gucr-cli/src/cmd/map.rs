@@ -3,9 +3,14 @@
 use std::fmt::Write as _;
 use std::path::Path;
 
-use anyhow::{Context, Result};
+use anyhow::{Context, Result, bail};
 use gucr_core::Camera;
-use gucr_core::map::{GMap, MapInfo};
+use gucr_core::dataset::Dataset;
+use gucr_core::map::{
+    CuboidFitOptions, GMap, MapInfo, WhiteningOptions, cuboid_stats, fit_cuboids, provenance_now,
+    whiten_instances,
+};
+use gucr_core::pose::RansacOptions;
 
 use super::Outcome;
 use crate::cli::{MapArgs, MapCommand};
@@ -14,7 +19,94 @@ use crate::cli::{MapArgs, MapCommand};
 pub fn run(args: MapArgs) -> Result<Outcome> {
     match args.command {
         MapCommand::Info { file, json } => info(&file, json),
+        MapCommand::Build {
+            dataset,
+            out,
+            cuboids,
+            no_points,
+            min_std_m,
+            overwrite,
+        } => build(&dataset, &out, cuboids, no_points, min_std_m, overwrite),
     }
+}
+
+/// `gucr map build DATASET --out FILE [--cuboids] [--no-points]`.
+fn build(
+    dataset_dir: &Path,
+    out: &Path,
+    use_cuboids: bool,
+    no_points: bool,
+    min_std_m: f64,
+    overwrite: bool,
+) -> Result<Outcome> {
+    if out.exists() && !overwrite {
+        bail!(
+            "{} exists; pass --overwrite to replace it, or choose another --out",
+            out.display()
+        );
+    }
+    let dataset = Dataset::open(dataset_dir)?;
+    let Some(cloud) = dataset.load_point_cloud()? else {
+        bail!(
+            "dataset {} has no point cloud (dataset.json names none); a map is built from the \
+             labelled point cloud of the database (gucr synth writes it for database/)",
+            dataset_dir.display()
+        );
+    };
+    let labels = dataset.labels();
+    let whitening = WhiteningOptions {
+        min_std_m,
+        ..WhiteningOptions::default()
+    };
+    let cuboids = fit_cuboids(&cloud, labels, &CuboidFitOptions::default()).with_context(|| {
+        format!(
+            "fitting cuboids to the point cloud of {}",
+            dataset_dir.display()
+        )
+    })?;
+    let (stats, without_points) = if use_cuboids {
+        (cuboid_stats(&cuboids, &whitening)?, Vec::new())
+    } else {
+        let w = whiten_instances(&cloud, labels, &whitening)?;
+        (w.stats, w.without_points)
+    };
+    let ransac = serde_json::to_value(RansacOptions::default())?;
+    let mut provenance = provenance_now();
+    provenance["dataset"] = serde_json::json!(dataset_dir.display().to_string());
+    provenance["dataset_generator"] = dataset.info().generator.clone();
+    provenance["map_kind"] = serde_json::json!(if use_cuboids {
+        "cuboids"
+    } else {
+        "point_cloud"
+    });
+    provenance["min_std_m"] = serde_json::json!(min_std_m);
+    let mut builder = GMap::builder(labels, *dataset.camera(), &stats)
+        .ransac(ransac)
+        .provenance(provenance)
+        .cuboids(&cuboids);
+    if !no_points {
+        builder = builder.point_cloud(&cloud);
+    }
+    let map = builder.build()?;
+    map.write(out)?;
+    println!(
+        "wrote {}: {} labels, {} instances ({} map from {} points){}, {}",
+        out.display(),
+        labels.len(),
+        stats.len(),
+        if use_cuboids { "cuboid" } else { "point-cloud" },
+        cloud.len(),
+        if without_points.is_empty() {
+            String::new()
+        } else {
+            format!(
+                ", {} instances without points skipped",
+                without_points.len()
+            )
+        },
+        human_bytes(map.as_bytes().len() as u64)
+    );
+    Ok(Outcome::Success)
 }
 
 /// `gucr map info FILE [--json]`.

@@ -4,6 +4,7 @@ use anyhow::Result;
 
 use crate::cli::{Cli, Command};
 
+mod localise;
 mod map;
 pub mod pnp;
 pub mod synth;
@@ -14,10 +15,6 @@ pub enum Outcome {
     /// Everything succeeded.
     Success,
     /// A batch ran to the end but some of its items failed (exit status 2).
-    #[expect(
-        dead_code,
-        reason = "returned by the batch subcommands (gucr localise) as they land"
-    )]
     PartialFailure,
 }
 
@@ -28,6 +25,7 @@ pub fn run(cli: Cli) -> Result<Outcome> {
             println!("gucr {}", env!("CARGO_PKG_VERSION"));
             Ok(Outcome::Success)
         }
+        Command::Localise(args) => localise::run(&args),
         Command::Map(args) => map::run(args),
         Command::Pnp(args) => {
             pnp::run(&args)?;
