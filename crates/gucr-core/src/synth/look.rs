@@ -3,7 +3,8 @@
 //! Every texture is a pure function of the surface point (world
 //! coordinates), so the renderer and the point-cloud sampler give a point the
 //! same colour, and a point looks the same from every database and query
-//! frame. Shading is view-independent (sun + ambient, Lambertian).
+//! frame. Shading is view-independent (sun + ambient, Lambertian; the
+//! renderer adds sun shadows).
 
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};

@@ -5,7 +5,8 @@
 //! [`TriMesh`] (a BVH over all triangles); the ground is the analytic plane
 //! `z = 0`, classified into road, sidewalk and grass by the nearest road
 //! segment. One ray per pixel centre (no anti-aliasing, so the four outputs
-//! of a pixel describe the same point), rows in parallel with rayon.
+//! of a pixel describe the same point), rows in parallel with rayon; a
+//! surface facing the sun casts a second ray towards it for shadows.
 //!
 //! parry works in `f32`; the hit distance is refined in `f64` against the
 //! plane of the triangle parry found, so scene coordinates lie on the surface
