@@ -119,6 +119,32 @@ pub fn run(args: &LocaliseArgs) -> Result<Outcome> {
             map.labels().len()
         );
     }
+    // Synthetic cities record their generator: queries of another city (same
+    // label layout, other geometry) would "localise" in the wrong world.
+    let map_generator = &map.provenance()["dataset_generator"];
+    let query_generator = &dataset.info().generator;
+    {
+        let (a, b) = (&map_generator["seed"], &query_generator["seed"]);
+        if !a.is_null() && !b.is_null() && a != b {
+            bail!(
+                "the queries in {} come from a city generated with seed {b}, the map {} from seed {a}: \
+                 build the map from the same city's database (gucr map build <city>/database)",
+                args.queries.display(),
+                args.map.display()
+            );
+        }
+    }
+    if !map_generator["config"]["city"].is_null()
+        && !query_generator["config"]["city"].is_null()
+        && map_generator["config"]["city"] != query_generator["config"]["city"]
+    {
+        bail!(
+            "the queries in {} come from another city layout than the map {}: build the map from \
+             the same city's database",
+            args.queries.display(),
+            args.map.display()
+        );
+    }
     let cuboid_map = map.provenance()["map_kind"] == "cuboids";
     let cuboids = map.cuboids().unwrap_or(&[]).to_vec();
     if cuboid_map && cuboids.is_empty() {
