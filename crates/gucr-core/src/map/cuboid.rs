@@ -198,15 +198,7 @@ pub fn fit_cuboid(
     options: &CuboidFitOptions,
 ) -> Result<Cuboid, MapError> {
     options.validate()?;
-    if points.is_empty() {
-        return Err(MapError::NoPoints { label });
-    }
-    if let Some(index) = points.iter().position(|p| !p.iter().all(|v| v.is_finite())) {
-        return Err(MapError::NonFinite {
-            what: "instance points",
-            index,
-        });
-    }
+    super::check_instance_points(label, points)?;
     let n = points.len();
     let dropped = (options.outlier_fraction * n as f64).floor() as usize;
 

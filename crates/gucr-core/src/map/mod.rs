@@ -25,3 +25,20 @@ pub use whitening::{
     InstanceSummary, InstanceWhitening, WhiteningOptions, cuboid_stats, instance_stats,
     stats_from_points, whiten_instances,
 };
+
+/// Checks one instance's points: not empty, all finite.
+pub(crate) fn check_instance_points(
+    label: crate::labels::LabelId,
+    points: &[nalgebra::Vector3<f64>],
+) -> Result<(), MapError> {
+    if points.is_empty() {
+        return Err(MapError::NoPoints { label });
+    }
+    if let Some(index) = points.iter().position(|p| !p.iter().all(|v| v.is_finite())) {
+        return Err(MapError::NonFinite {
+            what: "instance points",
+            index,
+        });
+    }
+    Ok(())
+}

@@ -193,15 +193,7 @@ pub fn stats_from_points(
     options: &WhiteningOptions,
 ) -> Result<InstanceStats, MapError> {
     options.validate()?;
-    if points.is_empty() {
-        return Err(MapError::NoPoints { label });
-    }
-    if let Some(index) = points.iter().position(|p| !p.iter().all(|v| v.is_finite())) {
-        return Err(MapError::NonFinite {
-            what: "instance points",
-            index,
-        });
-    }
+    super::check_instance_points(label, points)?;
     let n = points.len() as f64;
     let mean = points.iter().sum::<Vector3<f64>>() / n;
     let covariance = points
