@@ -658,11 +658,48 @@ impl Dataset {
         })
     }
 
-    /// Loads frame `index`'s label image; checks its format, size and that
-    /// every id is in the label table.
+    /// Loads frame `index`'s label image (a single-channel 16- or 8-bit
+    /// PNG, decoded by the one label reader of [`crate::import::labels`]);
+    /// checks its format, size and that every id is in the label table.
     pub fn load_labels(&self, index: usize) -> Result<LabelImage, DatasetError> {
+        use crate::import::labels::{LabelImage as LabelPng, LabelPngFailure};
         let path = self.labels_path(index);
-        let plane = self.load_u16(&path)?;
+        let image = LabelPng::decode_png(&path).map_err(|failure| match failure {
+            LabelPngFailure::Open(source) => DatasetError::Io {
+                path: path.clone(),
+                source,
+            },
+            LabelPngFailure::Decode(source) => DatasetError::Decode {
+                path: path.clone(),
+                source,
+            },
+            LabelPngFailure::ColourType(_) | LabelPngFailure::NotPng(_) => {
+                DatasetError::WrongPixelFormat {
+                    path: path.clone(),
+                    expected: "single-channel 16-bit (or 8-bit) grey PNG of label ids",
+                    actual: failure.reason(),
+                }
+            }
+            LabelPngFailure::Shape(reason) => DatasetError::Invalid {
+                path: path.clone(),
+                reason,
+            },
+        })?;
+        let (w, h) = (image.width(), image.height());
+        if (w, h) != (self.camera.width(), self.camera.height()) {
+            return Err(DatasetError::WrongSize {
+                path,
+                expected_width: self.camera.width(),
+                expected_height: self.camera.height(),
+                actual_width: w,
+                actual_height: h,
+            });
+        }
+        let plane = Plane {
+            width: w,
+            height: h,
+            data: image.into_labels(),
+        };
         let n = self.labels.len();
         if let Some(at) = plane.data.iter().position(|&id| usize::from(id) >= n) {
             return Err(DatasetError::LabelNotInTable {

@@ -108,42 +108,29 @@ impl LabelImage {
 
     /// Reads a single-channel 16-bit or 8-bit PNG.
     pub fn read_png(path: &Path) -> Result<Self, ImportError> {
+        Self::decode_png(path).map_err(|failure| failure.into_import_error(path))
+    }
+
+    /// The one label PNG decoder, shared with [`crate::dataset::Dataset::load_labels`]
+    /// (which maps the failure to its own error type).
+    pub(crate) fn decode_png(path: &Path) -> Result<Self, LabelPngFailure> {
         let reader = ImageReader::open(path)
             .and_then(ImageReader::with_guessed_format)
-            .map_err(|e| ImportError::open(path, "a label PNG", e))?;
-        let bad = |reason: String| ImportError::LabelImage {
-            path: path.to_path_buf(),
-            reason,
-        };
+            .map_err(LabelPngFailure::Open)?;
         match reader.format() {
             Some(ImageFormat::Png) => {}
-            Some(other) => {
-                return Err(bad(format!(
-                    "is {other:?}, not PNG: label images must be lossless single-channel PNGs"
-                )));
-            }
-            None => return Err(bad("is not an image gucr can read (expected a PNG)".into())),
+            other => return Err(LabelPngFailure::NotPng(other)),
         }
-        let image = reader.decode().map_err(|source| ImportError::Image {
-            path: path.to_path_buf(),
-            action: "decode",
-            source,
-        })?;
+        let image = reader.decode().map_err(LabelPngFailure::Decode)?;
         let (width, height) = (image.width(), image.height());
         let labels = match image {
             DynamicImage::ImageLuma16(buffer) => buffer.into_raw(),
             DynamicImage::ImageLuma8(buffer) => {
                 buffer.into_raw().into_iter().map(LabelId::from).collect()
             }
-            other => {
-                return Err(bad(format!(
-                    "has colour type {:?}; label images must be single-channel (grey) 8- or \
-                     16-bit PNGs holding label ids: convert colour-coded labels to ids first",
-                    other.color()
-                )));
-            }
+            other => return Err(LabelPngFailure::ColourType(other.color())),
         };
-        Self::new(width, height, labels).map_err(|e| bad(e.to_string()))
+        Self::new(width, height, labels).map_err(|e| LabelPngFailure::Shape(e.to_string()))
     }
 
     /// Reads a label PNG and checks that its size is the camera's.
@@ -185,6 +172,56 @@ impl LabelImage {
                     source,
                 },
             })
+    }
+}
+
+/// Why [`LabelImage::decode_png`] failed; each reader turns it into its
+/// own error type with the file name.
+#[derive(Debug)]
+pub(crate) enum LabelPngFailure {
+    /// The file cannot be opened (`NotFound`: it does not exist).
+    Open(std::io::Error),
+    /// Not a PNG (the format found, if any).
+    NotPng(Option<ImageFormat>),
+    /// The PNG decoder failed (truncated, corrupt).
+    Decode(image::ImageError),
+    /// Not single-channel grey.
+    ColourType(image::ColorType),
+    /// An empty image.
+    Shape(String),
+}
+
+impl LabelPngFailure {
+    /// The reason, with what to do, for messages.
+    pub(crate) fn reason(&self) -> String {
+        match self {
+            Self::Open(e) => e.to_string(),
+            Self::NotPng(Some(other)) => {
+                format!("is {other:?}, not PNG: label images must be lossless single-channel PNGs")
+            }
+            Self::NotPng(None) => "is not an image gucr can read (expected a PNG)".into(),
+            Self::Decode(e) => format!("cannot decode image (truncated or corrupt?): {e}"),
+            Self::ColourType(c) => format!(
+                "has colour type {c:?}; label images must be single-channel (grey) 8- or \
+                 16-bit PNGs holding label ids: convert colour-coded labels to ids first"
+            ),
+            Self::Shape(r) => r.clone(),
+        }
+    }
+
+    fn into_import_error(self, path: &Path) -> ImportError {
+        match self {
+            Self::Open(e) => ImportError::open(path, "a label PNG", e),
+            Self::Decode(source) => ImportError::Image {
+                path: path.to_path_buf(),
+                action: "decode",
+                source,
+            },
+            other => ImportError::LabelImage {
+                path: path.to_path_buf(),
+                reason: other.reason(),
+            },
+        }
     }
 }
 

@@ -32,6 +32,7 @@ use crate::pointcloud::PointCloud;
 use crate::rigid::Pose;
 
 pub mod colmap;
+pub mod dataset;
 pub mod labels;
 pub mod opensfm;
 

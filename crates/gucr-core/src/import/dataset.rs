@@ -1,0 +1,689 @@
+//! Conversion between a dataset folder ([`crate::dataset`]) and a
+//! reconstruction ([`Reconstruction`]) with label images.
+//!
+//! * [`export_dataset`] writes a dataset's camera, poses and point cloud as
+//!   an OpenSfM or COLMAP model, with the label PNGs in `labels/`, the
+//!   images in `images/` and the label table in `labels.json`: the
+//!   synthetic city can then be fed through the real-data path. Neither
+//!   format stores point labels; they come back by voting on import.
+//! * [`import_dataset`] reads a reconstruction with its label images and
+//!   images, labels its points by voting ([`label_points`]), projects the
+//!   labelled cloud into every image with the paper's rule
+//!   ([`TargetCloud::project`]) and writes a dataset folder from which a map
+//!   can be built.
+//!
+//! # Targets as depth
+//! Real data has no rendered depth, so the dataset's depth images hold the
+//! training targets: at every pixel with a target, the distance from the
+//! camera centre to the target point; elsewhere none (0). Scene coordinates
+//! derived from it ([`crate::dataset::scene_coordinates`]) put the point on
+//! the *pixel centre's* ray, whereas the projected point lies somewhere in
+//! the pixel. The error is `2 d sin(θ / 2) ≤ d θ`, with `θ` the angle
+//! between the two rays: for an equirectangular image of width `W` (pixels
+//! of `Δ = 2π / W` radians) `θ ≤ Δ / 2 · sqrt(1 + cos² φ) ≤ Δ / √2`, so the
+//! bound is [`target_depth_error_bound`] `= d · √2 · π / W` (plus the
+//! log16 rounding, `≤ 0.9e-4 · d`); for a pinhole with focal length `f`,
+//! `θ ≤ 1 / (√2 f)`. The exact targets are those of [`TargetCloud::project`]
+//! on the dataset's own `points.ply`, labels and poses: recompute them where
+//! the exact point matters.
+
+use std::collections::{BTreeMap, HashMap};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
+
+use image::{DynamicImage, ImageReader};
+use nalgebra::Vector3;
+use rayon::prelude::*;
+use thiserror::Error;
+
+use super::labels::{LabelImage as LabelPng, LabelVoteOptions, label_path, label_points};
+use super::{ImportError, Point, Reconstruction, Shot, colmap, opensfm};
+use crate::camera::Camera;
+use crate::dataset::{
+    Dataset, DatasetError, DatasetSpec, DatasetWriter, DepthEncoding, DepthImage, Frame,
+    ImageFormat, NO_DEPTH, Plane, RgbImage,
+};
+use crate::error::GeometryError;
+use crate::labels::{Label, LabelId, LabelTable};
+use crate::pointcloud::PointCloud;
+use crate::targets::{TargetCloud, TargetOptions, Targets};
+
+/// The camera id of an exported reconstruction (a dataset has one camera).
+pub const EXPORT_CAMERA_ID: &str = "1";
+/// The label table file written next to an exported reconstruction.
+pub const EXPORT_LABEL_TABLE: &str = "labels.json";
+
+/// Errors of [`export_dataset`] and [`import_dataset`].
+#[derive(Debug, Error)]
+pub enum ConvertError {
+    /// Reading or writing the reconstruction or a label image failed; the
+    /// message names the file.
+    #[error(transparent)]
+    Import(#[from] ImportError),
+    /// Reading or writing a dataset folder failed; the message names the file.
+    #[error(transparent)]
+    Dataset(#[from] DatasetError),
+    /// A file could not be copied or written (permissions, full disk).
+    #[error("{}: cannot {action}: {source}", path.display())]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// What was being done.
+        action: &'static str,
+        /// The operating-system error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// An image of a shot is missing. Pass the folder the reconstruction's
+    /// image names are relative to (`--images`).
+    #[error("{}: image of shot {shot:?} not found; pass the folder holding the reconstruction's images (--images)", path.display())]
+    MissingImage {
+        /// The path looked for.
+        path: PathBuf,
+        /// The shot.
+        shot: String,
+    },
+    /// The label PNG of a shot is missing. Every registered image needs
+    /// one, named as the image with `.png` (see [`label_path`]).
+    #[error("{}: label image of shot {shot:?} not found; every registered image needs a label PNG named after it (image name with .png) in the labels folder", path.display())]
+    MissingLabels {
+        /// The path looked for.
+        path: PathBuf,
+        /// The shot.
+        shot: String,
+    },
+    /// An image cannot be decoded, or has another size than its camera.
+    #[error("{}: {reason}", path.display())]
+    BadImage {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong and what to do.
+        reason: String,
+    },
+    /// The reconstruction cannot become one dataset: no shots, several
+    /// different cameras (a dataset has one: import each camera's images
+    /// separately), or two image names that map to one frame name.
+    #[error("{}: {reason}", path.display())]
+    Unsupported {
+        /// The reconstruction.
+        path: PathBuf,
+        /// What is wrong and what to do.
+        reason: String,
+    },
+    /// A label image holds an id that the label table does not list.
+    #[error("{}: label id {id} is not in the label table ({table_len} labels, ids 0..{table_len}); pass a --label-table that lists every id", path.display())]
+    LabelNotInTable {
+        /// The label PNG.
+        path: PathBuf,
+        /// The id found.
+        id: LabelId,
+        /// Size of the table.
+        table_len: usize,
+    },
+    /// Projecting the targets failed (a degenerate camera or pose).
+    #[error("shot {shot:?}: {source}")]
+    Geometry {
+        /// The shot.
+        shot: String,
+        /// The geometric error.
+        #[source]
+        source: GeometryError,
+    },
+}
+
+fn io<'a>(
+    path: &'a Path,
+    action: &'static str,
+) -> impl FnOnce(std::io::Error) -> ConvertError + 'a {
+    move |source| ConvertError::Io {
+        path: path.to_path_buf(),
+        action,
+        source,
+    }
+}
+
+/// Which reconstruction format [`export_dataset`] writes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ExportFormat {
+    /// `reconstruction.json`.
+    OpenSfm,
+    /// `sparse/0/{cameras,images,points3D}.txt`.
+    ColmapText,
+    /// `sparse/0/{cameras,images,points3D}.bin`.
+    ColmapBinary,
+}
+
+/// What [`export_dataset`] wrote.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ExportSummary {
+    /// The reconstruction file or model folder (what [`super::read`] takes).
+    pub reconstruction: PathBuf,
+    /// Shots written.
+    pub shots: usize,
+    /// Points written.
+    pub points: usize,
+}
+
+/// The relative distance tolerance of the visibility test of
+/// [`reconstruction_from_dataset`]'s tracks, in pixel footprints.
+pub const TRACK_FOOTPRINTS: f64 = 2.0;
+
+/// The reconstruction of a dataset: one camera ([`EXPORT_CAMERA_ID`]), one
+/// shot per frame named as its image file (`<frame>.png`), and the points
+/// of its cloud (no labels). Also returns the cloud's labels.
+///
+/// With `tracks`, every point is observed in every frame where it is
+/// visible, as an SfM track would: it projects into the image and its
+/// distance is within `max(3 cm, TRACK_FOOTPRINTS` pixel footprints`)` of
+/// the frame's depth at that pixel. The keypoint is its exact projection.
+/// (Needs the depth images, so only for datasets with rendered depth.)
+///
+/// # Errors
+/// A [`DatasetError`] reading the point cloud or a depth image.
+pub fn reconstruction_from_dataset(
+    dataset: &Dataset,
+    tracks: bool,
+) -> Result<(Reconstruction, Vec<LabelId>), ConvertError> {
+    let ext = dataset.info().image_format.extension();
+    let cloud = dataset.load_point_cloud()?.unwrap_or_default();
+    let camera = *dataset.camera();
+    let mut reconstruction = Reconstruction {
+        cameras: BTreeMap::from([(EXPORT_CAMERA_ID.to_string(), camera)]),
+        shots: dataset
+            .frames()
+            .iter()
+            .map(|f| Shot {
+                name: format!("{}.{ext}", f.name),
+                camera_id: EXPORT_CAMERA_ID.to_string(),
+                pose: f.camera_from_world,
+                keypoints: Vec::new(),
+            })
+            .collect(),
+        points: cloud
+            .positions
+            .iter()
+            .zip(&cloud.colours)
+            .map(|(p, c)| Point {
+                position: p.cast::<f64>(),
+                colour: *c,
+                error: None,
+                track: Vec::new(),
+            })
+            .collect(),
+    };
+    if tracks {
+        let footprint = match camera {
+            Camera::Equirectangular { width, .. } => std::f64::consts::TAU / f64::from(width),
+            Camera::Pinhole { fx, fy, .. } => 1.0 / fx.min(fy),
+        };
+        let observed: Vec<Vec<(u32, nalgebra::Vector2<f64>)>> = (0..dataset.len())
+            .into_par_iter()
+            .map(|i| -> Result<_, ConvertError> {
+                let depth = dataset.load_depth(i)?;
+                let pose = &dataset.frames()[i].camera_from_world;
+                let mut seen = Vec::new();
+                for (k, p) in reconstruction.points.iter().enumerate() {
+                    let x = pose.rotation * p.position + pose.translation;
+                    let d = x.norm();
+                    let Some(pixel) = camera.pixel_from_bearing(x) else {
+                        continue;
+                    };
+                    if !camera.contains(pixel) || d <= 0.0 {
+                        continue;
+                    }
+                    let (col, row) = (pixel.x as u32, pixel.y as u32);
+                    if col >= camera.width() || row >= camera.height() {
+                        continue;
+                    }
+                    let surface = f64::from(*depth.get(col, row));
+                    if surface > 0.0
+                        && (surface - d).abs() <= (TRACK_FOOTPRINTS * footprint * d).max(0.03)
+                    {
+                        seen.push((k as u32, pixel));
+                    }
+                }
+                Ok(seen)
+            })
+            .collect::<Result<_, _>>()?;
+        for (i, seen) in observed.into_iter().enumerate() {
+            let shot = &mut reconstruction.shots[i];
+            for (k, pixel) in seen {
+                reconstruction.points[k as usize]
+                    .track
+                    .push(super::Observation {
+                        shot: i as u32,
+                        keypoint: shot.keypoints.len() as u32,
+                    });
+                shot.keypoints.push(pixel);
+            }
+        }
+    }
+    Ok((reconstruction, cloud.labels))
+}
+
+/// Writes a dataset as a reconstruction in `out`: the model
+/// (`reconstruction.json` with `tracks.csv`, or `sparse/0/`) with tracks
+/// (see [`reconstruction_from_dataset`]), `images/<frame>.<ext>` and
+/// `labels/<frame>.png` (copies of the dataset's files) and `labels.json`.
+///
+/// # Errors
+/// [`ConvertError`] naming the file that could not be read or written.
+pub fn export_dataset(
+    dataset: &Dataset,
+    format: ExportFormat,
+    out: &Path,
+) -> Result<ExportSummary, ConvertError> {
+    let (reconstruction, _) = reconstruction_from_dataset(dataset, true)?;
+    std::fs::create_dir_all(out).map_err(io(out, "create"))?;
+    let model = match format {
+        ExportFormat::OpenSfm => {
+            let file = out.join("reconstruction.json");
+            opensfm::write(&file, std::slice::from_ref(&reconstruction))?;
+            opensfm::write_tracks(&out.join("tracks.csv"), &reconstruction)?;
+            file
+        }
+        ExportFormat::ColmapText | ExportFormat::ColmapBinary => {
+            let dir = out.join("sparse").join("0");
+            std::fs::create_dir_all(&dir).map_err(io(&dir, "create"))?;
+            if format == ExportFormat::ColmapText {
+                colmap::write_text(&dir, &reconstruction)?;
+            } else {
+                colmap::write_binary(&dir, &reconstruction)?;
+            }
+            dir
+        }
+    };
+    let (images, labels) = (out.join("images"), out.join("labels"));
+    for dir in [&images, &labels] {
+        std::fs::create_dir_all(dir).map_err(io(dir, "create"))?;
+    }
+    for (i, shot) in reconstruction.shots.iter().enumerate() {
+        let to = images.join(&shot.name);
+        std::fs::copy(dataset.rgb_path(i), &to).map_err(io(&to, "copy an image to"))?;
+        let to = label_path(&labels, shot);
+        std::fs::copy(dataset.labels_path(i), &to).map_err(io(&to, "copy a label image to"))?;
+    }
+    let table = out.join(EXPORT_LABEL_TABLE);
+    let text = serde_json::to_string_pretty(dataset.labels()).map_err(|e| ConvertError::Io {
+        path: table.clone(),
+        action: "serialise",
+        source: e.into(),
+    })?;
+    std::fs::write(&table, text).map_err(io(&table, "write"))?;
+    Ok(ExportSummary {
+        reconstruction: model,
+        shots: reconstruction.shots.len(),
+        points: reconstruction.points.len(),
+    })
+}
+
+/// Options of [`import_dataset`].
+#[derive(Debug, Clone, Default)]
+pub struct ImportOptions {
+    /// The label table. Without one, a table is built from the ids found in
+    /// the label images: `0..=max`, each a class `class_<id>`, except ids at
+    /// or above [`ImportOptions::first_instance`], which become instances
+    /// `instance_<id>` of class `building`.
+    pub label_table: Option<LabelTable>,
+    /// Without a label table: the first id that is a building instance
+    /// (`None`: every id is a class, so the dataset has no targets).
+    pub first_instance: Option<LabelId>,
+    /// How points vote for their labels.
+    pub votes: LabelVoteOptions,
+    /// How targets are projected (splat radius).
+    pub targets: TargetOptions,
+    /// How the targets' distances are stored.
+    pub depth_encoding: DepthEncoding,
+    /// The dataset's name (`dataset.json`); default `imported`.
+    pub name: Option<String>,
+    /// Provenance stored in `dataset.json` (`generator`).
+    pub generator: serde_json::Value,
+}
+
+/// What [`import_dataset`] did.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ImportSummary {
+    /// Frames written.
+    pub frames: usize,
+    /// Points in the reconstruction.
+    pub points: usize,
+    /// Points that got a label (and are in `points.ply`).
+    pub labelled_points: usize,
+    /// Points no image voted for.
+    pub unseen_points: usize,
+    /// Points whose votes disagreed too much.
+    pub ambiguous_points: usize,
+    /// The label table used.
+    pub label_table: LabelTable,
+    /// Whether it was built from the ids found (no table given).
+    pub label_table_built: bool,
+    /// Instance pixels over all frames.
+    pub instance_pixels: usize,
+    /// Pixels with a target over all frames.
+    pub target_pixels: usize,
+    /// Bytes written.
+    pub bytes: u64,
+}
+
+/// The frame name of an image name: without its extension, every character
+/// outside `[A-Za-z0-9_.-]` (a `/` of a sub-folder, say) replaced by `_`.
+pub fn frame_name(image_name: &str) -> String {
+    let stem = Path::new(image_name).with_extension("");
+    let mut name: String = stem
+        .to_string_lossy()
+        .chars()
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || matches!(c, '_' | '-' | '.') {
+                c
+            } else {
+                '_'
+            }
+        })
+        .collect();
+    if name.is_empty() || name.starts_with('.') {
+        name.insert(0, '_');
+    }
+    name.truncate(200);
+    name
+}
+
+/// The targets as depth: the distance from the camera centre to each target
+/// point, [`NO_DEPTH`] where a pixel has none (see the module docs for the
+/// error of scene coordinates derived from it).
+pub fn targets_to_depth(targets: &Targets, centre: &Vector3<f64>) -> DepthImage {
+    let data = targets
+        .coords
+        .iter()
+        .map(|c| {
+            if c[0].is_nan() {
+                NO_DEPTH
+            } else {
+                let p = Vector3::new(f64::from(c[0]), f64::from(c[1]), f64::from(c[2]));
+                (p - centre).norm() as f32
+            }
+        })
+        .collect();
+    DepthImage {
+        width: targets.width,
+        height: targets.height,
+        data,
+    }
+}
+
+/// The largest distance between a target point at distance `distance_m` and
+/// the scene coordinate derived from its stored depth (module docs): the
+/// pixel-centre ray offset plus the log16 rounding.
+pub fn target_depth_error_bound(camera: &Camera, encoding: &DepthEncoding, distance_m: f64) -> f64 {
+    let angle = match *camera {
+        Camera::Equirectangular { width, .. } => {
+            std::f64::consts::PI * std::f64::consts::SQRT_2 / f64::from(width)
+        }
+        Camera::Pinhole { fx, fy, .. } => 1.0 / (std::f64::consts::SQRT_2 * fx.min(fy)),
+    };
+    let DepthEncoding::Log16 { min_m, max_m } = *encoding;
+    let rounding = 0.5 * (max_m / min_m).ln() / 65534.0;
+    // f32 storage of the point and of the depth: a few ulps.
+    distance_m * (angle + rounding * 1.01 + 1e-6)
+}
+
+fn read_rgb(path: &Path, shot: &Shot, camera: &Camera) -> Result<RgbImage, ConvertError> {
+    let bad = |reason: String| ConvertError::BadImage {
+        path: path.to_path_buf(),
+        reason,
+    };
+    let reader = match ImageReader::open(path) {
+        Ok(r) => r,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+            return Err(ConvertError::MissingImage {
+                path: path.to_path_buf(),
+                shot: shot.name.clone(),
+            });
+        }
+        Err(e) => return Err(io(path, "read")(e)),
+    };
+    let image = reader
+        .with_guessed_format()
+        .map_err(io(path, "read"))?
+        .decode()
+        .map_err(|e| bad(format!("cannot decode image (truncated or corrupt?): {e}")))?;
+    if (image.width(), image.height()) != (camera.width(), camera.height()) {
+        return Err(bad(format!(
+            "image is {}x{} but its camera is {}x{}: import the images the reconstruction \
+             was made from",
+            image.width(),
+            image.height(),
+            camera.width(),
+            camera.height()
+        )));
+    }
+    let rgb = match image {
+        DynamicImage::ImageRgb8(b) => b,
+        other => other.to_rgb8(),
+    };
+    let (width, height) = rgb.dimensions();
+    let data = rgb
+        .into_raw()
+        .chunks_exact(3)
+        .map(|c| [c[0], c[1], c[2]])
+        .collect();
+    Ok(RgbImage {
+        width,
+        height,
+        data,
+    })
+}
+
+fn read_labels(labels_dir: &Path, shot: &Shot, camera: &Camera) -> Result<LabelPng, ConvertError> {
+    let path = label_path(labels_dir, shot);
+    match LabelPng::read_png_for(&path, camera) {
+        Err(ImportError::Missing { .. }) => Err(ConvertError::MissingLabels {
+            path,
+            shot: shot.name.clone(),
+        }),
+        other => Ok(other?),
+    }
+}
+
+/// The label table built from the ids found (see [`ImportOptions::label_table`]).
+pub fn built_label_table(max_id: LabelId, first_instance: Option<LabelId>) -> LabelTable {
+    LabelTable {
+        labels: (0..=max_id)
+            .map(|id| {
+                let instance = first_instance.is_some_and(|f| id >= f);
+                Label {
+                    id,
+                    name: if instance {
+                        format!("instance_{id}")
+                    } else {
+                        format!("class_{id}")
+                    },
+                    class: if instance {
+                        "building".into()
+                    } else {
+                        format!("class_{id}")
+                    },
+                    is_instance: instance,
+                }
+            })
+            .collect(),
+    }
+}
+
+/// Imports a reconstruction as a dataset folder `out` (see the module docs):
+/// label PNGs from `labels_dir` (named as [`label_path`]), images from
+/// `images_dir` (re-encoded as PNG: lossless), points labelled by voting,
+/// targets projected with the paper's rule and stored as depth.
+///
+/// `source` names the reconstruction in errors.
+///
+/// # Errors
+/// [`ConvertError`]: a missing or wrong-size label PNG or image (named),
+/// a label id outside the table, several cameras, no shots, an existing
+/// dataset in `out`.
+pub fn import_dataset(
+    reconstruction: &Reconstruction,
+    source: &Path,
+    labels_dir: &Path,
+    images_dir: &Path,
+    out: &Path,
+    options: &ImportOptions,
+) -> Result<ImportSummary, ConvertError> {
+    let unsupported = |reason: String| ConvertError::Unsupported {
+        path: source.to_path_buf(),
+        reason,
+    };
+    reconstruction.validate()?;
+    if reconstruction.shots.is_empty() {
+        return Err(unsupported(
+            "the reconstruction has no registered images".into(),
+        ));
+    }
+    if !labels_dir.is_dir() {
+        return Err(ConvertError::Import(ImportError::Missing {
+            path: labels_dir.to_path_buf(),
+            expected: "the folder of label PNGs (one per image, named after it with .png)",
+        }));
+    }
+    if !images_dir.is_dir() {
+        return Err(ConvertError::Import(ImportError::Missing {
+            path: images_dir.to_path_buf(),
+            expected: "the folder of the reconstruction's images (--images)",
+        }));
+    }
+    // One camera: a dataset has one.
+    let first = &reconstruction.shots[0];
+    let camera = *reconstruction
+        .camera_of(first)
+        .ok_or_else(|| unsupported(format!("shot {:?} has no camera", first.name)))?;
+    if let Some(shot) = reconstruction
+        .shots
+        .iter()
+        .find(|s| reconstruction.camera_of(s) != Some(&camera))
+    {
+        return Err(unsupported(format!(
+            "shots {:?} and {:?} have different cameras; a dataset has one camera: import the \
+             images of each camera separately",
+            first.name, shot.name
+        )));
+    }
+    let mut names: HashMap<String, &str> = HashMap::new();
+    let mut frames = Vec::with_capacity(reconstruction.shots.len());
+    for shot in &reconstruction.shots {
+        let name = frame_name(&shot.name);
+        if let Some(other) = names.insert(name.clone(), &shot.name) {
+            return Err(unsupported(format!(
+                "images {other:?} and {:?} both become frame {name:?}; rename one",
+                shot.name
+            )));
+        }
+        frames.push(Frame {
+            name,
+            camera_from_world: shot.pose,
+        });
+    }
+
+    // Pass 1: vote, and check (or collect) the label ids.
+    let table_len = options.label_table.as_ref().map(LabelTable::len);
+    let mut max_id: LabelId = 0;
+    let mut load_error = None;
+    let votes = label_points(reconstruction, options.votes.clone(), |_, shot| {
+        let labels = match read_labels(labels_dir, shot, &camera) {
+            Ok(l) => l,
+            Err(e) => {
+                // label_points wants an ImportError: keep ours and stop.
+                let path = label_path(labels_dir, shot);
+                load_error = Some(e);
+                return Err(ImportError::Missing {
+                    path,
+                    expected: "a label PNG",
+                });
+            }
+        };
+        let image_max = labels.labels().iter().copied().max().unwrap_or(0);
+        if let Some(n) = table_len
+            && usize::from(image_max) >= n
+        {
+            load_error = Some(ConvertError::LabelNotInTable {
+                path: label_path(labels_dir, shot),
+                id: image_max,
+                table_len: n,
+            });
+            return Err(ImportError::Missing {
+                path: label_path(labels_dir, shot),
+                expected: "a label PNG",
+            });
+        }
+        max_id = max_id.max(image_max);
+        Ok(Some(labels))
+    });
+    let votes = match (votes, load_error) {
+        (_, Some(e)) => return Err(e),
+        (v, None) => v?,
+    };
+    let (table, built) = match &options.label_table {
+        Some(t) => (t.clone(), false),
+        None => (built_label_table(max_id, options.first_instance), true),
+    };
+    let cloud: PointCloud = reconstruction.labelled_point_cloud(&votes.labels);
+    let prepared = TargetCloud::new(&cloud.positions, &cloud.labels, &table.instance_mask())
+        .map_err(|e| ConvertError::Geometry {
+            shot: String::new(),
+            source: e,
+        })?;
+
+    // Pass 2: frames.
+    let writer = DatasetWriter::create(
+        out,
+        DatasetSpec {
+            name: options.name.clone().unwrap_or_else(|| "imported".into()),
+            description: format!(
+                "imported from {}: targets projected from the voted point cloud, stored as depth",
+                source.display()
+            ),
+            camera,
+            labels: table.clone(),
+            image_format: ImageFormat::Png,
+            depth_encoding: options.depth_encoding,
+            generator: options.generator.clone(),
+        },
+    )?;
+    let bytes = AtomicU64::new(0);
+    let instance_pixels = AtomicUsize::new(0);
+    let target_pixels = AtomicUsize::new(0);
+    reconstruction.shots.par_iter().zip(&frames).try_for_each(
+        |(shot, frame)| -> Result<(), ConvertError> {
+            let labels = read_labels(labels_dir, shot, &camera)?;
+            let rgb = read_rgb(&images_dir.join(&shot.name), shot, &camera)?;
+            let targets = prepared
+                .project(&camera, &shot.pose, labels.labels(), &options.targets)
+                .map_err(|source| ConvertError::Geometry {
+                    shot: shot.name.clone(),
+                    source,
+                })?;
+            instance_pixels.fetch_add(targets.counts.instance_pixels, Ordering::Relaxed);
+            target_pixels.fetch_add(targets.counts.target_pixels, Ordering::Relaxed);
+            let depth = targets_to_depth(&targets, &shot.pose.centre_in_world());
+            let labels = Plane {
+                width: labels.width(),
+                height: labels.height(),
+                data: labels.into_labels(),
+            };
+            let n = writer.write_frame(&frame.name, &rgb, &labels, &depth)?;
+            bytes.fetch_add(n, Ordering::Relaxed);
+            Ok(())
+        },
+    )?;
+    let n = writer.finish(&frames, Some(&cloud))?;
+    Ok(ImportSummary {
+        frames: frames.len(),
+        points: reconstruction.points.len(),
+        labelled_points: votes.labelled,
+        unseen_points: votes.unseen,
+        ambiguous_points: votes.ambiguous,
+        label_table: table,
+        label_table_built: built,
+        instance_pixels: instance_pixels.into_inner(),
+        target_pixels: target_pixels.into_inner(),
+        bytes: bytes.into_inner() + n,
+    })
+}
