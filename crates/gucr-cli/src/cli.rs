@@ -31,6 +31,12 @@ pub enum Command {
     /// Generate a SceneCity-like synthetic city: a database and three query
     /// sets (track, missing, othercam) as dataset folders.
     Synth(crate::cmd::synth::SynthArgs),
+    /// Write a dataset folder as an OpenSfM or COLMAP reconstruction with
+    /// its images, label PNGs and label table.
+    Export(crate::cmd::export::ExportArgs),
+    /// Import an OpenSfM or COLMAP reconstruction with label PNGs as a
+    /// dataset folder: points labelled by voting, targets by projection.
+    Import(crate::cmd::import::ImportArgs),
 }
 
 /// `gucr map`: map files.

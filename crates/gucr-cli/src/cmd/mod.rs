@@ -4,6 +4,8 @@ use anyhow::Result;
 
 use crate::cli::{Cli, Command};
 
+pub mod export;
+pub mod import;
 mod localise;
 mod map;
 pub mod pnp;
@@ -29,6 +31,14 @@ pub fn run(cli: Cli) -> Result<Outcome> {
         Command::Map(args) => map::run(args),
         Command::Pnp(args) => {
             pnp::run(&args)?;
+            Ok(Outcome::Success)
+        }
+        Command::Export(args) => {
+            export::run(&args)?;
+            Ok(Outcome::Success)
+        }
+        Command::Import(args) => {
+            import::run(&args)?;
             Ok(Outcome::Success)
         }
         Command::Synth(args) => {
