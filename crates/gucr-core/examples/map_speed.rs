@@ -125,11 +125,19 @@ fn main() -> Result<(), Box<dyn Error>> {
     }
 
     let network = vec![7u8; 50 << 20];
+    // The contract of an ImageNet-normalised 512x256 network for this label table.
+    let contract: gucr_core::model::NetworkContract = serde_json::from_value(serde_json::json!({
+        "input_width": 512, "input_height": 256,
+        "mean": gucr_core::map::NetworkInput::IMAGENET_MEAN,
+        "std": gucr_core::map::NetworkInput::IMAGENET_STD,
+        "num_labels": labels.len(), "output_stride": 4,
+        "input_name": "image", "output_name": "head",
+    }))?;
     let t = Instant::now();
     let map = GMap::builder(&labels, Camera::equirectangular(512, 256), &whitening.stats)
         .point_cloud(&cloud)
         .cuboids(&cuboids)
-        .network_onnx(&network)
+        .network(&network, contract)
         .build()?;
     let build = t.elapsed().as_secs_f64();
     let mb = map.as_bytes().len() as f64 / 1e6;

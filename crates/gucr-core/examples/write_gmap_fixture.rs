@@ -45,13 +45,21 @@ fn main() -> Result<(), Box<dyn Error>> {
     let network: Vec<u8> = (0..300u32).map(|i| (i * 31 % 256) as u8).collect();
     let camera = Camera::equirectangular(64, 32);
     let input = NetworkInput::imagenet(32, 16);
+    // The contract of an ImageNet-normalised 32x16 network for this label table.
+    let contract: gucr_core::model::NetworkContract = serde_json::from_value(json!({
+        "input_width": 32, "input_height": 16,
+        "mean": NetworkInput::IMAGENET_MEAN,
+        "std": NetworkInput::IMAGENET_STD,
+        "num_labels": labels.len(), "output_stride": 4,
+        "input_name": "image", "output_name": "head",
+    }))?;
     let ransac = json!({"max_iterations": 1000, "threshold_deg": 0.22});
     let provenance = json!({"fixture": "write_gmap_fixture", "seed": 5});
     let map = GMap::builder(&labels, camera, &stats)
         .input(input)
         .ransac(ransac.clone())
         .provenance(provenance.clone())
-        .network_onnx(&network)
+        .network(&network, contract)
         .point_cloud(&cloud)
         .cuboids(&cuboids)
         .build()?;

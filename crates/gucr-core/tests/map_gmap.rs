@@ -9,6 +9,7 @@ use gucr_core::map::gmap::{FORMAT_VERSION, HEADER_LEN, MAGIC, section};
 use gucr_core::map::{
     CuboidFitOptions, GMap, MapError, NetworkInput, WhiteningOptions, fit_cuboids, instance_stats,
 };
+use gucr_core::model::{ChannelOrder, NetworkContract, OutputLayout, ResizeFilter};
 use gucr_core::nalgebra::Vector3;
 use gucr_core::{Camera, InstanceStats, LabelTable, PointCloud};
 use serde_json::json;
@@ -38,6 +39,24 @@ fn parts() -> Parts {
     }
 }
 
+/// A contract for the full map's network: 256x128 `ImageNet` input, one
+/// logit per label of `labels`.
+fn contract(labels: &LabelTable) -> NetworkContract {
+    NetworkContract {
+        input_width: 256,
+        input_height: 128,
+        channel_order: ChannelOrder::Rgb,
+        mean: NetworkInput::IMAGENET_MEAN,
+        std: NetworkInput::IMAGENET_STD,
+        resize: ResizeFilter::Area,
+        num_labels: u32::try_from(labels.len()).expect("a small table"),
+        output_layout: OutputLayout::LabelsThenXyzNchw,
+        output_stride: 4,
+        input_name: "image".into(),
+        output_name: "head".into(),
+    }
+}
+
 fn camera() -> Camera {
     Camera::equirectangular(512, 256)
 }
@@ -47,7 +66,7 @@ fn full_map(p: &Parts) -> GMap {
         .input(NetworkInput::imagenet(256, 128))
         .ransac(json!({"max_iterations": 1000, "threshold_deg": 0.22}))
         .provenance(json!({"seed": 21, "dataset": "/data/city", "config": {"epochs": 3}}))
-        .network_onnx(&p.network)
+        .network(&p.network, contract(&p.labels))
         .point_cloud(&p.cloud)
         .cuboids(&p.cuboids)
         .build()
@@ -86,6 +105,7 @@ fn every_section_round_trips_through_a_file() {
     assert_eq!(back.instances(), p.stats.as_slice());
     assert_eq!(back.cuboids(), Some(p.cuboids.as_slice()));
     assert_eq!(back.network_onnx(), Some(p.network.as_slice()));
+    assert_eq!(back.network_contract(), Some(&contract(&p.labels)));
     assert_eq!(back.point_cloud().as_ref(), Some(&p.cloud));
     assert_eq!(back.point_count(), Some(p.cloud.len()));
     let table = back.instance_table();
@@ -139,6 +159,7 @@ fn minimal_map_has_no_optional_sections() {
     assert!(back.instances().is_empty());
     assert_eq!(back.cuboids(), None);
     assert_eq!(back.network_onnx(), None);
+    assert_eq!(back.network_contract(), None);
     assert_eq!(back.point_positions(), None);
     assert_eq!(back.point_cloud(), None);
     assert_eq!(back.input(), &NetworkInput::imagenet(64, 48));
@@ -600,4 +621,86 @@ fn extra_sections_are_listed_and_ignored() {
         build("x", vec![5]),
         Err(MapError::InvalidContent { .. })
     ));
+}
+
+#[test]
+fn a_network_needs_a_contract_that_fits_the_map() {
+    let p = parts();
+    let build = |contract: NetworkContract, input: Option<NetworkInput>| {
+        let mut b = GMap::builder(&p.labels, camera(), &p.stats).network(&p.network, contract);
+        if let Some(input) = input {
+            b = b.input(input);
+        }
+        b.build()
+    };
+    let content = |r: Result<GMap, MapError>, want: &str| match r {
+        Err(MapError::InvalidContent { what, reason }) => {
+            assert_eq!(what, "network contract");
+            assert!(reason.contains(want), "{reason}");
+        }
+        other => panic!("expected a refused contract, got {other:?}"),
+    };
+    // Without an input section the map takes the contract's; a BGR
+    // contract's mean and std are stored in RGB order.
+    let mut bgr = contract(&p.labels);
+    bgr.channel_order = ChannelOrder::Bgr;
+    bgr.mean = [0.1, 0.2, 0.3];
+    let map = build(bgr.clone(), None).expect("a consistent map");
+    assert_eq!(map.input().mean, [0.3, 0.2, 0.1]);
+    assert_eq!((map.input().width, map.input().height), (256, 128));
+    assert_eq!(map.network_contract(), Some(&bgr));
+
+    let mut wrong = contract(&p.labels);
+    wrong.num_labels += 1;
+    content(build(wrong, None), "label table has");
+    content(
+        build(contract(&p.labels), Some(NetworkInput::imagenet(128, 64))),
+        "differs from the map's input",
+    );
+    let mut invalid = contract(&p.labels);
+    invalid.output_stride = 3;
+    content(build(invalid, None), "output_stride");
+}
+
+#[test]
+fn a_network_without_a_fitting_contract_is_refused_at_open() {
+    let map = full_map(&parts());
+    let bytes = map.as_bytes();
+    // A contract for another label table (the num_labels digit edited).
+    let n = map.labels().len();
+    let from = format!("\"num_labels\":{n}");
+    let to = format!("\"num_labels\":{}", n + 1);
+    assert_eq!(from.len(), to.len(), "the test edits one digit");
+    let bad = replace_in_section(
+        bytes,
+        section::NETWORK_CONTRACT,
+        from.as_bytes(),
+        to.as_bytes(),
+    );
+    expect_invalid(GMap::from_bytes(&bad), section::NETWORK_CONTRACT);
+    // The contract dropped: the message says how to put the network back.
+    let bad = rewrite(
+        bytes,
+        |m| m.sections.retain(|s| s.name != section::NETWORK_CONTRACT),
+        |_, out| {
+            let s = map.section(section::NETWORK_CONTRACT).unwrap().0;
+            out[s.offset as usize..(s.offset + s.length) as usize].fill(0);
+        },
+    );
+    match GMap::from_bytes(&bad) {
+        Err(e @ MapError::NetworkWithoutContract { .. }) => {
+            assert!(e.to_string().contains("gucr map add-network"), "{e}");
+        }
+        other => panic!("{other:?}"),
+    }
+    // The network dropped, its contract left.
+    let bad = rewrite(
+        bytes,
+        |m| m.sections.retain(|s| s.name != section::NETWORK_ONNX),
+        |_, out| {
+            let s = map.section(section::NETWORK_ONNX).unwrap().0;
+            out[s.offset as usize..(s.offset + s.length) as usize].fill(0);
+        },
+    );
+    expect_invalid(GMap::from_bytes(&bad), section::NETWORK_CONTRACT);
 }

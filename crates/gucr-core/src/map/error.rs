@@ -163,6 +163,19 @@ pub enum MapError {
         /// What is wrong.
         reason: String,
     },
+    /// The map embeds an ONNX network but not the `network.contract` section
+    /// that says how to feed it and read its output (a map written before
+    /// contracts were stored, or by a foreign writer).
+    #[error(
+        "{} holds a network (`network.onnx`) without its contract (`network.contract`); \
+         rebuild the map (`gucr map build`) and put the network in with its contract \
+         (`gucr map add-network MAP --onnx model.onnx --contract contract.json --out NEW.gmap`)",
+        path.display()
+    )]
+    NetworkWithoutContract {
+        /// The file.
+        path: PathBuf,
+    },
     /// `.gmap` arrays are little-endian and read in place; this host is
     /// big-endian. Read the file with the Python reader instead.
     #[error("reading .gmap files in place needs a little-endian host")]

@@ -35,6 +35,7 @@ use super::cuboid::Cuboid;
 use super::error::MapError;
 use crate::camera::Camera;
 use crate::labels::LabelTable;
+use crate::model::{ChannelOrder, NetworkContract};
 use crate::pointcloud::PointCloud;
 use crate::unwhiten::{InstanceStats, InstanceTable};
 
@@ -70,8 +71,12 @@ pub mod section {
     pub const INSTANCE_UNWHITENING: &str = "instances.unwhitening";
     /// `W_l⁻¹`, row-major (`f64 [N, 3, 3]`). Required.
     pub const INSTANCE_WHITENING: &str = "instances.whitening";
-    /// The ONNX network (`u8 [bytes]`). Optional.
+    /// The ONNX network (`u8 [bytes]`). Optional, with [`NETWORK_CONTRACT`].
     pub const NETWORK_ONNX: &str = "network.onnx";
+    /// What the network takes and gives (JSON,
+    /// [`crate::model::NetworkContract`]). Present exactly when
+    /// [`NETWORK_ONNX`] is.
+    pub const NETWORK_CONTRACT: &str = "network.contract";
     /// Point positions (`f32 [P, 3]`). Optional, with the other `points.*`.
     pub const POINT_POSITION: &str = "points.position";
     /// Point colours RGB (`u8 [P, 3]`).
@@ -88,7 +93,7 @@ pub mod section {
     pub const CUBOID_YAW: &str = "cuboids.yaw";
 
     /// Every section name of version 1.
-    pub const ALL: [&str; 17] = [
+    pub const ALL: [&str; 18] = [
         LABELS,
         CAMERA,
         INPUT,
@@ -99,6 +104,7 @@ pub mod section {
         INSTANCE_UNWHITENING,
         INSTANCE_WHITENING,
         NETWORK_ONNX,
+        NETWORK_CONTRACT,
         POINT_POSITION,
         POINT_COLOUR,
         POINT_LABEL,
@@ -200,6 +206,22 @@ pub struct NetworkInput {
 }
 
 impl NetworkInput {
+    /// The input a network contract describes (its mean and std put in RGB
+    /// order).
+    pub fn of_contract(contract: &NetworkContract) -> Self {
+        let (mut mean, mut std) = (contract.mean, contract.std);
+        if contract.channel_order == ChannelOrder::Bgr {
+            mean.reverse();
+            std.reverse();
+        }
+        Self {
+            width: contract.input_width,
+            height: contract.input_height,
+            mean,
+            std,
+        }
+    }
+
     /// The `ImageNet` mean of torchvision's pretrained backbones.
     pub const IMAGENET_MEAN: [f32; 3] = [0.485, 0.456, 0.406];
     /// The `ImageNet` standard deviation of torchvision's pretrained backbones.
@@ -535,7 +557,7 @@ pub struct GMapBuilder<'a> {
     input: Option<NetworkInput>,
     ransac: Value,
     provenance: Value,
-    network_onnx: Option<&'a [u8]>,
+    network: Option<(&'a [u8], NetworkContract)>,
     points: Option<&'a PointCloud>,
     cuboids: Option<&'a [Cuboid]>,
     extras: Vec<(String, Dtype, Vec<u64>, &'a [u8])>,
@@ -551,7 +573,7 @@ impl<'a> GMapBuilder<'a> {
             input: None,
             ransac: Value::Object(serde_json::Map::new()),
             provenance: Value::Object(serde_json::Map::new()),
-            network_onnx: None,
+            network: None,
             points: None,
             cuboids: None,
             extras: Vec::new(),
@@ -576,9 +598,16 @@ impl<'a> GMapBuilder<'a> {
         self
     }
 
-    /// The ONNX network's bytes.
-    pub fn network_onnx(mut self, bytes: &'a [u8]) -> Self {
-        self.network_onnx = Some(bytes);
+    /// The ONNX network's bytes and its contract.
+    ///
+    /// The container does not interpret the bytes (`gucr map add-network`
+    /// loads them with ONNX Runtime first); [`build`](Self::build) checks the
+    /// contract itself: valid fields, `num_labels` equal to the label
+    /// table's length, and the same input size and normalisation as
+    /// [`input`](Self::input) when that is set (when it is not, the input
+    /// section is derived from the contract).
+    pub fn network(mut self, onnx: &'a [u8], contract: NetworkContract) -> Self {
+        self.network = Some((onnx, contract));
         self
     }
 
@@ -612,12 +641,18 @@ impl<'a> GMapBuilder<'a> {
     pub fn build(self) -> Result<GMap, MapError> {
         self.camera.validate()?;
         check_labels(self.labels).map_err(|r| MapError::content("label table", r))?;
-        let input = self
-            .input
-            .unwrap_or_else(|| NetworkInput::imagenet(self.camera.width(), self.camera.height()));
+        let input = match (&self.input, &self.network) {
+            (Some(input), _) => *input,
+            (None, Some((_, contract))) => NetworkInput::of_contract(contract),
+            (None, None) => NetworkInput::imagenet(self.camera.width(), self.camera.height()),
+        };
         input
             .check()
             .map_err(|r| MapError::content("network input", r))?;
+        if let Some((_, contract)) = &self.network {
+            check_contract(contract, self.labels, &input)
+                .map_err(|r| MapError::content("network contract", r))?;
+        }
         check_object(&self.ransac).map_err(|r| MapError::content("ransac", r))?;
         check_object(&self.provenance).map_err(|r| MapError::content("provenance", r))?;
         check_instances(self.labels, self.instances)
@@ -708,13 +743,14 @@ impl<'a> GMapBuilder<'a> {
                 payload: Payload::U16(&cloud.labels),
             });
         }
-        if let Some(onnx) = self.network_onnx {
+        if let Some((onnx, contract)) = &self.network {
             pending.push(Pending {
                 name: section::NETWORK_ONNX.to_owned(),
                 dtype: Dtype::U8,
                 shape: vec![onnx.len() as u64],
                 payload: Payload::Bytes(onnx),
             });
+            pending.push(json_section(section::NETWORK_CONTRACT, contract)?);
         }
         for (name, dtype, shape, bytes) in self.extras {
             let what = || format!("extra section `{name}`");
@@ -766,6 +802,39 @@ fn check_labels(labels: &LabelTable) -> Result<(), String> {
                 )
             });
         }
+    }
+    Ok(())
+}
+
+/// Checks a network contract against the map it goes into.
+fn check_contract(
+    contract: &NetworkContract,
+    labels: &LabelTable,
+    input: &NetworkInput,
+) -> Result<(), String> {
+    contract.validate().map_err(|e| e.to_string())?;
+    if contract.num_labels as usize != labels.len() {
+        return Err(format!(
+            "the contract says the network predicts {} labels but the map's label table has {}: \
+             the network was trained for another label table; retrain or re-export it for this map",
+            contract.num_labels,
+            labels.len()
+        ));
+    }
+    let expected = NetworkInput::of_contract(contract);
+    if *input != expected {
+        return Err(format!(
+            "the contract's input ({}x{}, RGB mean {:?}, std {:?}) differs from the map's input \
+             section ({}x{}, mean {:?}, std {:?}); leave the input unset so that it follows the contract",
+            expected.width,
+            expected.height,
+            expected.mean,
+            expected.std,
+            input.width,
+            input.height,
+            input.mean,
+            input.std
+        ));
     }
     Ok(())
 }
@@ -888,7 +957,7 @@ pub struct GMap {
     provenance: Value,
     instances: Vec<InstanceStats>,
     cuboids: Option<Vec<Cuboid>>,
-    network: Option<Range<usize>>,
+    network: Option<(Range<usize>, NetworkContract)>,
     points: Option<[Range<usize>; 3]>,
 }
 
@@ -1058,7 +1127,14 @@ impl GMap {
 
     /// The ONNX network's bytes, in place, when the map has one.
     pub fn network_onnx(&self) -> Option<&[u8]> {
-        self.network.clone().map(|r| &self.as_bytes()[r])
+        self.network
+            .as_ref()
+            .map(|(r, _)| &self.as_bytes()[r.clone()])
+    }
+
+    /// The network's contract, when the map has a network.
+    pub fn network_contract(&self) -> Option<&NetworkContract> {
+        self.network.as_ref().map(|(_, c)| c)
     }
 
     /// Number of points, when the map has a point cloud.
@@ -1113,7 +1189,7 @@ impl GMap {
             instances_with_stats: self.instances.len(),
             points: self.point_count(),
             cuboids: self.cuboids.as_ref().map(Vec::len),
-            network_bytes: self.network.as_ref().map(ExactSizeIterator::len),
+            network_bytes: self.network.as_ref().map(|(r, _)| r.len()),
             ransac: self.ransac.clone(),
             provenance: self.provenance.clone(),
             sections: self.manifest.sections.clone(),
@@ -1154,12 +1230,32 @@ impl GMap {
             check_cuboids(&labels, cuboids).map_err(|(name, r)| reader.invalid(name, r))?;
         }
         let points = reader.points()?;
-        let network = match reader.find(section::NETWORK_ONNX) {
-            Some(info) => {
+        let network = match (
+            reader.find(section::NETWORK_ONNX),
+            reader.find(section::NETWORK_CONTRACT),
+        ) {
+            (Some(info), Some(_)) => {
                 reader.expect(info, Dtype::U8, &[None])?;
-                Some(info.offset as usize..(info.offset + info.length) as usize)
+                let contract: NetworkContract = reader.json(section::NETWORK_CONTRACT)?;
+                check_contract(&contract, &labels, &input)
+                    .map_err(|r| reader.invalid(section::NETWORK_CONTRACT, r))?;
+                Some((
+                    info.offset as usize..(info.offset + info.length) as usize,
+                    contract,
+                ))
             }
-            None => None,
+            (Some(_), None) => {
+                return Err(MapError::NetworkWithoutContract {
+                    path: source.clone(),
+                });
+            }
+            (None, Some(_)) => {
+                return Err(reader.invalid(
+                    section::NETWORK_CONTRACT,
+                    "a network contract without the `network.onnx` section",
+                ));
+            }
+            (None, None) => None,
         };
         Ok(Self {
             source,
