@@ -76,6 +76,25 @@ pub enum MapCommand {
         #[arg(long)]
         overwrite: bool,
     },
+    /// Put a trained network into a map: writes a copy of MAP with the ONNX
+    /// model and its contract (after loading the model with ONNX Runtime and
+    /// checking it against the contract and the map's label table).
+    AddNetwork {
+        /// The map file.
+        map: PathBuf,
+        /// The exported network (`.onnx`).
+        #[arg(long)]
+        onnx: PathBuf,
+        /// Its contract (JSON, see docs/network.md).
+        #[arg(long)]
+        contract: PathBuf,
+        /// Where to write the map with the network.
+        #[arg(long)]
+        out: PathBuf,
+        /// Replace an existing output file.
+        #[arg(long)]
+        overwrite: bool,
+    },
     /// Check a .gmap file and print what it holds.
     ///
     /// Prints the camera, network input, labels, instances, points, cuboids,
@@ -96,8 +115,26 @@ pub struct LocaliseArgs {
     /// The map (`.gmap`, from `gucr map build`).
     #[arg(long)]
     pub map: PathBuf,
-    /// The queries: a dataset folder (with `--oracle`: with labels and depth).
+    /// The queries: a dataset folder (its images; its poses are the ground
+    /// truth, its depth gives scene-coordinate metrics), or a folder of PNG
+    /// or JPEG images of the map's camera. With `--oracle`: a dataset folder
+    /// with labels and depth.
     pub queries: PathBuf,
+    /// Ground truth for the metrics: a dataset folder whose frames are
+    /// matched to the queries by name (default: the queries' own dataset).
+    #[arg(long)]
+    pub gt: Option<PathBuf>,
+    /// Network sessions run in parallel, one query each (0: one per core).
+    #[arg(long, default_value_t = 0)]
+    pub networks: usize,
+    /// ONNX Runtime threads inside each session (0: the cores divided among
+    /// the sessions).
+    #[arg(long, default_value_t = 0)]
+    pub intra_threads: usize,
+    /// Keep only pixels whose label probability is at least this (default:
+    /// all pixels).
+    #[arg(long)]
+    pub min_probability: Option<f32>,
     /// Output folder for poses.jsonl, poses.tum and metrics.json.
     #[arg(long)]
     pub out: PathBuf,

@@ -14,7 +14,7 @@ use std::time::Instant;
 use anyhow::{Context, Result, bail};
 use gucr_core::Pose;
 use gucr_core::dataset::Dataset;
-use gucr_core::localise::{LocaliseOptions, localise};
+use gucr_core::localise::{LocaliseOptions, Localised, localise};
 use gucr_core::map::{GMap, cuboid_targets};
 use gucr_core::metrics::{PoseMetrics, SceneCoordAccumulator, pose_metrics};
 use gucr_core::oracle::{OracleNoise, score_scene_points, simulate};
@@ -28,7 +28,7 @@ use crate::cli::LocaliseArgs;
 
 /// One line of `poses.jsonl`.
 #[derive(Debug, Serialize)]
-struct QueryRecord {
+pub(super) struct QueryRecord {
     index: usize,
     name: String,
     status: &'static str,
@@ -50,22 +50,91 @@ struct QueryRecord {
     position_error_m: Option<f64>,
     #[serde(skip_serializing_if = "Option::is_none")]
     rotation_error_deg: Option<f64>,
-    timing_ms: Timing,
+    pub(super) timing_ms: Timing,
 }
 
+impl QueryRecord {
+    /// A failed record (until [`localised`](Self::localised) says otherwise).
+    pub(super) fn new(index: usize, name: String, timing_ms: Timing) -> Self {
+        Self {
+            index,
+            name,
+            status: "failed",
+            reason: None,
+            camera_from_world: None,
+            world_from_camera: None,
+            camera_centre: None,
+            num_correspondences: 0,
+            num_inliers: 0,
+            inlier_ratio: 0.0,
+            iterations: 0,
+            quality: None,
+            position_error_m: None,
+            rotation_error_deg: None,
+            timing_ms,
+        }
+    }
+
+    /// Records a pose, and its errors when the truth is known.
+    pub(super) fn localised(&mut self, loc: &Localised, truth: Option<&Pose>) {
+        let pose = loc.result.pose;
+        let c = pose.centre_in_world();
+        self.status = "ok";
+        self.camera_from_world = Some(pose);
+        self.world_from_camera = Some(pose.inverse());
+        self.camera_centre = Some([c.x, c.y, c.z]);
+        self.num_correspondences = loc.used.len();
+        self.num_inliers = loc.result.num_inliers;
+        self.inlier_ratio = loc.result.quality.inlier_ratio;
+        self.iterations = loc.result.iterations;
+        self.quality = Some(loc.result.quality);
+        if let Some(truth) = truth {
+            self.position_error_m = Some(pose.position_error(truth));
+            self.rotation_error_deg = Some(pose.rotation_error_deg(truth));
+        }
+    }
+
+    /// Whether the query localised.
+    pub(super) fn ok(&self) -> bool {
+        self.status == "ok"
+    }
+
+    /// Why the query failed.
+    pub(super) fn fail(&mut self, reason: String) {
+        self.status = "failed";
+        self.reason = Some(reason);
+    }
+}
+
+/// Milliseconds per stage of one query: `load`, `predict`, `localise` with
+/// `--oracle`; `decode`, `resize`, `inference`, `postprocess`, `localise`
+/// with the map's network.
 #[derive(Debug, Default, Serialize)]
-struct Timing {
-    load: f64,
-    predict: f64,
-    localise: f64,
+pub(super) struct Timing {
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub(super) load: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub(super) predict: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub(super) decode: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub(super) resize: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub(super) inference: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub(super) postprocess: Option<f64>,
+    pub(super) localise: f64,
 }
 
 /// `metrics.json`.
 #[derive(Debug, Serialize)]
-struct MetricsFile {
+pub(super) struct MetricsFile {
     mode: &'static str,
     map: String,
     queries: String,
+    /// Where the ground truth came from (`None`: no ground truth, the pose
+    /// errors are null).
+    ground_truth: Option<String>,
     #[serde(flatten)]
     poses: PoseMetrics,
     n_pixels: u64,
@@ -82,6 +151,38 @@ struct MetricsFile {
     ransac: RansacOptions,
 }
 
+impl MetricsFile {
+    /// `metrics.json` of a batch.
+    #[allow(clippy::too_many_arguments)] // the file's parts, each named
+    pub(super) fn new(
+        mode: &'static str,
+        args: &LocaliseArgs,
+        ground_truth: Option<String>,
+        poses: PoseMetrics,
+        scene: &SceneCoordAccumulator,
+        elapsed_secs: f64,
+        oracle_noise: Option<OracleNoise>,
+        ransac: RansacOptions,
+    ) -> Self {
+        let scene = scene.summary();
+        Self {
+            mode,
+            map: args.map.display().to_string(),
+            queries: args.queries.display().to_string(),
+            ground_truth,
+            n_pixels: scene.n_pixels,
+            pct_within_0_5m: scene.pct_within_0_5m,
+            pct_within_1m: scene.pct_within_1m,
+            pct_within_3m: scene.pct_within_3m,
+            mean_dist_within_3m: scene.mean_dist_within_3m,
+            queries_per_s: poses.n_queries as f64 / elapsed_secs.max(1e-9),
+            poses,
+            oracle_noise,
+            ransac,
+        }
+    }
+}
+
 #[allow(clippy::trivially_copy_pass_by_ref)] // serde's `serialize_with` passes a reference
 fn null_if_nan<S: serde::Serializer>(v: &f64, s: S) -> Result<S::Ok, S::Error> {
     if v.is_finite() {
@@ -94,13 +195,7 @@ fn null_if_nan<S: serde::Serializer>(v: &f64, s: S) -> Result<S::Ok, S::Error> {
 /// Runs `gucr localise`.
 pub fn run(args: &LocaliseArgs) -> Result<Outcome> {
     if !args.oracle {
-        bail!(
-            "only `--oracle` localisation is available yet: maps do not carry a trained network \
-             until the trainer lands (`make train-default`); run `gucr localise --oracle --map {} {} --out {}`",
-            args.map.display(),
-            args.queries.display(),
-            args.out.display()
-        );
+        return super::localise_net::run(args);
     }
     let map = GMap::open(&args.map)?;
     let dataset = Dataset::open(&args.queries).with_context(|| {
@@ -160,25 +255,7 @@ pub fn run(args: &LocaliseArgs) -> Result<Outcome> {
         coord_noise_m: args.noise_m,
         label_error_rate: args.label_error,
     };
-    let ransac = RansacOptions {
-        adaptive: !args.paper,
-        seed: args.seed,
-        // Queries run in parallel; each RANSAC stays on its thread.
-        parallel: false,
-        ..RansacOptions::default()
-    };
-    ransac.validate()?;
-    let options = LocaliseOptions {
-        pose: AbsolutePoseOptions {
-            ransac: ransac.clone(),
-            ..AbsolutePoseOptions::default()
-        },
-        max_correspondences: if args.max_correspondences == 0 {
-            None
-        } else {
-            Some(args.max_correspondences)
-        },
-    };
+    let (ransac, options) = localise_options(args)?;
     fs::create_dir_all(&args.out)
         .with_context(|| format!("cannot create the output folder {}", args.out.display()))?;
 
@@ -208,7 +285,7 @@ pub fn run(args: &LocaliseArgs) -> Result<Outcome> {
                 &options,
                 args.seed,
             );
-            if out.0.status != "ok" {
+            if !out.0.ok() {
                 let k = failures.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
                 progress.set_message(format!("{k} failed"));
             }
@@ -231,27 +308,57 @@ pub fn run(args: &LocaliseArgs) -> Result<Outcome> {
         .map(|f| f.camera_from_world)
         .collect();
     let poses = pose_metrics(&estimates, &truth);
-    let scene = acc.summary();
-    let metrics = MetricsFile {
-        mode: "oracle",
-        map: args.map.display().to_string(),
-        queries: args.queries.display().to_string(),
+    let metrics = MetricsFile::new(
+        "oracle",
+        args,
+        Some(args.queries.display().to_string()),
         poses,
-        n_pixels: scene.n_pixels,
-        pct_within_0_5m: scene.pct_within_0_5m,
-        pct_within_1m: scene.pct_within_1m,
-        pct_within_3m: scene.pct_within_3m,
-        mean_dist_within_3m: scene.mean_dist_within_3m,
-        queries_per_s: n as f64 / elapsed.max(1e-9),
-        oracle_noise: Some(noise),
+        &acc,
+        elapsed,
+        Some(noise),
         ransac,
-    };
+    );
+    let records: Vec<&QueryRecord> = results.iter().map(|r| &r.0).collect();
+    write_outputs(&args.out, &records, &metrics)
+}
 
+/// The pose options of the flags (RANSAC per query, on its thread: queries
+/// run in parallel).
+pub(super) fn localise_options(args: &LocaliseArgs) -> Result<(RansacOptions, LocaliseOptions)> {
+    let ransac = RansacOptions {
+        adaptive: !args.paper,
+        seed: args.seed,
+        // Queries run in parallel; each RANSAC stays on its thread.
+        parallel: false,
+        ..RansacOptions::default()
+    };
+    ransac.validate()?;
+    let options = LocaliseOptions {
+        pose: AbsolutePoseOptions {
+            ransac: ransac.clone(),
+            ..AbsolutePoseOptions::default()
+        },
+        max_correspondences: if args.max_correspondences == 0 {
+            None
+        } else {
+            Some(args.max_correspondences)
+        },
+    };
+    Ok((ransac, options))
+}
+
+/// Writes poses.jsonl, poses.tum and metrics.json, prints the summary and
+/// the failures; exit status 2 when a query failed.
+pub(super) fn write_outputs(
+    out: &Path,
+    records: &[&QueryRecord],
+    metrics: &MetricsFile,
+) -> Result<Outcome> {
     let mut jsonl = String::new();
     let mut tum = String::from(
         "# gucr estimates, TUM format: index tx ty tz qx qy qz qw (world_from_camera)\n",
     );
-    for (record, _, _) in &results {
+    for record in records {
         jsonl.push_str(&serde_json::to_string(record)?);
         jsonl.push('\n');
         if let Some(pose) = &record.world_from_camera {
@@ -264,22 +371,24 @@ pub fn run(args: &LocaliseArgs) -> Result<Outcome> {
             );
         }
     }
-    write_atomic(&args.out.join("poses.jsonl"), jsonl.as_bytes())?;
-    write_atomic(&args.out.join("poses.tum"), tum.as_bytes())?;
+    write_atomic(&out.join("poses.jsonl"), jsonl.as_bytes())?;
+    write_atomic(&out.join("poses.tum"), tum.as_bytes())?;
     write_atomic(
-        &args.out.join("metrics.json"),
-        serde_json::to_string_pretty(&metrics)?.as_bytes(),
+        &out.join("metrics.json"),
+        serde_json::to_string_pretty(metrics)?.as_bytes(),
     )?;
 
-    print_summary(&metrics, &args.out);
-    for (record, _, _) in results.iter().filter(|r| r.0.status != "ok") {
+    print_summary(metrics, out);
+    let mut failed = 0;
+    for record in records.iter().filter(|r| r.status != "ok") {
+        failed += 1;
         eprintln!(
             "  failed: {} ({})",
             record.name,
             record.reason.as_deref().unwrap_or("?")
         );
     }
-    Ok(if poses.n_failed > 0 {
+    Ok(if failed > 0 {
         Outcome::PartialFailure
     } else {
         Outcome::Success
@@ -316,23 +425,15 @@ fn one_query(
     seed: u64,
 ) -> (QueryRecord, SceneCoordAccumulator, Option<Pose>) {
     let frame = &dataset.frames()[i];
-    let mut record = QueryRecord {
-        index: i,
-        name: frame.name.clone(),
-        status: "failed",
-        reason: None,
-        camera_from_world: None,
-        world_from_camera: None,
-        camera_centre: None,
-        num_correspondences: 0,
-        num_inliers: 0,
-        inlier_ratio: 0.0,
-        iterations: 0,
-        quality: None,
-        position_error_m: None,
-        rotation_error_deg: None,
-        timing_ms: Timing::default(),
-    };
+    let mut record = QueryRecord::new(
+        i,
+        frame.name.clone(),
+        Timing {
+            load: Some(0.0),
+            predict: Some(0.0),
+            ..Timing::default()
+        },
+    );
     let mut acc = SceneCoordAccumulator::default();
     let t0 = Instant::now();
     let loaded = dataset
@@ -345,7 +446,7 @@ fn one_query(
             return (record, acc, None);
         }
     };
-    record.timing_ms.load = ms(t0);
+    record.timing_ms.load = Some(ms(t0));
     let t1 = Instant::now();
     // The targets a network would have been trained on for this map.
     let targets = if map.cuboid_map {
@@ -371,7 +472,7 @@ fn one_query(
         noise,
         seed ^ (i as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15),
     );
-    record.timing_ms.predict = ms(t1);
+    record.timing_ms.predict = Some(ms(t1));
     let t2 = Instant::now();
     let localised = localise(
         bearings,
@@ -385,20 +486,8 @@ fn one_query(
     match localised {
         Ok(loc) => {
             score_scene_points(&loc.scene_points, &truth.data, &mut acc);
-            let pose = loc.result.pose;
-            let c = pose.centre_in_world();
-            record.status = "ok";
-            record.camera_from_world = Some(pose);
-            record.world_from_camera = Some(pose.inverse());
-            record.camera_centre = Some([c.x, c.y, c.z]);
-            record.num_correspondences = loc.used.len();
-            record.num_inliers = loc.result.num_inliers;
-            record.inlier_ratio = loc.result.quality.inlier_ratio;
-            record.iterations = loc.result.iterations;
-            record.quality = Some(loc.result.quality);
-            record.position_error_m = Some(pose.position_error(&frame.camera_from_world));
-            record.rotation_error_deg = Some(pose.rotation_error_deg(&frame.camera_from_world));
-            (record, acc, Some(pose))
+            record.localised(&loc, Some(&frame.camera_from_world));
+            (record, acc, Some(loc.result.pose))
         }
         Err(err) => {
             record.reason = Some(err.to_string());
@@ -407,7 +496,7 @@ fn one_query(
     }
 }
 
-fn ms(since: Instant) -> f64 {
+pub(super) fn ms(since: Instant) -> f64 {
     since.elapsed().as_secs_f64() * 1e3
 }
 

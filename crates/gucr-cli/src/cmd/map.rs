@@ -19,6 +19,13 @@ use crate::cli::{MapArgs, MapCommand};
 pub fn run(args: MapArgs) -> Result<Outcome> {
     match args.command {
         MapCommand::Info { file, json } => info(&file, json),
+        MapCommand::AddNetwork {
+            map,
+            onnx,
+            contract,
+            out,
+            overwrite,
+        } => super::network::add_network(&map, &onnx, &contract, &out, overwrite),
         MapCommand::Build {
             dataset,
             out,

@@ -7,7 +7,9 @@ use crate::cli::{Cli, Command};
 pub mod export;
 pub mod import;
 mod localise;
+mod localise_net;
 mod map;
+mod network;
 pub mod pnp;
 pub mod synth;
 

@@ -1,0 +1,408 @@
+//! `gucr map add-network` and `gucr localise` with a network, through the
+//! binary: the box-room fixture network `scene.onnx` (its output is the
+//! whitened truth of a known pose, whatever the image) in a map with the
+//! matching label table and statistics; a folder of images and a dataset
+//! folder with ground truth; the refusals (no network, a contract for
+//! another label table, a model that is not the contract's).
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+use gucr_core::dataset::{
+    DatasetSpec, DatasetWriter, DepthEncoding, Frame, ImageFormat, Plane, encode_rgb,
+};
+use gucr_core::map::GMap;
+use gucr_core::nalgebra::{Matrix3, Rotation3, Vector3};
+use gucr_core::unwhiten::InstanceStats;
+use gucr_core::{Camera, Label, LabelTable, Pose};
+use serde_json::Value;
+
+fn gucr(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_gucr"))
+        .args(args)
+        .output()
+        .expect("the gucr binary runs")
+}
+
+fn stderr(out: &Output) -> String {
+    String::from_utf8_lossy(&out.stderr).into_owned()
+}
+
+fn fixtures() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../gucr-core/tests/fixtures")
+}
+
+fn sidecar() -> Value {
+    let text = std::fs::read_to_string(fixtures().join("models.json"))
+        .expect("models.json (crates/gucr-core/tests/fixtures/make_test_models.py writes it)");
+    serde_json::from_str(&text).expect("models.json")
+}
+
+fn matrix(v: &Value) -> Matrix3<f64> {
+    let r: Vec<Vec<f64>> = serde_json::from_value(v.clone()).expect("rows");
+    Matrix3::from_fn(|i, j| r[i][j])
+}
+
+fn vector(v: &Value) -> Vector3<f64> {
+    let v: Vec<f64> = serde_json::from_value(v.clone()).expect("a vector");
+    Vector3::new(v[0], v[1], v[2])
+}
+
+/// The pose the scene model's output encodes.
+fn truth(sc: &Value) -> Pose {
+    let r = matrix(&sc["scene"]["camera_from_world_rows"]);
+    Pose {
+        rotation: Rotation3::from_matrix_unchecked(r),
+        translation: vector(&sc["scene"]["translation"]),
+    }
+}
+
+/// Sky (a class) and the two box-room instances of the scene model.
+fn labels() -> LabelTable {
+    LabelTable {
+        labels: ["sky", "wall_000", "wall_001"]
+            .iter()
+            .enumerate()
+            .map(|(i, n)| Label {
+                id: u16::try_from(i).expect("3 labels"),
+                name: (*n).into(),
+                class: n.split('_').next().unwrap_or(n).into(),
+                is_instance: i > 0,
+            })
+            .collect(),
+    }
+}
+
+fn stats(sc: &Value) -> Vec<InstanceStats> {
+    sc["scene"]["instances"]
+        .as_array()
+        .expect("instances")
+        .iter()
+        .map(|s| InstanceStats {
+            label: u16::try_from(s["label"].as_u64().expect("a label")).expect("a label"),
+            mean: vector(&s["mean"]),
+            unwhitening: matrix(&s["unwhitening_rows"]),
+            whitening: matrix(&s["whitening_rows"]),
+        })
+        .collect()
+}
+
+fn temp_dir(tag: &str) -> PathBuf {
+    let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join(format!("localise_net-{tag}"));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("a test folder");
+    dir
+}
+
+fn rgb(width: u32, height: u32, seed: u32) -> Plane<[u8; 3]> {
+    let mut p = Plane::filled(width, height, [0u8; 3]);
+    for (k, v) in p.data.iter_mut().enumerate() {
+        let k = u32::try_from(k).expect("small") ^ seed;
+        *v = [(k * 7) as u8, (k * 13) as u8, (k * 29) as u8];
+    }
+    p
+}
+
+/// A map without a network (`map.gmap`), the scene contract
+/// (`contract.json`) and the map with the network (`net.gmap`).
+struct Maps {
+    dir: PathBuf,
+    plain: PathBuf,
+    contract: PathBuf,
+    net: PathBuf,
+}
+
+fn maps(tag: &str) -> Maps {
+    let sc = sidecar();
+    let dir = temp_dir(tag);
+    let labels = labels();
+    let stats = stats(&sc);
+    let plain = dir.join("map.gmap");
+    GMap::builder(&labels, Camera::equirectangular(128, 64), &stats)
+        .build()
+        .expect("a map")
+        .write(&plain)
+        .expect("written");
+    let contract = dir.join("contract.json");
+    std::fs::write(
+        &contract,
+        serde_json::to_vec_pretty(&sc["contracts"]["scene"]).expect("JSON"),
+    )
+    .expect("written");
+    let net = dir.join("net.gmap");
+    let onnx = fixtures().join("scene.onnx");
+    let out = gucr(&[
+        "map",
+        "add-network",
+        plain.to_str().expect("a UTF-8 path"),
+        "--onnx",
+        onnx.to_str().expect("a UTF-8 path"),
+        "--contract",
+        contract.to_str().expect("a UTF-8 path"),
+        "--out",
+        net.to_str().expect("a UTF-8 path"),
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    Maps {
+        dir,
+        plain,
+        contract,
+        net,
+    }
+}
+
+fn lines(path: &Path) -> Vec<Value> {
+    std::fs::read_to_string(path)
+        .expect("poses.jsonl")
+        .lines()
+        .map(|l| serde_json::from_str(l).expect("a JSON line"))
+        .collect()
+}
+
+fn pose_of(record: &Value) -> Pose {
+    serde_json::from_value(record["camera_from_world"].clone()).expect("a pose")
+}
+
+#[test]
+fn a_folder_of_images_localises_with_the_maps_network() {
+    let sc = sidecar();
+    let m = maps("folder");
+    let map = GMap::open(&m.net).expect("the map with a network");
+    let contract = map.network_contract().expect("a contract");
+    assert_eq!(contract.num_labels, 3);
+    assert_eq!((map.input().width, map.input().height), (64, 32));
+    assert_eq!(
+        map.network_onnx().map(<[u8]>::len),
+        Some(
+            std::fs::metadata(fixtures().join("scene.onnx"))
+                .expect("as the test set up")
+                .len() as usize
+        )
+    );
+    assert!(map.provenance()["network"]["onnx"].is_string());
+
+    let queries = m.dir.join("queries");
+    std::fs::create_dir_all(&queries).expect("as the test set up");
+    for (k, (w, h)) in [(128, 64), (256, 128), (64, 32)].into_iter().enumerate() {
+        let png = encode_rgb(&rgb(w, h, k as u32), ImageFormat::Png);
+        std::fs::write(queries.join(format!("q{k}.png")), png).expect("as the test set up");
+    }
+    std::fs::write(queries.join("q3.png"), b"not a png").expect("as the test set up");
+    std::fs::write(queries.join("notes.txt"), b"ignored").expect("as the test set up");
+    let out_dir = m.dir.join("out");
+    let out = gucr(&[
+        "localise",
+        "--map",
+        m.net.to_str().expect("a UTF-8 path"),
+        queries.to_str().expect("a UTF-8 path"),
+        "--out",
+        out_dir.to_str().expect("a UTF-8 path"),
+        "--quiet",
+        "--seed",
+        "3",
+    ]);
+    // One query is unreadable: the batch goes on, exit status 2.
+    assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
+    let records = lines(&out_dir.join("poses.jsonl"));
+    assert_eq!(records.len(), 4);
+    let want = truth(&sc);
+    for r in &records[..3] {
+        assert_eq!(r["status"], "ok", "{r}");
+        let pose = pose_of(r);
+        assert!(pose.rotation_error_deg(&want) < 1e-3, "{r}");
+        assert!(pose.position_error(&want) < 1e-3, "{r}");
+        // No ground truth for a folder of images.
+        assert!(r.get("position_error_m").is_none());
+        let t = &r["timing_ms"];
+        for stage in ["decode", "resize", "inference", "postprocess", "localise"] {
+            assert!(t[stage].as_f64().is_some_and(|v| v >= 0.0), "{stage}: {r}");
+        }
+    }
+    assert_eq!(records[3]["name"], "q3");
+    assert_eq!(records[3]["status"], "failed");
+    assert!(
+        records[3]["reason"]
+            .as_str()
+            .expect("as the test set up")
+            .contains("q3.png"),
+        "{}",
+        records[3]
+    );
+    let tum = std::fs::read_to_string(out_dir.join("poses.tum")).expect("as the test set up");
+    assert_eq!(tum.lines().filter(|l| !l.starts_with('#')).count(), 3);
+    let metrics: Value = serde_json::from_str(
+        &std::fs::read_to_string(out_dir.join("metrics.json")).expect("as the test set up"),
+    )
+    .expect("as the test set up");
+    assert_eq!(metrics["mode"], "network");
+    assert_eq!(metrics["n_queries"], 4);
+    assert_eq!(metrics["n_failed"], 1);
+    assert!(metrics["ground_truth"].is_null());
+    assert!(metrics["median_position_error_m"].is_null());
+    assert_eq!(metrics["n_pixels"], 0);
+    assert!(metrics["oracle_noise"].is_null());
+}
+
+#[test]
+fn a_dataset_folder_gives_pose_and_scene_coordinate_metrics() {
+    let sc = sidecar();
+    let m = maps("dataset");
+    let root = m.dir.join("track");
+    let camera = Camera::equirectangular(128, 64);
+    let writer = DatasetWriter::create(
+        &root,
+        DatasetSpec {
+            name: "queries/track".into(),
+            description: "two queries of the box room".into(),
+            camera,
+            labels: labels(),
+            image_format: ImageFormat::Png,
+            depth_encoding: DepthEncoding::default(),
+            generator: Value::Null,
+        },
+    )
+    .expect("a dataset");
+    let want = truth(&sc);
+    let moved = Pose {
+        rotation: want.rotation,
+        translation: want.translation + Vector3::new(2.0, 0.0, 0.0),
+    };
+    let mut frames = Vec::new();
+    for (k, pose) in [want, moved].into_iter().enumerate() {
+        let name = format!("{k:06}");
+        writer
+            .write_frame(
+                &name,
+                &rgb(128, 64, k as u32),
+                &Plane::filled(128, 64, 1),
+                &Plane::filled(128, 64, 2.0),
+            )
+            .expect("a frame");
+        frames.push(Frame {
+            name,
+            camera_from_world: pose,
+        });
+    }
+    writer.finish(&frames, None).expect("finished");
+
+    let out_dir = m.dir.join("out");
+    let out = gucr(&[
+        "localise",
+        "--map",
+        m.net.to_str().expect("a UTF-8 path"),
+        root.to_str().expect("a UTF-8 path"),
+        "--out",
+        out_dir.to_str().expect("a UTF-8 path"),
+        "--quiet",
+        "--networks",
+        "2",
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let records = lines(&out_dir.join("poses.jsonl"));
+    assert_eq!(records.len(), 2);
+    assert!(
+        records[0]["position_error_m"]
+            .as_f64()
+            .expect("as the test set up")
+            < 1e-3
+    );
+    let moved_err = records[1]["position_error_m"]
+        .as_f64()
+        .expect("as the test set up");
+    assert!((moved_err - 2.0).abs() < 1e-3, "{moved_err}");
+    let metrics: Value = serde_json::from_str(
+        &std::fs::read_to_string(out_dir.join("metrics.json")).expect("as the test set up"),
+    )
+    .expect("as the test set up");
+    assert_eq!(metrics["n_queries"], 2);
+    assert_eq!(metrics["n_failed"], 0);
+    assert_eq!(metrics["ground_truth"], root.display().to_string());
+    let median = metrics["median_position_error_m"]
+        .as_f64()
+        .expect("as the test set up");
+    assert!(median > 0.5 && median < 1.5, "{median}");
+    // Depth exists: every predicted instance pixel is scored.
+    assert!(metrics["n_pixels"].as_u64().expect("as the test set up") > 0);
+}
+
+#[test]
+fn maps_without_a_fitting_network_are_refused() {
+    let sc = sidecar();
+    let m = maps("refusals");
+    let queries = m.dir.join("queries");
+    std::fs::create_dir_all(&queries).expect("as the test set up");
+    std::fs::write(
+        queries.join("q.png"),
+        encode_rgb(&rgb(128, 64, 1), ImageFormat::Png),
+    )
+    .expect("as the test set up");
+    let out_dir = m.dir.join("out");
+    let out = gucr(&[
+        "localise",
+        "--map",
+        m.plain.to_str().expect("a UTF-8 path"),
+        queries.to_str().expect("a UTF-8 path"),
+        "--out",
+        out_dir.to_str().expect("a UTF-8 path"),
+    ]);
+    assert_eq!(out.status.code(), Some(1));
+    assert!(
+        stderr(&out).contains("holds no network"),
+        "{}",
+        stderr(&out)
+    );
+    assert!(
+        stderr(&out).contains("gucr map add-network"),
+        "{}",
+        stderr(&out)
+    );
+
+    let add = |onnx: &Path, contract: &Path, out: &Path| {
+        gucr(&[
+            "map",
+            "add-network",
+            m.plain.to_str().expect("a UTF-8 path"),
+            "--onnx",
+            onnx.to_str().expect("a UTF-8 path"),
+            "--contract",
+            contract.to_str().expect("a UTF-8 path"),
+            "--out",
+            out.to_str().expect("a UTF-8 path"),
+        ])
+    };
+    // A contract for another label table.
+    let mut other = sc["contracts"]["scene"].clone();
+    other["num_labels"] = 4.into();
+    let other_path = m.dir.join("other.json");
+    std::fs::write(
+        &other_path,
+        serde_json::to_vec(&other).expect("as the test set up"),
+    )
+    .expect("as the test set up");
+    let bad = m.dir.join("bad.gmap");
+    let out = add(&fixtures().join("scene.onnx"), &other_path, &bad);
+    assert_eq!(out.status.code(), Some(1));
+    assert!(stderr(&out).contains("4 labels"), "{}", stderr(&out));
+    assert!(!bad.exists());
+    // A model that does not match the contract (ONNX Runtime checks it).
+    let out = add(&fixtures().join("conv1x1.onnx"), &m.contract, &bad);
+    assert_eq!(out.status.code(), Some(1));
+    assert!(stderr(&out).contains("conv1x1.onnx"), "{}", stderr(&out));
+    assert!(!bad.exists());
+    // Not a contract at all.
+    let out = add(
+        &fixtures().join("scene.onnx"),
+        &fixtures().join("scene.onnx"),
+        &bad,
+    );
+    assert_eq!(out.status.code(), Some(1));
+    assert!(
+        stderr(&out).contains("not a network contract"),
+        "{}",
+        stderr(&out)
+    );
+    // An existing output is kept unless --overwrite.
+    let out = add(&fixtures().join("scene.onnx"), &m.contract, &m.net);
+    assert_eq!(out.status.code(), Some(1));
+    assert!(stderr(&out).contains("--overwrite"), "{}", stderr(&out));
+}
