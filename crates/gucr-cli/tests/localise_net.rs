@@ -180,6 +180,21 @@ fn a_folder_of_images_localises_with_the_maps_network() {
         )
     );
     assert!(map.provenance()["network"]["onnx"].is_string());
+    let info = gucr(&["map", "info", m.net.to_str().expect("a UTF-8 path")]);
+    let text = String::from_utf8_lossy(&info.stdout);
+    assert!(
+        text.contains("input `image` 64x32") && text.contains("3 labels + xyz at stride 2"),
+        "{text}"
+    );
+    assert!(text.contains("network.contract"), "{text}");
+    let info = gucr(&[
+        "map",
+        "info",
+        "--json",
+        m.net.to_str().expect("a UTF-8 path"),
+    ]);
+    let info: Value = serde_json::from_slice(&info.stdout).expect("JSON");
+    assert_eq!(info["network_contract"], sc["contracts"]["scene"]);
 
     let queries = m.dir.join("queries");
     std::fs::create_dir_all(&queries).expect("as the test set up");

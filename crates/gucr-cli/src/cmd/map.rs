@@ -189,10 +189,21 @@ fn render(info: &MapInfo) -> String {
     );
     let _ = writeln!(out, "points      {}", optional(info.points));
     let _ = writeln!(out, "cuboids     {}", optional(info.cuboids));
-    let network = info.network_bytes.map_or_else(
-        || "absent".to_owned(),
-        |n| format!("ONNX, {}", human_bytes(n as u64)),
-    );
+    let network = match (info.network_bytes, &info.network_contract) {
+        (Some(n), Some(c)) => format!(
+            "ONNX, {}; input `{}` {}x{} ({:?}, {:?} resize), output `{}` {} labels + xyz at stride {}",
+            human_bytes(n as u64),
+            c.input_name,
+            c.input_width,
+            c.input_height,
+            c.channel_order,
+            c.resize,
+            c.output_name,
+            c.num_labels,
+            c.output_stride
+        ),
+        _ => "absent".to_owned(),
+    };
     let _ = writeln!(out, "network     {network}");
     let _ = writeln!(out, "ransac      {}", info.ransac);
     let _ = writeln!(out, "provenance  {}", info.provenance);

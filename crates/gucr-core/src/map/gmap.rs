@@ -283,6 +283,8 @@ pub struct MapInfo {
     pub cuboids: Option<usize>,
     /// Size of the ONNX network, bytes, when present.
     pub network_bytes: Option<usize>,
+    /// The network's contract, when the map has a network.
+    pub network_contract: Option<NetworkContract>,
     /// RANSAC defaults.
     pub ransac: Value,
     /// Provenance.
@@ -1190,6 +1192,7 @@ impl GMap {
             points: self.point_count(),
             cuboids: self.cuboids.as_ref().map(Vec::len),
             network_bytes: self.network.as_ref().map(|(r, _)| r.len()),
+            network_contract: self.network_contract().cloned(),
             ransac: self.ransac.clone(),
             provenance: self.provenance.clone(),
             sections: self.manifest.sections.clone(),
