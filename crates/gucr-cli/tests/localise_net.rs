@@ -283,7 +283,7 @@ fn a_dataset_folder_gives_pose_and_scene_coordinate_metrics() {
         translation: want.translation + Vector3::new(2.0, 0.0, 0.0),
     };
     let mut frames = Vec::new();
-    for (k, pose) in [want, moved].into_iter().enumerate() {
+    for (k, pose) in [want, moved, want].into_iter().enumerate() {
         let name = format!("{k:06}");
         writer
             .write_frame(
@@ -299,6 +299,12 @@ fn a_dataset_folder_gives_pose_and_scene_coordinate_metrics() {
         });
     }
     writer.finish(&frames, None).expect("finished");
+    // The third query's image is not of the dataset's camera.
+    std::fs::write(
+        root.join("images/000002.png"),
+        encode_rgb(&rgb(64, 32, 9), ImageFormat::Png),
+    )
+    .expect("as the test set up");
 
     let out_dir = m.dir.join("out");
     let out = gucr(&[
@@ -312,9 +318,15 @@ fn a_dataset_folder_gives_pose_and_scene_coordinate_metrics() {
         "--networks",
         "2",
     ]);
-    assert!(out.status.success(), "{}", stderr(&out));
+    assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
     let records = lines(&out_dir.join("poses.jsonl"));
-    assert_eq!(records.len(), 2);
+    assert_eq!(records.len(), 3);
+    assert_eq!(records[2]["status"], "failed");
+    let reason = records[2]["reason"].as_str().expect("a reason");
+    assert!(
+        reason.contains("000002.png") && reason.contains("64x32"),
+        "{reason}"
+    );
     assert!(
         records[0]["position_error_m"]
             .as_f64()
@@ -329,13 +341,14 @@ fn a_dataset_folder_gives_pose_and_scene_coordinate_metrics() {
         &std::fs::read_to_string(out_dir.join("metrics.json")).expect("as the test set up"),
     )
     .expect("as the test set up");
-    assert_eq!(metrics["n_queries"], 2);
-    assert_eq!(metrics["n_failed"], 0);
+    assert_eq!(metrics["n_queries"], 3);
+    assert_eq!(metrics["n_failed"], 1);
     assert_eq!(metrics["ground_truth"], root.display().to_string());
     let median = metrics["median_position_error_m"]
         .as_f64()
         .expect("as the test set up");
-    assert!(median > 0.5 && median < 1.5, "{median}");
+    // Errors 0, 2 m and infinity (the failure).
+    assert!((median - 2.0).abs() < 1e-3, "{median}");
     // Depth exists: every predicted instance pixel is scored.
     assert!(metrics["n_pixels"].as_u64().expect("as the test set up") > 0);
 }
