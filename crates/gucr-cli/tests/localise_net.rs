@@ -429,6 +429,40 @@ fn maps_without_a_fitting_network_are_refused() {
         "{}",
         stderr(&out)
     );
+    // Ground truth of another city (another label table).
+    let other_city = m.dir.join("other_city");
+    let mut table = labels();
+    table.labels.pop();
+    let writer = DatasetWriter::create(
+        &other_city,
+        DatasetSpec {
+            name: "queries/other".into(),
+            description: "another city".into(),
+            camera: Camera::equirectangular(128, 64),
+            labels: table,
+            image_format: ImageFormat::Png,
+            depth_encoding: DepthEncoding::default(),
+            generator: Value::Null,
+        },
+    )
+    .expect("a dataset");
+    writer.finish(&[], None).expect("finished");
+    let out = gucr(&[
+        "localise",
+        "--map",
+        m.net.to_str().expect("a UTF-8 path"),
+        queries.to_str().expect("a UTF-8 path"),
+        "--gt",
+        other_city.to_str().expect("a UTF-8 path"),
+        "--out",
+        out_dir.to_str().expect("a UTF-8 path"),
+    ]);
+    assert_eq!(out.status.code(), Some(1));
+    assert!(
+        stderr(&out).contains("another label table"),
+        "{}",
+        stderr(&out)
+    );
     // An existing output is kept unless --overwrite.
     let out = add(&fixtures().join("scene.onnx"), &m.contract, &m.net);
     assert_eq!(out.status.code(), Some(1));

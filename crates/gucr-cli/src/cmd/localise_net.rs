@@ -228,6 +228,17 @@ pub(super) fn run(args: &LocaliseArgs) -> Result<Outcome> {
         );
     };
     let Queries { queries, truth } = open_queries(&args.queries, args.gt.as_deref())?;
+    if let Some((name, d)) = &truth
+        && d.labels() != map.labels()
+    {
+        bail!(
+            "the ground truth in {name} uses another label table than the map {} ({} labels against {}): \
+             it belongs to another city; localise queries of the map's city",
+            args.map.display(),
+            d.labels().len(),
+            map.labels().len()
+        );
+    }
     let (ransac, localise) = localise_options(args)?;
     let options = ImageLocaliseOptions {
         localise: LocaliseOptions { ..localise },
