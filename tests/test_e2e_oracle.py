@@ -31,10 +31,16 @@ def city(gucr, tmp_path_factory) -> Path:
 
 def test_map_info_describes_the_map(gucr, city):
     info = json.loads(run(gucr, "map", "info", city / "city.gmap", "--json").stdout)
-    text = json.dumps(info)
-    assert "equirectangular" in text
+    # The tiny preset: 7 classes and 10 buildings, every building with statistics.
+    assert (info["labels"], info["classes"], info["instances"]) == (17, 7, 10)
+    assert info["instances_with_stats"] == 10 and info["cuboids"] == 10
+    assert info["points"] > 1000 and info["network_bytes"] is None
+    assert info["camera"]["model"] == "equirectangular"
+    assert info["provenance"]["map_kind"] == "point_cloud"
+    cuboid_info = json.loads(run(gucr, "map", "info", city / "cuboids.gmap", "--json").stdout)
+    assert cuboid_info["provenance"]["map_kind"] == "cuboids"
     out = run(gucr, "map", "info", city / "city.gmap").stdout
-    assert "instances" in out or "labels" in out
+    assert "equirectangular 128x64" in out and "17: 7 classes, 10 instances" in out
 
 
 def test_noiseless_oracle_is_exact(gucr, city, tmp_path):

@@ -8,12 +8,12 @@
 use std::time::Instant;
 
 use gucr_core::camera::Camera;
+use gucr_core::metrics::percentile;
 use gucr_core::pose::problems::{Coverage, ProblemSpec, generate};
 use gucr_core::pose::{AbsolutePoseOptions, RansacOptions, estimate_absolute_pose};
 
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    v[v.len() / 2]
+fn median(v: &[f64]) -> f64 {
+    percentile(v, 50.0)
 }
 
 fn main() {
@@ -65,10 +65,10 @@ fn main() {
                 println!(
                     "{name:<9} {n:>6} {:>8.0}% {mode:>10} {:>9.2} {:>12.5} {:>11.3} {:>9.0}",
                     outliers * 100.0,
-                    median(ms),
-                    median(rot),
-                    median(pos),
-                    median(iters)
+                    median(&ms),
+                    median(&rot),
+                    median(&pos),
+                    median(&iters)
                 );
             }
         }

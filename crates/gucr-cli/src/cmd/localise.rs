@@ -16,7 +16,7 @@ use gucr_core::Pose;
 use gucr_core::dataset::Dataset;
 use gucr_core::localise::{LocaliseOptions, Localised, localise};
 use gucr_core::map::{GMap, cuboid_targets};
-use gucr_core::metrics::{PoseMetrics, SceneCoordAccumulator, pose_metrics};
+use gucr_core::metrics::{PoseMetrics, SceneCoordAccumulator, SceneCoordMetrics, pose_metrics};
 use gucr_core::oracle::{OracleNoise, score_scene_points, simulate};
 use gucr_core::pose::{AbsolutePoseOptions, Quality, RansacOptions};
 use indicatif::{ProgressBar, ProgressStyle};
@@ -137,15 +137,9 @@ pub(super) struct MetricsFile {
     ground_truth: Option<String>,
     #[serde(flatten)]
     poses: PoseMetrics,
-    n_pixels: u64,
-    #[serde(serialize_with = "null_if_nan")]
-    pct_within_0_5m: f64,
-    #[serde(serialize_with = "null_if_nan")]
-    pct_within_1m: f64,
-    #[serde(serialize_with = "null_if_nan")]
-    pct_within_3m: f64,
-    #[serde(serialize_with = "null_if_nan")]
-    mean_dist_within_3m: f64,
+    /// Scene-coordinate accuracy (non-finite figures are written as null).
+    #[serde(flatten)]
+    scene: SceneCoordMetrics,
     queries_per_s: f64,
     oracle_noise: Option<OracleNoise>,
     ransac: RansacOptions,
@@ -164,31 +158,17 @@ impl MetricsFile {
         oracle_noise: Option<OracleNoise>,
         ransac: RansacOptions,
     ) -> Self {
-        let scene = scene.summary();
         Self {
             mode,
             map: args.map.display().to_string(),
             queries: args.queries.display().to_string(),
             ground_truth,
-            n_pixels: scene.n_pixels,
-            pct_within_0_5m: scene.pct_within_0_5m,
-            pct_within_1m: scene.pct_within_1m,
-            pct_within_3m: scene.pct_within_3m,
-            mean_dist_within_3m: scene.mean_dist_within_3m,
+            scene: scene.summary(),
             queries_per_s: poses.n_queries as f64 / elapsed_secs.max(1e-9),
             poses,
             oracle_noise,
             ransac,
         }
-    }
-}
-
-#[allow(clippy::trivially_copy_pass_by_ref)] // serde's `serialize_with` passes a reference
-fn null_if_nan<S: serde::Serializer>(v: &f64, s: S) -> Result<S::Ok, S::Error> {
-    if v.is_finite() {
-        s.serialize_f64(*v)
-    } else {
-        s.serialize_none()
     }
 }
 
@@ -529,11 +509,11 @@ fn print_summary(m: &MetricsFile, out: &Path) {
     );
     println!(
         "  scene coordinates ({} pixels): {:.1}% within 0.5 m, {:.1}% within 1 m, {:.1}% within 3 m, mean {} of those within 3 m",
-        m.n_pixels,
-        m.pct_within_0_5m,
-        m.pct_within_1m,
-        m.pct_within_3m,
-        f(m.mean_dist_within_3m, "m")
+        m.scene.n_pixels,
+        m.scene.pct_within_0_5m,
+        m.scene.pct_within_1m,
+        m.scene.pct_within_3m,
+        f(m.scene.mean_dist_within_3m, "m")
     );
     println!(
         "  position error: median {}, 95th percentile {}",

@@ -46,12 +46,7 @@ fn build(
     min_std_m: f64,
     overwrite: bool,
 ) -> Result<Outcome> {
-    if out.exists() && !overwrite {
-        bail!(
-            "{} exists; pass --overwrite to replace it, or choose another --out",
-            out.display()
-        );
-    }
+    super::refuse_to_overwrite(out, overwrite)?;
     let dataset = Dataset::open(dataset_dir)?;
     let Some(cloud) = dataset.load_point_cloud()? else {
         bail!(

@@ -49,3 +49,14 @@ pub fn run(cli: Cli) -> Result<Outcome> {
         }
     }
 }
+
+/// Refuses to replace an existing output file unless `--overwrite` was given.
+pub(crate) fn refuse_to_overwrite(out: &std::path::Path, overwrite: bool) -> Result<()> {
+    if out.exists() && !overwrite {
+        anyhow::bail!(
+            "{} exists; pass --overwrite to replace it, or choose another --out",
+            out.display()
+        );
+    }
+    Ok(())
+}

@@ -35,12 +35,7 @@ pub(crate) fn add_network(
     out: &Path,
     overwrite: bool,
 ) -> Result<Outcome> {
-    if out.exists() && !overwrite {
-        bail!(
-            "{} exists; pass --overwrite to replace it, or choose another --out",
-            out.display()
-        );
-    }
+    super::refuse_to_overwrite(out, overwrite)?;
     let map = GMap::open(map_path)?;
     let contract = read_contract(contract_path)?;
     if contract.num_labels as usize != map.labels().len() {
