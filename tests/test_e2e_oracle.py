@@ -94,6 +94,10 @@ def test_bad_inputs_name_the_file(gucr, city, tmp_path):
     corrupt = run(gucr, "localise", "--oracle", "--map", broken, city / "queries" / "track",
                   "--out", tmp_path / "O", expect=1)
     assert "broken.gmap" in corrupt.stderr
+    for flag, value in [("--noise-m", "-1"), ("--noise-m", "nan"), ("--label-error", "1.5")]:
+        bad = run(gucr, "localise", "--oracle", "--map", city / "city.gmap", city / "queries" / "track",
+                  "--out", tmp_path / "O", f"{flag}={value}", expect=1)
+        assert flag in bad.stderr and value in bad.stderr.lower()
     # Queries of another city (other labels) are refused with an explanation.
     other = tmp_path / "other"
     run(gucr, "synth", "--preset", "tiny", "--seed", "8", "--out", other, "--quiet",

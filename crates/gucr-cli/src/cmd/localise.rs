@@ -231,6 +231,18 @@ pub fn run(args: &LocaliseArgs) -> Result<Outcome> {
     let table = map.instance_table();
     let camera = *dataset.camera();
     let bearings = camera.bearing_table();
+    if !(args.noise_m.is_finite() && args.noise_m >= 0.0) {
+        bail!(
+            "--noise-m must be a distance of 0 or more metres, got {}",
+            args.noise_m
+        );
+    }
+    if !(0.0..=1.0).contains(&args.label_error) {
+        bail!(
+            "--label-error is a fraction of pixels and must lie in [0, 1], got {}",
+            args.label_error
+        );
+    }
     let noise = OracleNoise {
         coord_noise_m: args.noise_m,
         label_error_rate: args.label_error,
