@@ -10,7 +10,7 @@
 //! The Python reader's test (`crates/gucr-py/tests/test_gmap_reader.py`)
 //! runs it.
 
-#[path = "../tests/map_common/mod.rs"]
+#[path = "../tests/it/map_common/mod.rs"]
 mod map_common;
 
 use std::error::Error;

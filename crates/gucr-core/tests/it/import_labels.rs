@@ -1,8 +1,10 @@
 //! Label PNGs, point labels by voting, and the whole import pipeline:
 //! reconstruction and label images on disk -> labelled cloud -> targets.
 
-mod import_common;
-
+use crate::import_common::{
+    BACK, BEHIND, FRONT, Patch, TempDir, looking_along_x, render_labels, sample_points,
+    scene_instance_mask, street_closed,
+};
 use gucr_core::import::labels::{
     LabelImage, LabelVoteOptions, LabelVoter, VoteSource, label_path, label_points,
 };
@@ -10,10 +12,6 @@ use gucr_core::import::{ImportError, Observation, Point, Reconstruction, Shot, c
 use gucr_core::nalgebra::{Vector2, Vector3};
 use gucr_core::targets::{NO_POINT, TargetOptions, project_targets};
 use gucr_core::{Camera, Pose};
-use import_common::{
-    BACK, BEHIND, FRONT, Patch, TempDir, looking_along_x, render_labels, sample_points,
-    scene_instance_mask, street_closed,
-};
 
 #[test]
 fn sixteen_bit_png_round_trip() {

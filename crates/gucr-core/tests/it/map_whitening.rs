@@ -1,7 +1,7 @@
 //! Whitening statistics: zero mean and identity covariance after whitening,
 //! robustness for few or planar points, determinism, errors.
 
-mod map_common;
+use crate::map_common;
 
 use approx::assert_relative_eq;
 use gucr_core::map::{

@@ -2,14 +2,12 @@
 //! computation, argmax and probabilities, strides, batches, and the models
 //! the contract must refuse.
 
-mod model_support;
-
+use crate::model_support::{TempDir, contract, conv_weights, fixtures, load};
 use gucr_core::camera::Camera;
 use gucr_core::model::{
     Edges, InputBatch, ModelError, Network, NetworkContract, NetworkOptions, RgbImage,
 };
 use image::Rgb;
-use model_support::{TempDir, contract, conv_weights, fixtures, load};
 
 const L: usize = 4;
 

@@ -1,12 +1,12 @@
 //! Round trips through every writer and reader, and hand-written fixtures
 //! that pin the formats' conventions.
 
-mod import_common;
-
+use crate::import_common::{
+    Keypoints, TempDir, assert_pose_close, assert_same, random_reconstruction,
+};
 use gucr_core::Camera;
 use gucr_core::import::{Choice, Reconstruction, colmap, opensfm};
 use gucr_core::nalgebra::{Rotation3, Vector2, Vector3};
-use import_common::{Keypoints, TempDir, assert_pose_close, assert_same, random_reconstruction};
 
 #[test]
 fn colmap_text_round_trip() {

@@ -3,8 +3,7 @@
 //! by make_test_models.py with its own implementation of the camera model)
 //! must give that pose back.
 
-mod model_support;
-
+use crate::model_support::{TempDir, load, matrix, scene_stats, sidecar, vector};
 use gucr_core::Pose;
 use gucr_core::camera::Camera;
 use gucr_core::error::GeometryError;
@@ -12,7 +11,6 @@ use gucr_core::model::ModelError;
 use gucr_core::model::pipeline::{ImageInput, ImageLocaliseOptions, localise_image};
 use gucr_core::unwhiten::InstanceTable;
 use image::{ImageEncoder, Rgb, RgbImage};
-use model_support::{TempDir, load, matrix, scene_stats, sidecar, vector};
 
 fn truth() -> Pose {
     let scene = &sidecar()["scene"];

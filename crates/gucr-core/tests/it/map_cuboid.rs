@@ -1,7 +1,7 @@
 //! Cuboid fitting (yaw and extents of rotated boxes, outliers, degenerate
 //! instances) and training targets by ray casting cuboids.
 
-mod map_common;
+use crate::map_common;
 
 use std::f64::consts::{FRAC_PI_2, PI};
 

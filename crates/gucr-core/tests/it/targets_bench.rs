@@ -6,17 +6,15 @@
 //! cargo test -p gucr-core --test targets_bench -- --ignored --nocapture --test-threads 1
 //! ```
 
-mod import_common;
-
 use std::time::Instant;
 
+use crate::import_common::{TempDir, looking_along_x, uniform};
 use gucr_core::Camera;
 use gucr_core::import::labels::{LabelImage, LabelVoteOptions, LabelVoter};
 use gucr_core::import::{Choice, Observation, Point, Reconstruction, Shot, colmap, opensfm};
 use gucr_core::nalgebra::{Vector2, Vector3};
 use gucr_core::rng::Rng;
 use gucr_core::targets::{TargetCloud, TargetOptions, project_targets};
-use import_common::{TempDir, looking_along_x, uniform};
 
 /// Instance label of a direction: 64 azimuth sectors (a ring of buildings).
 fn sector(x: f64, y: f64) -> u16 {

@@ -1,15 +1,13 @@
 //! Pre-processing numbers: normalisation, NCHW order, resizing of known
 //! patterns, and decode errors that name the file. No ONNX Runtime needed.
 
-mod model_support;
-
+use crate::model_support::{TempDir, contract, fixtures};
 use gucr_core::camera::Camera;
 use gucr_core::model::{
     ChannelOrder, Edges, InputBatch, ModelError, NetworkContract, ResizeFilter, RgbImage,
     decode_image, preprocess_into, read_image,
 };
 use image::{ImageEncoder, Rgb};
-use model_support::{TempDir, contract, fixtures};
 
 /// A contract whose normalisation leaves raw 0..255 values.
 fn raw_contract(width: u32, height: u32, resize: ResizeFilter) -> NetworkContract {

@@ -1,13 +1,11 @@
 //! Bad input gives typed errors that name the file, the record and the
 //! problem; no input panics.
 
-mod import_common;
-
 use std::path::Path;
 
+use crate::import_common::{Keypoints, TempDir, random_reconstruction};
 use gucr_core::import::{Choice, ImportError, colmap, opensfm};
 use gucr_core::rng::Rng;
-use import_common::{Keypoints, TempDir, random_reconstruction};
 
 fn message(e: &ImportError) -> String {
     e.to_string()

@@ -1,15 +1,13 @@
 //! Training targets: the paper's z-buffer rule on configurations whose
 //! answer is known, checked against a direct (sequential) implementation.
 
-mod import_common;
-
-use gucr_core::nalgebra::Vector3;
-use gucr_core::targets::{NO_POINT, TargetCloud, TargetOptions, Targets, project_targets};
-use gucr_core::{Camera, GeometryError, Pose};
-use import_common::{
+use crate::import_common::{
     BACK, BEHIND, FRONT, ROAD, looking_along_x, render_labels, sample_points, scene_instance_mask,
     street,
 };
+use gucr_core::nalgebra::Vector3;
+use gucr_core::targets::{NO_POINT, TargetCloud, TargetOptions, Targets, project_targets};
+use gucr_core::{Camera, GeometryError, Pose};
 
 /// The rule as stated, one pixel at a time: among the instance points that
 /// land on (or, with a splat radius, near) the pixel and carry the pixel's

@@ -1,14 +1,12 @@
 //! Finding ONNX Runtime: the search order, the install message, and loading
 //! the real library the way a user's process does.
 
-mod model_support;
-
 use std::ffi::OsString;
 use std::process::Command;
 
+use crate::model_support::{TempDir, contract, fixtures, venv_python};
 use gucr_core::model::ortlib::{INSTALL_HINT, LibrarySearch, runtime};
 use gucr_core::model::{LibraryError, LibrarySource, ModelError, Network, NetworkOptions};
-use model_support::{TempDir, contract, fixtures, venv_python};
 
 const VENV_LIB: &str =
     ".venv/lib/python3.11/site-packages/onnxruntime/capi/libonnxruntime.so.1.32.0";

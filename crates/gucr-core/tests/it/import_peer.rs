@@ -11,13 +11,11 @@
 //! the model back in both formats; gucr reads those and compares poses,
 //! points and tracks, and its own projections with COLMAP's.
 
-mod import_common;
-
 use std::process::Command;
 
+use crate::import_common::{Keypoints, TempDir, assert_same, random_reconstruction};
 use gucr_core::import::{Reconstruction, colmap};
 use gucr_core::nalgebra::Vector3;
-use import_common::{Keypoints, TempDir, assert_same, random_reconstruction};
 
 const SCRIPT: &str = r#"
 import sys, pycolmap

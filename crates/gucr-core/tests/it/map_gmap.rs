@@ -1,7 +1,7 @@
 //! The `.gmap` container: round trip of every section, determinism, and
 //! clear errors for corruption, truncation, wrong magic and future versions.
 
-mod map_common;
+use crate::map_common;
 
 use std::path::PathBuf;
 

@@ -1,0 +1,7 @@
+//! `gucr` command-line tests, linked into one binary (one link, not one per file).
+
+mod import_cli;
+mod localise_net;
+mod map_info;
+mod pnp;
+mod synth_cli;
