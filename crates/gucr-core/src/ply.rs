@@ -4,6 +4,9 @@
 //! whose properties are `float x, y, z`, `uchar red, green, blue` and
 //! `ushort label` (15 bytes per point): the format that Blender, `MeshLab`,
 //! `CloudCompare` and `Open3D` read, with the label as an extra property.
+//! [`write_ply_with_extras`] appends further `uint` or `float` properties per
+//! point (a results cloud carries `query` and `error_m`), which
+//! [`read_ply_with_extras`] reads back by name and [`read_ply`] ignores.
 //!
 //! [`read_ply`] reads any binary little-endian PLY whose only element is
 //! `vertex` with at least those seven properties (in any order; positions may
@@ -11,6 +14,7 @@
 //! [`LabelId`]); it checks the header, that the body holds exactly the
 //! announced number of points, and that every position is finite.
 
+use std::fmt::Write as _;
 use std::fs;
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
@@ -86,6 +90,17 @@ pub enum PlyError {
         /// What is wrong.
         reason: String,
     },
+    /// An extra property given to the writer has a bad name or the wrong
+    /// number of values.
+    #[error("{}: extra property {name:?}: {reason}", path.display())]
+    BadExtra {
+        /// The file that was to be written.
+        path: PathBuf,
+        /// The property.
+        name: String,
+        /// What is wrong.
+        reason: String,
+    },
     /// The cloud given to the writer has fields of different lengths.
     #[error(
         "{}: point cloud has {positions} positions, {colours} colours and {labels} labels; \
@@ -107,20 +122,82 @@ pub enum PlyError {
 /// Bytes per point written by [`write_ply`].
 pub const PLY_BYTES_PER_POINT: usize = 15;
 
-/// The header [`write_ply`] writes for `count` points.
-fn header(count: usize) -> String {
-    format!(
+/// Values of one extra per-point property (beyond position, colour and
+/// label): the query a predicted point came from, its error, a confidence.
+#[derive(Debug, Clone, Copy)]
+pub enum ExtraValues<'a> {
+    /// Written as PLY `uint`.
+    U32(&'a [u32]),
+    /// Written as PLY `float`.
+    F32(&'a [f32]),
+}
+
+impl ExtraValues<'_> {
+    fn len(&self) -> usize {
+        match self {
+            Self::U32(v) => v.len(),
+            Self::F32(v) => v.len(),
+        }
+    }
+
+    fn ply_type(&self) -> &'static str {
+        match self {
+            Self::U32(_) => "uint",
+            Self::F32(_) => "float",
+        }
+    }
+
+    fn write(&self, i: usize, out: &mut Vec<u8>) {
+        match self {
+            Self::U32(v) => out.extend_from_slice(&v[i].to_le_bytes()),
+            Self::F32(v) => out.extend_from_slice(&v[i].to_le_bytes()),
+        }
+    }
+}
+
+/// Extra properties read back, in the order asked for: `None` where the
+/// file has no property of that name, else one value per point.
+pub type ExtraColumns = Vec<Option<Vec<f64>>>;
+
+/// One extra per-point property: its PLY name and values (one per point).
+#[derive(Debug, Clone, Copy)]
+pub struct PointExtra<'a> {
+    /// The property name in the header (`query`, `error_m`, ...).
+    pub name: &'a str,
+    /// One value per point.
+    pub values: ExtraValues<'a>,
+}
+
+/// The header written for `count` points with the given extra properties.
+fn header(count: usize, extras: &[PointExtra<'_>]) -> String {
+    let mut head = format!(
         "ply\nformat binary_little_endian 1.0\n\
          comment gucr labelled point cloud: world frame, metres, z up\n\
          element vertex {count}\n\
          property float x\nproperty float y\nproperty float z\n\
          property uchar red\nproperty uchar green\nproperty uchar blue\n\
-         property ushort label\nend_header\n"
-    )
+         property ushort label\n"
+    );
+    for e in extras {
+        let _ = writeln!(head, "property {} {}", e.values.ply_type(), e.name);
+    }
+    head.push_str("end_header\n");
+    head
 }
 
 /// Serialises a cloud to PLY bytes (see the module docs for the layout).
 pub fn ply_bytes(cloud: &PointCloud, path_for_errors: &Path) -> Result<Vec<u8>, PlyError> {
+    ply_bytes_with_extras(cloud, &[], path_for_errors)
+}
+
+/// Serialises a cloud with extra per-point properties, written after
+/// `label` in the order given. Every extra must have one value per point
+/// and a name that is not one of the seven standard properties.
+pub fn ply_bytes_with_extras(
+    cloud: &PointCloud,
+    extras: &[PointExtra<'_>],
+    path_for_errors: &Path,
+) -> Result<Vec<u8>, PlyError> {
     let n = cloud.positions.len();
     if cloud.colours.len() != n || cloud.labels.len() != n {
         return Err(PlyError::MismatchedCloud {
@@ -130,27 +207,61 @@ pub fn ply_bytes(cloud: &PointCloud, path_for_errors: &Path) -> Result<Vec<u8>, 
             labels: cloud.labels.len(),
         });
     }
-    let head = header(n);
-    let mut out = Vec::with_capacity(head.len() + n * PLY_BYTES_PER_POINT);
+    for (k, e) in extras.iter().enumerate() {
+        let bad_name = e.name.is_empty()
+            || e.name.contains(char::is_whitespace)
+            || STANDARD_PROPERTIES.contains(&e.name)
+            || extras[..k].iter().any(|o| o.name == e.name);
+        if bad_name || e.values.len() != n {
+            return Err(PlyError::BadExtra {
+                path: path_for_errors.to_path_buf(),
+                name: e.name.to_string(),
+                reason: if bad_name {
+                    "the name is empty, has spaces, repeats or is a standard property".into()
+                } else {
+                    format!("{} values for {n} points", e.values.len())
+                },
+            });
+        }
+    }
+    let head = header(n, extras);
+    let extra_bytes = 4 * extras.len();
+    let mut out = Vec::with_capacity(head.len() + n * (PLY_BYTES_PER_POINT + extra_bytes));
     out.extend_from_slice(head.as_bytes());
-    for ((p, c), l) in cloud
+    for (i, ((p, c), l)) in cloud
         .positions
         .iter()
         .zip(&cloud.colours)
         .zip(&cloud.labels)
+        .enumerate()
     {
         for v in [p.x, p.y, p.z] {
             out.extend_from_slice(&v.to_le_bytes());
         }
         out.extend_from_slice(c);
         out.extend_from_slice(&l.to_le_bytes());
+        for e in extras {
+            e.values.write(i, &mut out);
+        }
     }
     Ok(out)
 }
 
+const STANDARD_PROPERTIES: [&str; 7] = ["x", "y", "z", "red", "green", "blue", "label"];
+
 /// Writes a cloud as binary little-endian PLY; returns the bytes written.
 pub fn write_ply(path: &Path, cloud: &PointCloud) -> Result<u64, PlyError> {
-    let bytes = ply_bytes(cloud, path)?;
+    write_ply_with_extras(path, cloud, &[])
+}
+
+/// Writes a cloud with extra per-point properties (see
+/// [`ply_bytes_with_extras`]); returns the bytes written.
+pub fn write_ply_with_extras(
+    path: &Path,
+    cloud: &PointCloud,
+    extras: &[PointExtra<'_>],
+) -> Result<u64, PlyError> {
+    let bytes = ply_bytes_with_extras(cloud, extras, path)?;
     let io = |source| PlyError::Io {
         path: path.to_path_buf(),
         source,
@@ -164,11 +275,20 @@ pub fn write_ply(path: &Path, cloud: &PointCloud) -> Result<u64, PlyError> {
 
 /// Reads a PLY file written by [`write_ply`] or any compatible tool.
 pub fn read_ply(path: &Path) -> Result<PointCloud, PlyError> {
+    Ok(read_ply_with_extras(path, &[])?.0)
+}
+
+/// Reads a PLY file and the named extra per-point properties, each as f64
+/// (`None` where the file has no such property).
+pub fn read_ply_with_extras(
+    path: &Path,
+    names: &[&str],
+) -> Result<(PointCloud, ExtraColumns), PlyError> {
     let bytes = fs::read(path).map_err(|source| PlyError::Io {
         path: path.to_path_buf(),
         source,
     })?;
-    parse_ply(&bytes, path)
+    parse_ply_with_extras(&bytes, path, names)
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -227,6 +347,16 @@ impl Scalar {
 
 /// Parses PLY bytes; `path` is only used in errors.
 pub fn parse_ply(bytes: &[u8], path: &Path) -> Result<PointCloud, PlyError> {
+    Ok(parse_ply_with_extras(bytes, path, &[])?.0)
+}
+
+/// Parses PLY bytes and the named extra per-point properties (see
+/// [`read_ply_with_extras`]); `path` is only used in errors.
+pub fn parse_ply_with_extras(
+    bytes: &[u8],
+    path: &Path,
+    names: &[&str],
+) -> Result<(PointCloud, ExtraColumns), PlyError> {
     let header_err = |line: usize, reason: String| PlyError::Header {
         path: path.to_path_buf(),
         line,
@@ -401,5 +531,21 @@ pub fn parse_ply(bytes: &[u8], path: &Path) -> Result<PointCloud, PlyError> {
             .push([body[base + r.0], body[base + g.0], body[base + b.0]]);
         cloud.labels.push(label as LabelId);
     }
-    Ok(cloud)
+    let extras = names
+        .iter()
+        .map(|name| {
+            let mut at = 0usize;
+            let (offset, ty) = props.iter().find_map(|(p, t)| {
+                let here = at;
+                at += t.size();
+                (p == name).then_some((here, *t))
+            })?;
+            Some(
+                (0..count)
+                    .map(|i| ty.read(body, i * stride + offset))
+                    .collect(),
+            )
+        })
+        .collect();
+    Ok((cloud, extras))
 }

@@ -4,7 +4,10 @@ use std::path::PathBuf;
 
 use gucr_core::PointCloud;
 use gucr_core::nalgebra::Vector3;
-use gucr_core::ply::{PlyError, parse_ply, ply_bytes, read_ply, write_ply};
+use gucr_core::ply::{
+    ExtraValues, PlyError, PointExtra, parse_ply, ply_bytes, ply_bytes_with_extras, read_ply,
+    read_ply_with_extras, write_ply, write_ply_with_extras,
+};
 use gucr_core::rng::Rng;
 
 fn cloud(n: usize, seed: u64) -> PointCloud {
@@ -127,5 +130,58 @@ fn corrupt_files_give_errors_that_name_the_file() {
     assert!(matches!(
         write_ply(&p, &odd),
         Err(PlyError::MismatchedCloud { .. })
+    ));
+}
+
+#[test]
+fn extra_properties_round_trip_and_are_ignored_by_the_plain_reader() {
+    let c = cloud(500, 9);
+    let query: Vec<u32> = (0..500).map(|i| i / 7).collect();
+    let error: Vec<f32> = (0..500)
+        .map(|i| {
+            if i % 5 == 0 {
+                f32::NAN
+            } else {
+                i as f32 * 0.01
+            }
+        })
+        .collect();
+    let extras = [
+        PointExtra {
+            name: "query",
+            values: ExtraValues::U32(&query),
+        },
+        PointExtra {
+            name: "error_m",
+            values: ExtraValues::F32(&error),
+        },
+    ];
+    let p = path("extras");
+    write_ply_with_extras(&p, &c, &extras).unwrap();
+    assert_eq!(read_ply(&p).unwrap(), c);
+    let (back, got) = read_ply_with_extras(&p, &["error_m", "absent", "query"]).unwrap();
+    assert_eq!(back, c);
+    assert!(got[1].is_none());
+    let q = got[2].as_ref().unwrap();
+    assert!(q.iter().zip(&query).all(|(a, b)| *a == f64::from(*b)));
+    let e = got[0].as_ref().unwrap();
+    for (a, b) in e.iter().zip(&error) {
+        assert!((a.is_nan() && b.is_nan()) || *a == f64::from(*b));
+    }
+    std::fs::remove_file(&p).ok();
+
+    let short = [PointExtra {
+        name: "query",
+        values: ExtraValues::U32(&query[..10]),
+    }];
+    let err = ply_bytes_with_extras(&c, &short, &p).unwrap_err();
+    assert!(matches!(err, PlyError::BadExtra { .. }), "{err}");
+    let clash = [PointExtra {
+        name: "label",
+        values: ExtraValues::U32(&query),
+    }];
+    assert!(matches!(
+        ply_bytes_with_extras(&c, &clash, &p),
+        Err(PlyError::BadExtra { .. })
     ));
 }
