@@ -191,7 +191,7 @@ fn a_bogus_env_var_fails_a_real_process() {
         .args([
             "--ignored",
             "--exact",
-            "child_with_bogus_env_var",
+            "model_ortlib::child_with_bogus_env_var",
             "--test-threads=1",
         ])
         .env(
