@@ -25,9 +25,12 @@ pub enum Command {
     /// Estimate a camera pose (camera_from_world) from bearings or pixels and
     /// world points stored in .npy files; prints JSON.
     Pnp(Box<crate::cmd::pnp::PnpArgs>),
-    /// Localise every query of a folder against a map; writes poses.jsonl,
-    /// poses.tum and metrics.json.
+    /// Localise every query of a folder against a map (writes poses.jsonl,
+    /// poses.tum, metrics.json, points.ply), or one image (prints its pose).
     Localise(LocaliseArgs),
+    /// Recompute metrics.json and the summary table of a results folder
+    /// from its poses.jsonl and a ground truth.
+    Eval(crate::cmd::eval::EvalArgs),
     /// Generate a SceneCity-like synthetic city: a database and three query
     /// sets (track, missing, othercam) as dataset folders.
     Synth(crate::cmd::synth::SynthArgs),
@@ -111,11 +114,12 @@ pub enum MapCommand {
 
 /// `gucr localise`: batch localisation.
 #[derive(Debug, Args)]
+#[allow(clippy::struct_excessive_bools)] // command-line switches, each independent
 pub struct LocaliseArgs {
     /// The map (`.gmap`, from `gucr map build`).
     #[arg(long)]
     pub map: PathBuf,
-    /// The queries: a dataset folder (its images; its poses are the ground
+    /// The queries: one PNG/JPEG image (its pose is printed), a dataset folder (its images; its poses are the ground
     /// truth, its depth gives scene-coordinate metrics), or a folder of PNG
     /// or JPEG images of the map's camera. With `--oracle`: a dataset folder
     /// with labels and depth.
@@ -124,7 +128,8 @@ pub struct LocaliseArgs {
     /// matched to the queries by name (default: the queries' own dataset).
     #[arg(long)]
     pub gt: Option<PathBuf>,
-    /// Network sessions run in parallel, one query each (0: one per core).
+    /// Network sessions, each on its own thread (0 or 1: one). Decoding
+    /// and pose estimation run on other threads, overlapping inference.
     #[arg(long, default_value_t = 0)]
     pub networks: usize,
     /// ONNX Runtime threads inside each session (0: the cores divided among
@@ -135,9 +140,34 @@ pub struct LocaliseArgs {
     /// all pixels).
     #[arg(long)]
     pub min_probability: Option<f32>,
-    /// Output folder for poses.jsonl, poses.tum and metrics.json.
+    /// Output folder for poses.jsonl, poses.tum, metrics.json, points.ply
+    /// and run.json (required for a folder of queries; a single image
+    /// prints its pose instead).
     #[arg(long)]
-    pub out: PathBuf,
+    pub out: Option<PathBuf>,
+    /// The cumulative cloud of predicted scene coordinates (PLY with
+    /// colour, label, query and error_m per point); default OUT/points.ply,
+    /// `none` for no cloud.
+    #[arg(long)]
+    pub points: Option<PathBuf>,
+    /// Write no point cloud.
+    #[arg(long, conflicts_with = "points")]
+    pub no_points: bool,
+    /// At most this many points per query in the cloud and the MCAP log
+    /// (evenly spaced over its instance pixels).
+    #[arg(long, default_value_t = 5000)]
+    pub points_per_query: usize,
+    /// Also write an MCAP log (Foxglove schemas, protobuf): poses, camera
+    /// transform, point cloud and image per query.
+    #[arg(long)]
+    pub mcap: Option<PathBuf>,
+    /// Continue an interrupted batch in OUT: skip the queries already done
+    /// (refused when the map, queries or options differ).
+    #[arg(long)]
+    pub resume: bool,
+    /// Single image: print the pose as one JSON object.
+    #[arg(long)]
+    pub json: bool,
     /// Use the queries' ground truth instead of a network (with the noise
     /// below): checks the map, unwhitening and pose engine end to end.
     #[arg(long)]

@@ -10,7 +10,9 @@ use clap::Parser;
 
 mod cli;
 mod cmd;
+mod mcap_log;
 mod npy;
+mod results;
 
 fn main() -> ExitCode {
     let args = cli::Cli::parse();

@@ -76,6 +76,46 @@ impl SceneCoordAccumulator {
     }
 }
 
+/// The raw counts behind [`SceneCoordMetrics`], as kept per query so that
+/// the figures of any set of queries can be recomputed later (`gucr eval`).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct SceneCoordCounts {
+    /// Pixels evaluated.
+    pub n_pixels: u64,
+    /// Pixels within 0.5 m of the truth.
+    pub n_within_0_5m: u64,
+    /// Pixels within 1 m.
+    pub n_within_1m: u64,
+    /// Pixels within 3 m.
+    pub n_within_3m: u64,
+    /// Sum of the distances of the pixels within 3 m, metres.
+    pub sum_dist_within_3m: f64,
+}
+
+impl SceneCoordAccumulator {
+    /// The accumulator's counts.
+    pub fn counts(&self) -> SceneCoordCounts {
+        SceneCoordCounts {
+            n_pixels: self.n,
+            n_within_0_5m: self.within_0_5,
+            n_within_1m: self.within_1,
+            n_within_3m: self.within_3,
+            sum_dist_within_3m: self.sum_within_3,
+        }
+    }
+
+    /// An accumulator holding `counts` (merge several to pool queries).
+    pub fn from_counts(counts: &SceneCoordCounts) -> Self {
+        Self {
+            n: counts.n_pixels,
+            within_0_5: counts.n_within_0_5m,
+            within_1: counts.n_within_1m,
+            within_3: counts.n_within_3m,
+            sum_within_3: counts.sum_dist_within_3m,
+        }
+    }
+}
+
 /// Scene-coordinate accuracy.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct SceneCoordMetrics {
@@ -198,6 +238,10 @@ mod tests {
         assert!((m.pct_within_1m - 50.0).abs() < 1e-9);
         assert!((m.pct_within_3m - 100.0 * 4.0 / 6.0).abs() < 1e-9);
         assert!((m.mean_dist_within_3m - 3.3 / 4.0).abs() < 1e-9);
+        // The counts round-trip through JSON and give the same figures.
+        let json = serde_json::to_string(&acc.counts()).unwrap();
+        let back: SceneCoordCounts = serde_json::from_str(&json).unwrap();
+        assert_eq!(SceneCoordAccumulator::from_counts(&back), acc);
     }
 
     #[test]

@@ -168,6 +168,32 @@ pub struct PointExtra<'a> {
     pub values: ExtraValues<'a>,
 }
 
+/// The fixed colour of a label, for clouds whose points have no colour of
+/// their own (predicted scene coordinates).
+///
+/// Label tables carry no colours, so the colour is a function of the id
+/// alone and the same in every file, run and program: hue steps by the
+/// golden ratio per id (neighbouring ids get distinct hues), saturation
+/// 0.65, value 0.95, converted from HSV to 8-bit RGB.
+pub fn label_colour(label: LabelId) -> [u8; 3] {
+    const GOLDEN: f64 = 0.618_033_988_749_895;
+    let h = (f64::from(label) * GOLDEN).fract() * 6.0;
+    let (s, v) = (0.65, 0.95);
+    let c = v * s;
+    let x = c * (1.0 - (h % 2.0 - 1.0).abs());
+    let m = v - c;
+    let (r, g, b) = match h as u32 {
+        0 => (c, x, 0.0),
+        1 => (x, c, 0.0),
+        2 => (0.0, c, x),
+        3 => (0.0, x, c),
+        4 => (x, 0.0, c),
+        _ => (c, 0.0, x),
+    };
+    let byte = |f: f64| ((f + m) * 255.0).round().clamp(0.0, 255.0) as u8;
+    [byte(r), byte(g), byte(b)]
+}
+
 /// The header written for `count` points with the given extra properties.
 fn header(count: usize, extras: &[PointExtra<'_>]) -> String {
     let mut head = format!(

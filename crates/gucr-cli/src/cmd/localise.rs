@@ -4,176 +4,232 @@
 //! (labels and the map's training targets, whitened with the map's
 //! statistics) with optional coordinate noise and label errors: the whole
 //! pipeline after the network, checked on data where the answer is known.
+//!
+//! Both modes share the results folder of [`crate::results`]: a journal
+//! appended per finished query (so `--resume` continues an interrupted
+//! batch), and summary files written atomically at the end.
 
-use std::fmt::Write as _;
-use std::fs;
-use std::io::Write as _;
-use std::path::{Path, PathBuf};
+use std::path::Path;
+use std::sync::Mutex;
+use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
-use gucr_core::Pose;
 use gucr_core::dataset::Dataset;
-use gucr_core::localise::{LocaliseOptions, Localised, localise};
+use gucr_core::localise::{LocaliseOptions, localise};
 use gucr_core::map::{GMap, cuboid_targets};
-use gucr_core::metrics::{PoseMetrics, SceneCoordAccumulator, SceneCoordMetrics, pose_metrics};
+use gucr_core::metrics::SceneCoordAccumulator;
 use gucr_core::oracle::{OracleNoise, score_scene_points, simulate};
-use gucr_core::pose::{AbsolutePoseOptions, Quality, RansacOptions};
+use gucr_core::pose::{AbsolutePoseOptions, RansacOptions};
 use indicatif::{ProgressBar, ProgressStyle};
 use rayon::prelude::*;
-use serde::Serialize;
 
 use super::Outcome;
 use crate::cli::LocaliseArgs;
+use crate::results::{
+    Extras, Journal, MetricsFile, POINTS_PLY, QueryInfo, QueryPoints, QueryRecord, RunManifest,
+    Timing, compute_metrics, finalise, median_stages,
+};
 
-/// One line of `poses.jsonl`.
-#[derive(Debug, Serialize)]
-pub(super) struct QueryRecord {
-    index: usize,
-    name: String,
-    status: &'static str,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    reason: Option<String>,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    camera_from_world: Option<Pose>,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    world_from_camera: Option<Pose>,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    camera_centre: Option<[f64; 3]>,
-    num_correspondences: usize,
-    num_inliers: usize,
-    inlier_ratio: f64,
-    iterations: usize,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    quality: Option<Quality>,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    position_error_m: Option<f64>,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    rotation_error_deg: Option<f64>,
-    pub(super) timing_ms: Timing,
+/// The output folder (required for a batch).
+pub(super) fn out_dir(args: &LocaliseArgs) -> Result<&Path> {
+    args.out.as_deref().with_context(|| {
+        format!(
+            "{} is a folder: localising a batch needs --out DIR for poses.jsonl, poses.tum and metrics.json",
+            args.queries.display()
+        )
+    })
 }
 
-impl QueryRecord {
-    /// A failed record (until [`localised`](Self::localised) says otherwise).
-    pub(super) fn new(index: usize, name: String, timing_ms: Timing) -> Self {
-        Self {
-            index,
-            name,
-            status: "failed",
-            reason: None,
-            camera_from_world: None,
-            world_from_camera: None,
-            camera_centre: None,
-            num_correspondences: 0,
-            num_inliers: 0,
-            inlier_ratio: 0.0,
-            iterations: 0,
-            quality: None,
-            position_error_m: None,
-            rotation_error_deg: None,
-            timing_ms,
+/// Where `--points`, `--no-points` and `--mcap` send the optional outputs.
+pub(super) fn extras(args: &LocaliseArgs, out: &Path) -> Extras {
+    let points = match &args.points {
+        _ if args.no_points => None,
+        Some(p) if p.as_os_str() == "none" => None,
+        Some(p) => Some(p.clone()),
+        None => Some(out.join(POINTS_PLY)),
+    };
+    Extras {
+        points,
+        mcap: args.mcap.clone(),
+    }
+}
+
+/// The progress bar of a batch of `n` queries.
+pub(super) fn progress_bar(n: usize, quiet: bool) -> ProgressBar {
+    let progress = if quiet {
+        ProgressBar::hidden()
+    } else {
+        ProgressBar::new(n as u64)
+    };
+    progress.set_style(
+        ProgressStyle::with_template(
+            "{bar:40} {pos}/{len} queries  {per_sec}  {elapsed_precise} (eta {eta})  {msg}",
+        )
+        .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    progress
+}
+
+/// The run manifest of a batch.
+pub(super) fn manifest(
+    mode: &str,
+    args: &LocaliseArgs,
+    map: &GMap,
+    query_names: Vec<String>,
+    options: serde_json::Value,
+) -> Result<RunManifest> {
+    let mut options = options;
+    options["seed"] = args.seed.into();
+    options["paper"] = args.paper.into();
+    options["max_correspondences"] = args.max_correspondences.into();
+    options["points_per_query"] = args.points_per_query.into();
+    Ok(RunManifest {
+        mode: mode.into(),
+        map: args.map.display().to_string(),
+        map_crc32: RunManifest::file_crc32(&args.map)?,
+        map_city_seed: map.provenance()["dataset_generator"].get("seed").cloned(),
+        queries: args.queries.display().to_string(),
+        query_names,
+        options,
+    })
+}
+
+/// A batch in progress: the journal, the records done and the progress bar.
+pub(super) struct Batch {
+    journal: Mutex<Journal>,
+    records: Mutex<Vec<QueryRecord>>,
+    failures: AtomicUsize,
+    progress: ProgressBar,
+    error: Mutex<Option<anyhow::Error>>,
+    /// Queries still to do, in order.
+    pub(super) todo: Vec<usize>,
+    started: Instant,
+}
+
+impl Batch {
+    /// Opens the journal (resuming when asked) for `n` queries.
+    pub(super) fn start(out: &Path, manifest: &RunManifest, args: &LocaliseArgs) -> Result<Self> {
+        let n = manifest.query_names.len();
+        let (journal, done) = Journal::open(out, manifest, args.resume)?;
+        let have: std::collections::HashSet<usize> = done.iter().map(|r| r.index).collect();
+        let todo: Vec<usize> = (0..n).filter(|i| !have.contains(i)).collect();
+        if args.resume && !done.is_empty() {
+            eprintln!(
+                "resuming: {} of {n} queries already done in {}, {} to go",
+                done.len(),
+                out.display(),
+                todo.len()
+            );
         }
+        let failures = done.iter().filter(|r| !r.ok()).count();
+        let progress = progress_bar(n, args.quiet);
+        progress.set_position(done.len() as u64);
+        Ok(Self {
+            journal: Mutex::new(journal),
+            records: Mutex::new(done),
+            failures: AtomicUsize::new(failures),
+            progress,
+            error: Mutex::new(None),
+            todo,
+            started: Instant::now(),
+        })
     }
 
-    /// Records a pose, and its errors when the truth is known.
-    pub(super) fn localised(&mut self, loc: &Localised, truth: Option<&Pose>) {
-        let pose = loc.result.pose;
-        let c = pose.centre_in_world();
-        self.status = "ok";
-        self.camera_from_world = Some(pose);
-        self.world_from_camera = Some(pose.inverse());
-        self.camera_centre = Some([c.x, c.y, c.z]);
-        self.num_correspondences = loc.used.len();
-        self.num_inliers = loc.result.num_inliers;
-        self.inlier_ratio = loc.result.quality.inlier_ratio;
-        self.iterations = loc.result.iterations;
-        self.quality = Some(loc.result.quality);
-        if let Some(truth) = truth {
-            self.position_error_m = Some(pose.position_error(truth));
-            self.rotation_error_deg = Some(pose.rotation_error_deg(truth));
+    /// Records one finished query (any thread).
+    pub(super) fn finish_query(&self, record: &QueryRecord, points: &QueryPoints) {
+        if !record.ok() {
+            let k = self.failures.fetch_add(1, Ordering::Relaxed) + 1;
+            self.progress.set_message(format!("{k} failed"));
         }
+        let appended = self
+            .journal
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner)
+            .append(record, points);
+        match appended {
+            Ok(read_back) => self
+                .records
+                .lock()
+                .unwrap_or_else(std::sync::PoisonError::into_inner)
+                .push(read_back),
+            Err(e) => {
+                self.error
+                    .lock()
+                    .unwrap_or_else(std::sync::PoisonError::into_inner)
+                    .get_or_insert(e);
+            }
+        }
+        self.progress.inc(1);
     }
 
-    /// Whether the query localised.
-    pub(super) fn ok(&self) -> bool {
-        self.status == "ok"
+    /// Whether writing the journal failed (stop early).
+    pub(super) fn failed(&self) -> bool {
+        self.error
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner)
+            .is_some()
     }
 
-    /// Why the query failed.
-    pub(super) fn fail(&mut self, reason: String) {
-        self.status = "failed";
-        self.reason = Some(reason);
+    /// Ends the batch: the records (all of them) and this session's query rate.
+    pub(super) fn end(self) -> Result<(Vec<QueryRecord>, Option<f64>)> {
+        let elapsed = self.started.elapsed().as_secs_f64();
+        self.progress.finish_and_clear();
+        if let Some(e) = self
+            .error
+            .into_inner()
+            .unwrap_or_else(std::sync::PoisonError::into_inner)
+        {
+            return Err(e);
+        }
+        let rate = (!self.todo.is_empty()).then(|| self.todo.len() as f64 / elapsed.max(1e-9));
+        let records = self
+            .records
+            .into_inner()
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
+        Ok((records, rate))
     }
 }
 
-/// Milliseconds per stage of one query: `load`, `predict`, `localise` with
-/// `--oracle`; `decode`, `resize`, `inference`, `postprocess`, `localise`
-/// with the map's network.
-#[derive(Debug, Default, Serialize)]
-pub(super) struct Timing {
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub(super) load: Option<f64>,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub(super) predict: Option<f64>,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub(super) decode: Option<f64>,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub(super) resize: Option<f64>,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub(super) inference: Option<f64>,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub(super) postprocess: Option<f64>,
-    pub(super) localise: f64,
-}
-
-/// `metrics.json`.
-#[derive(Debug, Serialize)]
-pub(super) struct MetricsFile {
-    mode: &'static str,
-    map: String,
-    queries: String,
-    /// Where the ground truth came from (`None`: no ground truth, the pose
-    /// errors are null).
+/// Writes the summary files of a finished batch; the exit outcome.
+#[allow(clippy::too_many_arguments)] // the file's parts, each named
+pub(super) fn conclude(
+    mode: &str,
+    args: &LocaliseArgs,
+    out: &Path,
+    records: Vec<QueryRecord>,
+    rate: Option<f64>,
+    infos: &[QueryInfo],
     ground_truth: Option<String>,
-    #[serde(flatten)]
-    poses: PoseMetrics,
-    /// Scene-coordinate accuracy (non-finite figures are written as null).
-    #[serde(flatten)]
-    scene: SceneCoordMetrics,
-    queries_per_s: f64,
-    oracle_noise: Option<OracleNoise>,
+    oracle_noise: Option<serde_json::Value>,
     ransac: RansacOptions,
-}
-
-impl MetricsFile {
-    /// `metrics.json` of a batch.
-    #[allow(clippy::too_many_arguments)] // the file's parts, each named
-    pub(super) fn new(
-        mode: &'static str,
-        args: &LocaliseArgs,
-        ground_truth: Option<String>,
-        poses: PoseMetrics,
-        scene: &SceneCoordAccumulator,
-        elapsed_secs: f64,
-        oracle_noise: Option<OracleNoise>,
-        ransac: RansacOptions,
-    ) -> Self {
-        Self {
-            mode,
-            map: args.map.display().to_string(),
-            queries: args.queries.display().to_string(),
-            ground_truth,
-            scene: scene.summary(),
-            queries_per_s: poses.n_queries as f64 / elapsed_secs.max(1e-9),
-            poses,
-            oracle_noise,
-            ransac,
-        }
-    }
+) -> Result<Outcome> {
+    let (poses, scene) = compute_metrics(&records, infos);
+    let metrics = MetricsFile {
+        mode: mode.into(),
+        map: args.map.display().to_string(),
+        queries: args.queries.display().to_string(),
+        ground_truth,
+        poses,
+        scene,
+        queries_per_s: rate,
+        median_stage_ms: median_stages(&records),
+        oracle_noise,
+        ransac: Some(ransac),
+    };
+    let failed = finalise(out, records, infos, &metrics, &extras(args, out))?;
+    Ok(if failed {
+        Outcome::PartialFailure
+    } else {
+        Outcome::Success
+    })
 }
 
 /// Runs `gucr localise`.
 pub fn run(args: &LocaliseArgs) -> Result<Outcome> {
+    if args.queries.is_file() {
+        return super::localise_net::run_single(args);
+    }
     if !args.oracle {
         return super::localise_net::run(args);
     }
@@ -248,70 +304,51 @@ pub fn run(args: &LocaliseArgs) -> Result<Outcome> {
         label_error_rate: args.label_error,
     };
     let (ransac, options) = localise_options(args)?;
-    fs::create_dir_all(&args.out)
-        .with_context(|| format!("cannot create the output folder {}", args.out.display()))?;
-
-    let n = dataset.len();
-    let progress = if args.quiet {
-        ProgressBar::hidden()
-    } else {
-        ProgressBar::new(n as u64)
-    };
-    progress.set_style(
-        ProgressStyle::with_template(
-            "{bar:40} {pos}/{len} queries  {per_sec}  {elapsed_precise} (eta {eta})  {msg}",
-        )
-        .unwrap_or_else(|_| ProgressStyle::default_bar()),
-    );
-    let failures = std::sync::atomic::AtomicUsize::new(0);
-    let start = Instant::now();
-    let results: Vec<(QueryRecord, SceneCoordAccumulator, Option<Pose>)> = (0..n)
-        .into_par_iter()
-        .map(|i| {
-            let out = one_query(
-                &dataset,
-                i,
-                &map_view(&table, &cuboids, cuboid_map),
-                &bearings,
-                &noise,
-                &options,
-                args.seed,
-            );
-            if !out.0.ok() {
-                let k = failures.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
-                progress.set_message(format!("{k} failed"));
-            }
-            progress.inc(1);
-            out
-        })
-        .collect();
-    let elapsed = start.elapsed().as_secs_f64();
-    progress.finish_and_clear();
-
-    let mut acc = SceneCoordAccumulator::default();
-    let mut estimates = Vec::with_capacity(n);
-    for (_, a, est) in &results {
-        acc.merge(a);
-        estimates.push(*est);
-    }
-    let truth: Vec<Pose> = dataset
-        .frames()
-        .iter()
-        .map(|f| f.camera_from_world)
-        .collect();
-    let poses = pose_metrics(&estimates, &truth);
-    let metrics = MetricsFile::new(
+    let out = out_dir(args)?;
+    let names: Vec<String> = dataset.frames().iter().map(|f| f.name.clone()).collect();
+    let manifest = manifest(
         "oracle",
         args,
+        &map,
+        names,
+        serde_json::json!({ "noise_m": args.noise_m, "label_error": args.label_error }),
+    )?;
+    let infos: Vec<QueryInfo> = (0..dataset.len())
+        .map(|i| QueryInfo {
+            image: Some(dataset.rgb_path(i)),
+            truth: Some(dataset.frames()[i].camera_from_world),
+        })
+        .collect();
+    let batch = Batch::start(out, &manifest, args)?;
+    let view = map_view(&table, &cuboids, cuboid_map);
+    batch.todo.par_iter().for_each(|&i| {
+        if batch.failed() {
+            return;
+        }
+        let (record, points) = one_query(
+            &dataset,
+            i,
+            &view,
+            &bearings,
+            &noise,
+            &options,
+            args.seed,
+            args.points_per_query,
+        );
+        batch.finish_query(&record, &points);
+    });
+    let (records, rate) = batch.end()?;
+    conclude(
+        "oracle",
+        args,
+        out,
+        records,
+        rate,
+        &infos,
         Some(args.queries.display().to_string()),
-        poses,
-        &acc,
-        elapsed,
-        Some(noise),
+        Some(serde_json::to_value(noise)?),
         ransac,
-    );
-    let records: Vec<&QueryRecord> = results.iter().map(|r| &r.0).collect();
-    write_outputs(&args.out, &records, &metrics)
+    )
 }
 
 /// The pose options of the flags (RANSAC per query, on its thread: queries
@@ -339,54 +376,6 @@ pub(super) fn localise_options(args: &LocaliseArgs) -> Result<(RansacOptions, Lo
     Ok((ransac, options))
 }
 
-/// Writes poses.jsonl, poses.tum and metrics.json, prints the summary and
-/// the failures; exit status 2 when a query failed.
-pub(super) fn write_outputs(
-    out: &Path,
-    records: &[&QueryRecord],
-    metrics: &MetricsFile,
-) -> Result<Outcome> {
-    let mut jsonl = String::new();
-    let mut tum = String::from(
-        "# gucr estimates, TUM format: index tx ty tz qx qy qz qw (world_from_camera)\n",
-    );
-    for record in records {
-        jsonl.push_str(&serde_json::to_string(record)?);
-        jsonl.push('\n');
-        if let Some(pose) = &record.world_from_camera {
-            let q = pose.quaternion();
-            let t = pose.translation;
-            let _ = writeln!(
-                tum,
-                "{} {:.6} {:.6} {:.6} {:.9} {:.9} {:.9} {:.9}",
-                record.index, t.x, t.y, t.z, q.i, q.j, q.k, q.w
-            );
-        }
-    }
-    write_atomic(&out.join("poses.jsonl"), jsonl.as_bytes())?;
-    write_atomic(&out.join("poses.tum"), tum.as_bytes())?;
-    write_atomic(
-        &out.join("metrics.json"),
-        serde_json::to_string_pretty(metrics)?.as_bytes(),
-    )?;
-
-    print_summary(metrics, out);
-    let mut failed = 0;
-    for record in records.iter().filter(|r| r.status != "ok") {
-        failed += 1;
-        eprintln!(
-            "  failed: {} ({})",
-            record.name,
-            record.reason.as_deref().unwrap_or("?")
-        );
-    }
-    Ok(if failed > 0 {
-        Outcome::PartialFailure
-    } else {
-        Outcome::Success
-    })
-}
-
 /// What a query needs of the map.
 struct MapView<'a> {
     table: &'a gucr_core::InstanceTable,
@@ -407,6 +396,7 @@ fn map_view<'a>(
 }
 
 /// Localises query `i`; never fails: errors become a failed record.
+#[allow(clippy::too_many_arguments)] // the query's inputs, each named
 fn one_query(
     dataset: &Dataset,
     i: usize,
@@ -415,7 +405,8 @@ fn one_query(
     noise: &OracleNoise,
     options: &LocaliseOptions,
     seed: u64,
-) -> (QueryRecord, SceneCoordAccumulator, Option<Pose>) {
+    points_per_query: usize,
+) -> (QueryRecord, QueryPoints) {
     let frame = &dataset.frames()[i];
     let mut record = QueryRecord::new(
         i,
@@ -426,7 +417,6 @@ fn one_query(
             ..Timing::default()
         },
     );
-    let mut acc = SceneCoordAccumulator::default();
     let t0 = Instant::now();
     let loaded = dataset
         .load_labels(i)
@@ -434,8 +424,8 @@ fn one_query(
     let (labels, truth) = match loaded {
         Ok(v) => v,
         Err(err) => {
-            record.reason = Some(err.to_string());
-            return (record, acc, None);
+            record.fail(err.to_string());
+            return (record, QueryPoints::default());
         }
     };
     record.timing_ms.load = Some(ms(t0));
@@ -450,8 +440,8 @@ fn one_query(
         ) {
             Ok(t) => t.coords,
             Err(err) => {
-                record.reason = Some(format!("cuboid targets: {err}"));
-                return (record, acc, None);
+                record.fail(format!("cuboid targets: {err}"));
+                return (record, QueryPoints::default());
             }
         }
     } else {
@@ -477,68 +467,23 @@ fn one_query(
     record.timing_ms.localise = ms(t2);
     match localised {
         Ok(loc) => {
+            let t3 = Instant::now();
+            let mut acc = SceneCoordAccumulator::default();
             score_scene_points(&loc.scene_points, &truth.data, &mut acc);
             record.localised(&loc, Some(&frame.camera_from_world));
-            (record, acc, Some(loc.result.pose))
+            record.scene_coordinates = Some(acc.counts());
+            let points = QueryPoints::select(&loc, Some(&truth.data), points_per_query);
+            record.n_points = points.len();
+            record.timing_ms.output = Some(ms(t3));
+            (record, points)
         }
         Err(err) => {
-            record.reason = Some(err.to_string());
-            (record, acc, None)
+            record.fail(err.to_string());
+            (record, QueryPoints::default())
         }
     }
 }
 
 pub(super) fn ms(since: Instant) -> f64 {
     since.elapsed().as_secs_f64() * 1e3
-}
-
-/// Writes a file so that a crash never leaves it half-written.
-fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    let tmp: PathBuf = path.with_extension("tmp-partial");
-    let mut f =
-        fs::File::create(&tmp).with_context(|| format!("cannot create {}", tmp.display()))?;
-    f.write_all(bytes)
-        .and_then(|()| f.sync_all())
-        .with_context(|| format!("cannot write {}", tmp.display()))?;
-    fs::rename(&tmp, path)
-        .with_context(|| format!("cannot rename {} to {}", tmp.display(), path.display()))
-}
-
-fn print_summary(m: &MetricsFile, out: &Path) {
-    let f = |v: f64, unit: &str| {
-        if v.is_finite() {
-            format!("{v:.3} {unit}")
-        } else {
-            "n/a".to_string()
-        }
-    };
-    println!(
-        "localised {} of {} queries ({:.1} queries/s), {} failed",
-        m.poses.n_queries - m.poses.n_failed,
-        m.poses.n_queries,
-        m.queries_per_s,
-        m.poses.n_failed
-    );
-    println!(
-        "  scene coordinates ({} pixels): {:.1}% within 0.5 m, {:.1}% within 1 m, {:.1}% within 3 m, mean {} of those within 3 m",
-        m.scene.n_pixels,
-        m.scene.pct_within_0_5m,
-        m.scene.pct_within_1m,
-        m.scene.pct_within_3m,
-        f(m.scene.mean_dist_within_3m, "m")
-    );
-    println!(
-        "  position error: median {}, 95th percentile {}",
-        f(m.poses.median_position_error_m, "m"),
-        f(m.poses.p95_position_error_m, "m")
-    );
-    println!(
-        "  rotation error: median {}, 95th percentile {}",
-        f(m.poses.median_rotation_error_deg, "deg"),
-        f(m.poses.p95_rotation_error_deg, "deg")
-    );
-    println!(
-        "  wrote {}/poses.jsonl, poses.tum, metrics.json",
-        out.display()
-    );
 }

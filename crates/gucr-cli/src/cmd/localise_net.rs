@@ -1,28 +1,30 @@
-//! `gucr localise` with the map's network: every query image through
-//! [`localise_image`] (decode, resize, ONNX Runtime, post-processing,
-//! unwhitening and the pose engine), in parallel across queries, one
-//! [`Network`] session per worker thread.
+//! `gucr localise` with the map's network, as a pipeline: decode and
+//! pre-processing of queries on a pool of threads, [`Network`] inference on
+//! one thread per session, unwhitening, RANSAC and scoring on another pool,
+//! with bounded queues between the stages (see [`run_pipeline`]). A single
+//! image goes through [`localise_image`] and its pose is printed.
 
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
-use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use gucr_core::dataset::{Dataset, SceneCoordinateImage};
-use gucr_core::localise::LocaliseOptions;
 use gucr_core::map::GMap;
-use gucr_core::metrics::{PoseMetrics, SceneCoordAccumulator, pose_metrics};
-use gucr_core::model::pipeline::{ImageInput, ImageLocaliseOptions, localise_image};
+use gucr_core::metrics::SceneCoordAccumulator;
+use gucr_core::model::pipeline::{
+    ImageInput, ImageLocalisation, ImageLocaliseOptions, InferredImage, PreparedImage, infer_image,
+    localise_image, localise_inferred, prepare_image,
+};
 use gucr_core::model::{Network, NetworkOptions, read_image};
 use gucr_core::oracle::score_scene_points;
-use gucr_core::{Camera, InstanceTable, Pose};
-use indicatif::{ProgressBar, ProgressStyle};
+use gucr_core::{Camera, InstanceTable};
 use rayon::prelude::*;
 
 use super::Outcome;
-use super::localise::{MetricsFile, QueryRecord, Timing, localise_options, ms, write_outputs};
+use super::localise::{Batch, conclude, localise_options, manifest, ms, out_dir};
 use crate::cli::LocaliseArgs;
+use crate::results::{QueryInfo, QueryPoints, QueryRecord, Timing};
 
 /// One query image.
 struct Query {
@@ -129,95 +131,57 @@ struct Shared<'a> {
     table: &'a InstanceTable,
     truth: Option<&'a Dataset>,
     options: &'a ImageLocaliseOptions,
+    points_per_query: usize,
 }
 
-fn one_query(
-    network: &mut Network,
-    index: usize,
+/// Scores a localised query against its truth and picks its points.
+fn finish_query(
+    mut record: QueryRecord,
+    out: &ImageLocalisation,
     query: &Query,
     cx: &Shared<'_>,
-) -> (QueryRecord, SceneCoordAccumulator, Option<Pose>) {
-    let mut record = QueryRecord::new(
-        index,
-        query.name.clone(),
-        Timing {
-            decode: Some(0.0),
-            resize: Some(0.0),
-            inference: Some(0.0),
-            postprocess: Some(0.0),
-            ..Timing::default()
-        },
-    );
-    let mut acc = SceneCoordAccumulator::default();
+) -> (QueryRecord, QueryPoints) {
     let started = Instant::now();
-    let image = match read_image(&query.path) {
-        Ok(image) => image,
-        Err(e) => {
-            record.fail(e.to_string());
-            return (record, acc, None);
-        }
-    };
-    let decode = ms(started);
-    let camera = query
-        .camera
-        .unwrap_or_else(|| cx.map_camera.resized(image.width(), image.height()));
-    let out = localise_image(
-        network,
-        ImageInput::Decoded(&image),
-        Some(&camera),
-        cx.table,
-        cx.options,
-    );
-    let out = match out {
-        Ok(out) => out,
-        Err(e) => {
-            record.timing_ms.decode = Some(decode);
-            record.fail(format!("{}: {e}", query.path.display()));
-            return (record, acc, None);
-        }
-    };
-    let t = out.timings;
-    record.timing_ms = Timing {
-        decode: Some(decode),
-        resize: Some(t.resize_secs * 1e3),
-        inference: Some(t.inference_secs * 1e3),
-        postprocess: Some(t.postprocess_secs * 1e3),
-        localise: t.localise_secs * 1e3,
-        ..Timing::default()
-    };
     let truth = cx.truth.zip(query.truth);
-    match &out.localised {
-        Ok(loc) => {
-            let gt = truth.map(|(d, i)| d.frames()[i].camera_from_world);
-            record.localised(loc, gt.as_ref());
-            if let Some((d, i)) = truth
-                && d.depth_path(i).exists()
-            {
-                match d.load_scene_coordinates(i) {
-                    Ok(xyz) => {
-                        let (w, h) = (out.output_camera.width(), out.output_camera.height());
-                        score_scene_points(
-                            &loc.scene_points,
-                            &truth_at_output(&xyz, w, h),
-                            &mut acc,
-                        );
-                    }
-                    Err(e) => record.fail(format!("ground-truth depth: {e}")),
-                }
-            }
-            let pose = record.ok().then_some(loc.result.pose);
-            (record, acc, pose)
-        }
+    let loc = match &out.localised {
+        Ok(loc) => loc,
         Err(e) => {
             record.fail(e.to_string());
-            (record, acc, None)
+            return (record, QueryPoints::default());
+        }
+    };
+    let gt = truth.map(|(d, i)| d.frames()[i].camera_from_world);
+    record.localised(loc, gt.as_ref());
+    let mut truth_xyz = None;
+    if let Some((d, i)) = truth
+        && d.depth_path(i).exists()
+    {
+        match d.load_scene_coordinates(i) {
+            Ok(xyz) => {
+                let (w, h) = (out.output_camera.width(), out.output_camera.height());
+                let at_output = truth_at_output(&xyz, w, h);
+                let mut acc = SceneCoordAccumulator::default();
+                score_scene_points(&loc.scene_points, &at_output, &mut acc);
+                record.scene_coordinates = Some(acc.counts());
+                truth_xyz = Some(at_output);
+            }
+            Err(e) => {
+                record.fail(format!("ground-truth depth: {e}"));
+                return (record, QueryPoints::default());
+            }
         }
     }
+    let points = QueryPoints::select(loc, truth_xyz.as_deref(), cx.points_per_query);
+    record.n_points = points.len();
+    record.timing_ms.output = Some(ms(started));
+    (record, points)
 }
 
-/// Runs `gucr localise` without `--oracle`.
-pub(super) fn run(args: &LocaliseArgs) -> Result<Outcome> {
-    let map = GMap::open(&args.map)?;
+/// The map's network and contract, or an error saying how to add one.
+fn map_network(
+    args: &LocaliseArgs,
+    map: &GMap,
+) -> Result<(Vec<u8>, gucr_core::model::NetworkContract)> {
     let (Some(onnx), Some(contract)) = (map.network_onnx(), map.network_contract()) else {
         bail!(
             "{} holds no network; add the trained one with `gucr map add-network {} --onnx model.onnx \
@@ -227,6 +191,149 @@ pub(super) fn run(args: &LocaliseArgs) -> Result<Outcome> {
             args.map.display()
         );
     };
+    Ok((onnx.to_vec(), contract.clone()))
+}
+
+/// A query on its way through the pipeline.
+struct InFlight<T> {
+    index: usize,
+    /// The stage's output, or why the query failed there.
+    item: Result<T, String>,
+    timing: Timing,
+    /// When it entered the queue of the next stage.
+    queued: Instant,
+}
+
+/// The batch as a three-stage pipeline: decode and pre-processing on
+/// `decode_pool`, the network on one thread per session, unwhitening,
+/// RANSAC and scoring on `post_pool`. Bounded queues between the stages
+/// keep memory flat; decode and RANSAC of some queries overlap inference of
+/// others.
+fn run_pipeline(
+    batch: &Batch,
+    queries: &[Query],
+    networks: &[Mutex<Network>],
+    cx: &Shared<'_>,
+    decode_pool: &rayon::ThreadPool,
+    post_pool: &rayon::ThreadPool,
+    sessions: usize,
+) {
+    let Some(contract) = networks.first().map(|n| {
+        n.lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner)
+            .contract()
+            .clone()
+    }) else {
+        return;
+    };
+    let depth = 2 * sessions + 2;
+    let (prep_tx, prep_rx) = std::sync::mpsc::sync_channel::<InFlight<PreparedImage>>(depth);
+    let (inf_tx, inf_rx) = std::sync::mpsc::sync_channel::<InFlight<InferredImage>>(depth);
+    let prep_rx = Mutex::new(prep_rx);
+    std::thread::scope(|scope| {
+        let contract = &contract;
+        scope.spawn(move || {
+            decode_pool.install(|| {
+                batch.todo.par_iter().for_each_with(prep_tx, |tx, &i| {
+                    if batch.failed() {
+                        return;
+                    }
+                    let _ = tx.send(prepare(i, &queries[i], contract, cx));
+                });
+            });
+        });
+        for network in networks {
+            let inf_tx = inf_tx.clone();
+            let prep_rx = &prep_rx;
+            scope.spawn(move || {
+                loop {
+                    let next = prep_rx
+                        .lock()
+                        .unwrap_or_else(std::sync::PoisonError::into_inner)
+                        .recv();
+                    let Ok(mut q) = next else { break };
+                    q.timing.wait = Some(ms(q.queued));
+                    let item = q.item.and_then(|p| {
+                        let mut net = network
+                            .lock()
+                            .unwrap_or_else(std::sync::PoisonError::into_inner);
+                        infer_image(&mut net, &p)
+                            .map_err(|e| format!("{}: {e}", queries[q.index].path.display()))
+                    });
+                    if let Ok(inferred) = &item {
+                        q.timing.inference = Some(inferred.timings.inference_secs * 1e3);
+                    }
+                    let sent = inf_tx.send(InFlight {
+                        index: q.index,
+                        item,
+                        timing: q.timing,
+                        queued: Instant::now(),
+                    });
+                    if sent.is_err() {
+                        break;
+                    }
+                }
+            });
+        }
+        drop(inf_tx);
+        post_pool.install(|| {
+            inf_rx.into_iter().par_bridge().for_each(|q| {
+                let query = &queries[q.index];
+                let mut record = QueryRecord::new(q.index, query.name.clone(), q.timing);
+                let (record, points) = match q.item {
+                    Err(e) => {
+                        record.fail(e);
+                        (record, QueryPoints::default())
+                    }
+                    Ok(inferred) => {
+                        let out = localise_inferred(inferred, contract, cx.table, cx.options);
+                        let t = out.timings;
+                        record.timing_ms.postprocess = Some(t.postprocess_secs * 1e3);
+                        record.timing_ms.localise = t.localise_secs * 1e3;
+                        finish_query(record, &out, query, cx)
+                    }
+                };
+                batch.finish_query(&record, &points);
+            });
+        });
+    });
+}
+
+/// The first stage for query `index`: read, decode, camera, pre-process.
+fn prepare(
+    index: usize,
+    query: &Query,
+    contract: &gucr_core::model::NetworkContract,
+    cx: &Shared<'_>,
+) -> InFlight<PreparedImage> {
+    let started = Instant::now();
+    let mut timing = Timing::default();
+    let item = read_image(&query.path)
+        .map_err(|e| e.to_string())
+        .and_then(|image| {
+            timing.decode = Some(ms(started));
+            let camera = query
+                .camera
+                .unwrap_or_else(|| cx.map_camera.resized(image.width(), image.height()));
+            prepare_image(contract, ImageInput::Decoded(&image), Some(&camera))
+                .map_err(|e| format!("{}: {e}", query.path.display()))
+        });
+    if let Ok(p) = &item {
+        timing.resize = Some(p.timings.resize_secs * 1e3);
+    }
+    InFlight {
+        index,
+        item,
+        timing,
+        queued: Instant::now(),
+    }
+}
+
+/// Runs `gucr localise` without `--oracle`.
+pub(super) fn run(args: &LocaliseArgs) -> Result<Outcome> {
+    let map = GMap::open(&args.map)?;
+    let (onnx, contract) = map_network(args, &map)?;
+    let out_dir = out_dir(args)?;
     let Queries { queries, truth } = open_queries(&args.queries, args.gt.as_deref())?;
     if let Some((name, d)) = &truth
         && d.labels() != map.labels()
@@ -241,17 +348,11 @@ pub(super) fn run(args: &LocaliseArgs) -> Result<Outcome> {
     }
     let (ransac, localise) = localise_options(args)?;
     let options = ImageLocaliseOptions {
-        localise: LocaliseOptions { ..localise },
+        localise,
         min_probability: args.min_probability,
     };
-    let workers = if args.networks == 0 {
-        rayon::current_num_threads()
-    } else {
-        args.networks
-    }
-    .min(queries.len())
-    .max(1);
     let cores = std::thread::available_parallelism().map_or(1, std::num::NonZero::get);
+    let workers = args.networks.max(1).min(queries.len()).max(1);
     let intra_threads = if args.intra_threads == 0 {
         (cores / workers).max(1)
     } else {
@@ -261,7 +362,7 @@ pub(super) fn run(args: &LocaliseArgs) -> Result<Outcome> {
     let networks = (0..workers)
         .map(|_| {
             Network::from_bytes(
-                onnx,
+                &onnx,
                 &source,
                 contract.clone(),
                 &NetworkOptions { intra_threads },
@@ -270,92 +371,154 @@ pub(super) fn run(args: &LocaliseArgs) -> Result<Outcome> {
         })
         .collect::<Result<Vec<_>, _>>()
         .with_context(|| format!("loading the network of {}", args.map.display()))?;
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(workers)
-        .build()
-        .context("cannot start the worker threads")?;
-    std::fs::create_dir_all(&args.out)
-        .with_context(|| format!("cannot create the output folder {}", args.out.display()))?;
-
-    let progress = if args.quiet {
-        ProgressBar::hidden()
-    } else {
-        ProgressBar::new(queries.len() as u64)
+    let pool = |threads: usize, what: &str| {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .thread_name({
+                let what = what.to_owned();
+                move |k| format!("gucr-{what}-{k}")
+            })
+            .build()
+            .with_context(|| format!("cannot start the {what} threads"))
     };
-    progress.set_style(
-        ProgressStyle::with_template(
-            "{bar:40} {pos}/{len} queries  {per_sec}  {elapsed_precise} (eta {eta})  {msg}",
-        )
-        .unwrap_or_else(|_| ProgressStyle::default_bar()),
-    );
+    let decode_pool = pool(cores, "decode")?;
+    let post_pool = pool(cores, "pose")?;
+
+    let manifest = manifest(
+        "network",
+        args,
+        &map,
+        queries.iter().map(|q| q.name.clone()).collect(),
+        serde_json::json!({
+            "min_probability": args.min_probability,
+            "gt": args.gt.as_ref().map(|g| g.display().to_string()),
+        }),
+    )?;
+    let infos: Vec<QueryInfo> = queries
+        .iter()
+        .map(|q| QueryInfo {
+            image: Some(q.path.clone()),
+            truth: truth
+                .as_ref()
+                .zip(q.truth)
+                .map(|((_, d), i)| d.frames()[i].camera_from_world),
+        })
+        .collect();
     let table = map.instance_table();
     let cx = Shared {
         map_camera: map.camera(),
         table: &table,
         truth: truth.as_ref().map(|(_, d)| d),
         options: &options,
+        points_per_query: args.points_per_query,
     };
-    let failures = AtomicUsize::new(0);
-    let start = Instant::now();
-    let results: Vec<_> = pool.install(|| {
-        queries
-            .par_iter()
-            .enumerate()
-            .map(|(i, q)| {
-                let slot = rayon::current_thread_index().unwrap_or(0) % networks.len();
-                // One network per worker thread: the lock is never contended.
-                let mut network = networks[slot]
-                    .lock()
-                    .unwrap_or_else(std::sync::PoisonError::into_inner);
-                let out = one_query(&mut network, i, q, &cx);
-                if !out.0.ok() {
-                    let k = failures.fetch_add(1, Ordering::Relaxed) + 1;
-                    progress.set_message(format!("{k} failed"));
-                }
-                progress.inc(1);
-                out
-            })
-            .collect()
-    });
-    let elapsed = start.elapsed().as_secs_f64();
-    progress.finish_and_clear();
-
-    let mut acc = SceneCoordAccumulator::default();
-    let (mut estimates, mut gts) = (Vec::new(), Vec::new());
-    for ((_, a, est), q) in results.iter().zip(&queries) {
-        acc.merge(a);
-        if let (Some((_, d)), Some(i)) = (&truth, q.truth) {
-            estimates.push(*est);
-            gts.push(d.frames()[i].camera_from_world);
-        }
-    }
-    let n_failed = results.iter().filter(|r| !r.0.ok()).count();
-    let poses = if gts.is_empty() {
-        PoseMetrics {
-            n_queries: results.len(),
-            n_failed,
-            median_position_error_m: f64::NAN,
-            median_rotation_error_deg: f64::NAN,
-            p95_position_error_m: f64::NAN,
-            p95_rotation_error_deg: f64::NAN,
-        }
-    } else {
-        PoseMetrics {
-            n_queries: results.len(),
-            n_failed,
-            ..pose_metrics(&estimates, &gts)
-        }
-    };
-    let metrics = MetricsFile::new(
+    let batch = Batch::start(out_dir, &manifest, args)?;
+    run_pipeline(
+        &batch,
+        &queries,
+        &networks,
+        &cx,
+        &decode_pool,
+        &post_pool,
+        workers,
+    );
+    let (records, rate) = batch.end()?;
+    conclude(
         "network",
         args,
+        out_dir,
+        records,
+        rate,
+        &infos,
         truth.as_ref().map(|(name, _)| name.clone()),
-        poses,
-        &acc,
-        elapsed,
         None,
         ransac,
-    );
-    let records: Vec<&QueryRecord> = results.iter().map(|r| &r.0).collect();
-    write_outputs(&args.out, &records, &metrics)
+    )
+}
+
+/// `gucr localise --map M image.png`: one image, its pose printed.
+pub(super) fn run_single(args: &LocaliseArgs) -> Result<Outcome> {
+    if args.oracle {
+        bail!(
+            "--oracle needs a dataset folder (labels and depth), not the single image {}",
+            args.queries.display()
+        );
+    }
+    let map = GMap::open(&args.map)?;
+    let (onnx, contract) = map_network(args, &map)?;
+    let cores = std::thread::available_parallelism().map_or(1, std::num::NonZero::get);
+    let intra_threads = if args.intra_threads == 0 {
+        cores
+    } else {
+        args.intra_threads
+    };
+    let mut network = Network::from_bytes(
+        &onnx,
+        &args.map.display().to_string(),
+        contract,
+        &NetworkOptions { intra_threads },
+    )
+    .with_context(|| format!("loading the network of {}", args.map.display()))?;
+    let (_, localise) = localise_options(args)?;
+    let options = ImageLocaliseOptions {
+        localise,
+        min_probability: args.min_probability,
+    };
+    let path = &args.queries;
+    let image = read_image(path)?;
+    let camera = map.camera().resized(image.width(), image.height());
+    let table = map.instance_table();
+    let out = localise_image(
+        &mut network,
+        ImageInput::Decoded(&image),
+        Some(&camera),
+        &table,
+        &options,
+    )
+    .with_context(|| format!("localising {}", path.display()))?;
+    let name = path
+        .file_stem()
+        .map_or_else(String::new, |s| s.to_string_lossy().into_owned());
+    let t = out.timings;
+    let record_timing = Timing {
+        resize: Some(t.resize_secs * 1e3),
+        inference: Some(t.inference_secs * 1e3),
+        postprocess: Some(t.postprocess_secs * 1e3),
+        localise: t.localise_secs * 1e3,
+        ..Timing::default()
+    };
+    let mut record = QueryRecord::new(0, name, record_timing);
+    match &out.localised {
+        Ok(loc) => record.localised(loc, None),
+        Err(e) => record.fail(e.to_string()),
+    }
+    if args.json {
+        println!("{}", serde_json::to_string(&record)?);
+    } else if let (Some([x, y, z]), Some(q)) = (record.camera_centre, &record.world_from_camera) {
+        let q = q.quaternion();
+        println!("{}: localised", path.display());
+        println!("  camera centre (world, m): {x:.3} {y:.3} {z:.3}");
+        println!(
+            "  world_from_camera quaternion (w x y z): {:.6} {:.6} {:.6} {:.6}",
+            q.w, q.i, q.j, q.k
+        );
+        println!(
+            "  inliers {} of {} ({:.1}%), {} iterations",
+            record.num_inliers,
+            record.num_correspondences,
+            100.0 * record.inlier_ratio,
+            record.iterations
+        );
+    } else {
+        println!(
+            "{}: failed ({})",
+            path.display(),
+            record.reason.as_deref().unwrap_or("?")
+        );
+    }
+    Ok(if record.ok() {
+        Outcome::Success
+    } else {
+        Outcome::PartialFailure
+    })
 }

@@ -4,6 +4,7 @@ use anyhow::Result;
 
 use crate::cli::{Cli, Command};
 
+pub mod eval;
 pub mod export;
 pub mod import;
 mod localise;
@@ -30,6 +31,7 @@ pub fn run(cli: Cli) -> Result<Outcome> {
             Ok(Outcome::Success)
         }
         Command::Localise(args) => localise::run(&args),
+        Command::Eval(args) => eval::run(&args),
         Command::Map(args) => map::run(args),
         Command::Pnp(args) => {
             pnp::run(&args)?;

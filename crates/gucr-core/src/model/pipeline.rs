@@ -7,8 +7,8 @@ use std::time::Instant;
 
 use serde::{Deserialize, Serialize};
 
-use super::preprocess::{Edges, decode_image, read_image};
-use super::{ModelError, Network, Prediction, RgbImage};
+use super::preprocess::{Edges, InputBatch, decode_image, read_image};
+use super::{ModelError, Network, NetworkContract, Prediction, RgbImage};
 use crate::camera::Camera;
 use crate::error::GeometryError;
 use crate::localise::{LocaliseOptions, Localised, localise};
@@ -87,21 +87,30 @@ pub struct ImageLocalisation {
     pub timings: StageTimings,
 }
 
-/// Localises one query image with a network.
+/// A query image decoded and pre-processed, ready for the network: the
+/// first stage of [`localise_image`], which needs only the contract (so it
+/// can run on other threads while the network works on another image).
+#[derive(Debug, Clone)]
+pub struct PreparedImage {
+    /// The network input (one image).
+    pub input: InputBatch,
+    /// The query's camera at the image's size.
+    pub query_camera: Camera,
+    /// The query image's size, pixels.
+    pub image_size: (u32, u32),
+    /// Decode and resize seconds (the other stages are still zero).
+    pub timings: StageTimings,
+}
+
+/// Decodes (when needed) and pre-processes a query image for `contract`.
 ///
 /// `camera` is the query's camera at the image's own size; `None` means an
-/// equirectangular panorama (of whatever size the image has). The image is
-/// resized whole to the network input, so the output grid's camera is
-/// [`NetworkContract::output_camera`](super::NetworkContract::output_camera)
-/// of it. Errors are about the image, the camera or the network; a query
-/// that does not localise is reported in [`ImageLocalisation::localised`].
-pub fn localise_image(
-    network: &mut Network,
+/// equirectangular panorama of whatever size the image has.
+pub fn prepare_image(
+    contract: &NetworkContract,
     image: ImageInput<'_>,
     camera: Option<&Camera>,
-    table: &InstanceTable,
-    options: &ImageLocaliseOptions,
-) -> Result<ImageLocalisation, ModelError> {
+) -> Result<PreparedImage, ModelError> {
     let mut timings = StageTimings::default();
     let started = Instant::now();
     let owned;
@@ -139,25 +148,74 @@ pub fn localise_image(
     };
 
     let resize_started = Instant::now();
-    let mut batch = network.batch();
-    batch.push(network.contract(), image, Edges::for_camera(&query))?;
+    let mut input = InputBatch::new(contract);
+    input.push(contract, image, Edges::for_camera(&query))?;
     timings.resize_secs = resize_started.elapsed().as_secs_f64();
+    Ok(PreparedImage {
+        input,
+        query_camera: query,
+        image_size,
+        timings,
+    })
+}
 
-    let (mut predictions, run) = network.run_timed(&batch)?;
+/// A prepared image after the network: its prediction and the timings so
+/// far.
+#[derive(Debug, Clone)]
+pub struct InferredImage {
+    /// The network's answer at output resolution.
+    pub prediction: Prediction,
+    /// The query's camera at the image's size.
+    pub query_camera: Camera,
+    /// The query image's size, pixels.
+    pub image_size: (u32, u32),
+    /// Decode, resize, inference and the network's post-processing.
+    pub timings: StageTimings,
+}
+
+/// Runs the network on a prepared image (the second stage).
+pub fn infer_image(
+    network: &mut Network,
+    prepared: &PreparedImage,
+) -> Result<InferredImage, ModelError> {
+    let (mut predictions, run) = network.run_timed(&prepared.input)?;
+    let mut timings = prepared.timings;
     timings.inference_secs = run.inference_secs;
-    let post_started = Instant::now();
+    timings.postprocess_secs = run.postprocess_secs;
     let prediction = predictions.pop().ok_or_else(|| ModelError::WrongShape {
         what: "network output",
         expected: "one prediction".into(),
         actual: "none".into(),
     })?;
+    Ok(InferredImage {
+        prediction,
+        query_camera: prepared.query_camera,
+        image_size: prepared.image_size,
+        timings,
+    })
+}
+
+/// The confidence filter, bearings, unwhitening and pose (the last stage).
+pub fn localise_inferred(
+    inferred: InferredImage,
+    contract: &NetworkContract,
+    table: &InstanceTable,
+    options: &ImageLocaliseOptions,
+) -> ImageLocalisation {
+    let InferredImage {
+        prediction,
+        query_camera,
+        image_size,
+        mut timings,
+    } = inferred;
+    let post_started = Instant::now();
     let keep = options.min_probability.map(|p| prediction.confident(p));
     let kept_pixels = keep
         .as_ref()
         .map_or(prediction.pixels(), |k| k.iter().filter(|&&b| b).count());
-    let output_camera = network.contract().output_camera(&query);
+    let output_camera = contract.output_camera(&query_camera);
     let bearings = output_camera.bearing_table();
-    timings.postprocess_secs = run.postprocess_secs + post_started.elapsed().as_secs_f64();
+    timings.postprocess_secs += post_started.elapsed().as_secs_f64();
 
     let localise_started = Instant::now();
     let localised = localise(
@@ -169,12 +227,38 @@ pub fn localise_image(
         &options.localise,
     );
     timings.localise_secs = localise_started.elapsed().as_secs_f64();
-    Ok(ImageLocalisation {
+    ImageLocalisation {
         prediction,
         output_camera,
         image_size,
         kept_pixels,
         localised,
         timings,
-    })
+    }
+}
+
+/// Localises one query image with a network: [`prepare_image`],
+/// [`infer_image`] and [`localise_inferred`] in turn.
+///
+/// `camera` is the query's camera at the image's own size; `None` means an
+/// equirectangular panorama (of whatever size the image has). The image is
+/// resized whole to the network input, so the output grid's camera is
+/// [`NetworkContract::output_camera`] of it. Errors are about the image, the
+/// camera or the network; a query that does not localise is reported in
+/// [`ImageLocalisation::localised`].
+pub fn localise_image(
+    network: &mut Network,
+    image: ImageInput<'_>,
+    camera: Option<&Camera>,
+    table: &InstanceTable,
+    options: &ImageLocaliseOptions,
+) -> Result<ImageLocalisation, ModelError> {
+    let prepared = prepare_image(network.contract(), image, camera)?;
+    let inferred = infer_image(network, &prepared)?;
+    Ok(localise_inferred(
+        inferred,
+        network.contract(),
+        table,
+        options,
+    ))
 }
