@@ -351,6 +351,24 @@ fn a_dataset_folder_gives_pose_and_scene_coordinate_metrics() {
     assert!((median - 2.0).abs() < 1e-3, "{median}");
     // Depth exists: every predicted instance pixel is scored.
     assert!(metrics["n_pixels"].as_u64().expect("as the test set up") > 0);
+    // The cloud holds the localised queries' points with their errors
+    // against the depth (the moved query's points are where the network
+    // put them: the truth of the other pose, far from its own).
+    let (cloud, extras) =
+        gucr_core::ply::read_ply_with_extras(&out_dir.join("points.ply"), &["query", "error_m"])
+            .expect("points.ply");
+    let (query, error) = (
+        extras[0].as_ref().expect("query"),
+        extras[1].as_ref().expect("error_m"),
+    );
+    let n0 = records[0]["n_points"].as_u64().expect("n_points") as usize;
+    assert!(n0 > 0);
+    assert_eq!(
+        cloud.len(),
+        n0 + records[1]["n_points"].as_u64().expect("n_points") as usize
+    );
+    assert!(query.iter().all(|&q| q == 0.0 || q == 1.0));
+    assert!(error.iter().all(|e| e.is_finite()));
 }
 
 #[test]
@@ -467,4 +485,173 @@ fn maps_without_a_fitting_network_are_refused() {
     let out = add(&fixtures().join("scene.onnx"), &m.contract, &m.net);
     assert_eq!(out.status.code(), Some(1));
     assert!(stderr(&out).contains("--overwrite"), "{}", stderr(&out));
+}
+
+#[test]
+fn a_single_image_prints_its_pose() {
+    let sc = sidecar();
+    let m = maps("single");
+    let image = m.dir.join("q.png");
+    std::fs::write(&image, encode_rgb(&rgb(128, 64, 4), ImageFormat::Png))
+        .expect("as the test set up");
+    let net = m.net.to_str().expect("a UTF-8 path");
+    let path = image.to_str().expect("a UTF-8 path");
+    // No --out: the pose is printed.
+    let out = gucr(&["localise", "--map", net, path]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        text.contains("localised") && text.contains("camera centre (world, m)"),
+        "{text}"
+    );
+    let out = gucr(&["localise", "--map", net, path, "--json"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let record: Value = serde_json::from_slice(&out.stdout).expect("one JSON object");
+    assert_eq!(record["status"], "ok");
+    assert_eq!(record["name"], "q");
+    let want = truth(&sc);
+    let pose = pose_of(&record);
+    assert!(pose.rotation_error_deg(&want) < 1e-3, "{record}");
+    assert!(pose.position_error(&want) < 1e-3, "{record}");
+    // A folder needs --out; --oracle needs a dataset; a broken image is an error.
+    let out = gucr(&["localise", "--map", net, m.dir.to_str().expect("UTF-8")]);
+    assert_eq!(out.status.code(), Some(1));
+    assert!(stderr(&out).contains("--out"), "{}", stderr(&out));
+    let out = gucr(&["localise", "--oracle", "--map", net, path]);
+    assert_eq!(out.status.code(), Some(1));
+    assert!(stderr(&out).contains("dataset folder"), "{}", stderr(&out));
+    std::fs::write(&image, b"not a png").expect("as the test set up");
+    let out = gucr(&["localise", "--map", net, path]);
+    assert_eq!(out.status.code(), Some(1));
+    assert!(stderr(&out).contains("q.png"), "{}", stderr(&out));
+}
+
+/// The 1x1-convolution fixture network in a map of sky (label 0) and three
+/// instances: its label logits are the normalised red, green, blue and
+/// their mean, so a pure red image is sky at every pixel.
+fn conv_map(dir: &Path) -> PathBuf {
+    let sc = sidecar();
+    let labels = LabelTable {
+        labels: ["sky", "wall_000", "wall_001", "wall_002"]
+            .iter()
+            .enumerate()
+            .map(|(i, n)| Label {
+                id: u16::try_from(i).expect("4 labels"),
+                name: (*n).into(),
+                class: n.split('_').next().unwrap_or(n).into(),
+                is_instance: i > 0,
+            })
+            .collect(),
+    };
+    let stats: Vec<InstanceStats> = (1..4u16)
+        .map(|label| InstanceStats {
+            label,
+            mean: Vector3::new(f64::from(label) * 10.0, 0.0, 0.0),
+            unwhitening: Matrix3::identity(),
+            whitening: Matrix3::identity(),
+        })
+        .collect();
+    let plain = dir.join("conv.gmap");
+    GMap::builder(&labels, Camera::equirectangular(128, 64), &stats)
+        .build()
+        .expect("a map")
+        .write(&plain)
+        .expect("written");
+    let contract = dir.join("conv.json");
+    std::fs::write(
+        &contract,
+        serde_json::to_vec_pretty(&sc["contracts"]["conv1x1"]).expect("JSON"),
+    )
+    .expect("written");
+    let net = dir.join("conv_net.gmap");
+    let out = gucr(&[
+        "map",
+        "add-network",
+        plain.to_str().expect("a UTF-8 path"),
+        "--onnx",
+        fixtures()
+            .join("conv1x1.onnx")
+            .to_str()
+            .expect("a UTF-8 path"),
+        "--contract",
+        contract.to_str().expect("a UTF-8 path"),
+        "--out",
+        net.to_str().expect("a UTF-8 path"),
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    net
+}
+
+#[test]
+fn an_all_sky_query_is_reported_and_the_batch_goes_on() {
+    let dir = temp_dir("sky");
+    let net = conv_map(&dir);
+    let queries = dir.join("queries");
+    std::fs::create_dir_all(&queries).expect("as the test set up");
+    let red = Plane::filled(128, 64, [255u8, 0, 0]);
+    std::fs::write(
+        queries.join("a_sky.png"),
+        encode_rgb(&red, ImageFormat::Png),
+    )
+    .expect("as the test set up");
+    std::fs::write(
+        queries.join("b_texture.png"),
+        encode_rgb(&rgb(128, 64, 5), ImageFormat::Png),
+    )
+    .expect("as the test set up");
+    std::fs::write(queries.join("c_broken.png"), b"\x89PNG broken").expect("as the test set up");
+    let out_dir = dir.join("out");
+    let mcap = dir.join("log.mcap");
+    let out = gucr(&[
+        "localise",
+        "--map",
+        net.to_str().expect("a UTF-8 path"),
+        queries.to_str().expect("a UTF-8 path"),
+        "--out",
+        out_dir.to_str().expect("a UTF-8 path"),
+        "--mcap",
+        mcap.to_str().expect("a UTF-8 path"),
+        "--quiet",
+    ]);
+    assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
+    let records = lines(&out_dir.join("poses.jsonl"));
+    assert_eq!(records.len(), 3, "every query has its line");
+    assert_eq!(records[0]["name"], "a_sky");
+    assert_eq!(records[0]["status"], "failed");
+    let reason = records[0]["reason"].as_str().expect("a reason");
+    assert!(
+        reason.contains("too few correspondences") && reason.contains("0 given"),
+        "{reason}"
+    );
+    assert_eq!(records[0]["n_points"], 0);
+    // The queries after it ran: the textured one through the whole chain
+    // (its stages timed), the broken one reported with its file.
+    assert!(
+        records[1]["timing_ms"]["inference"].as_f64().is_some(),
+        "{}",
+        records[1]
+    );
+    assert!(
+        records[1]["timing_ms"]["wait"].as_f64().is_some(),
+        "{}",
+        records[1]
+    );
+    assert_eq!(records[2]["status"], "failed");
+    assert!(
+        records[2]["reason"]
+            .as_str()
+            .is_some_and(|r| r.contains("c_broken.png")),
+        "{}",
+        records[2]
+    );
+    let stderr = stderr(&out);
+    assert!(stderr.contains("failed: a_sky"), "{stderr}");
+    // The summary files exist even so.
+    let metrics: Value = serde_json::from_str(
+        &std::fs::read_to_string(out_dir.join("metrics.json")).expect("as the test set up"),
+    )
+    .expect("as the test set up");
+    assert_eq!(metrics["n_queries"], 3);
+    assert!(metrics["n_failed"].as_u64().is_some_and(|n| n >= 2));
+    assert!(out_dir.join("points.ply").is_file() && mcap.is_file());
 }
