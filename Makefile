@@ -9,7 +9,7 @@ PY := $(VENV)/bin/python
 GUCR := target/release/gucr
 export PATH := $(HOME)/.cargo/bin:$(PATH)
 
-.PHONY: all setup build demo demo-pose test test-rust test-python lint check-deps bench bench-pnp bench-pnp-quick help
+.PHONY: all setup build demo demo-pose test test-rust test-python lint check-deps bench bench-pnp bench-pnp-quick bench-pipeline help
 
 all: build
 
@@ -19,6 +19,7 @@ help:
 	@echo "make test       every test: fmt, clippy, layering, cargo tests, pytest"
 	@echo "make bench      criterion benchmarks of the pose engine"
 	@echo "make bench-pnp  gucr against OpenCV, PoseLib and pycolmap on the same problems (--quick: make bench-pnp-quick)"
+	@echo "make bench-pipeline  gucr localise against a Python reference pipeline (onnxruntime + numpy + PoseLib)"
 
 setup:
 	@scripts/setup.sh
@@ -86,3 +87,6 @@ bench-pnp: build
 
 bench-pnp-quick: build
 	@$(PY) bench/pnp_peers.py --quick --no-save
+
+bench-pipeline: build
+	@$(PY) bench/pipeline_peers.py

@@ -603,6 +603,12 @@ pub struct MetricsFile {
     pub queries_per_s: Option<f64>,
     /// Median milliseconds per stage over the queries.
     pub median_stage_ms: BTreeMap<String, f64>,
+    /// Network mode: wall time per query (times the sessions) over the
+    /// median inference time, minus one, in percent: what everything but
+    /// inference adds to it (0 when decode and RANSAC hide entirely behind
+    /// inference).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub non_inference_pct_of_inference: Option<f64>,
     /// The oracle's noise.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub oracle_noise: Option<serde_json::Value>,
@@ -827,6 +833,9 @@ pub fn print_summary(m: &MetricsFile) {
         f(m.poses.median_rotation_error_deg, "deg"),
         f(m.poses.p95_rotation_error_deg, "deg")
     );
+    if let Some(pct) = m.non_inference_pct_of_inference {
+        println!("  everything but inference adds {pct:.1}% to the inference time");
+    }
     if !m.median_stage_ms.is_empty() {
         let stages: Vec<String> = m
             .median_stage_ms

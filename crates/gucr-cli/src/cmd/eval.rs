@@ -142,6 +142,10 @@ pub fn run(args: &EvalArgs) -> Result<Outcome> {
         scene,
         queries_per_s,
         median_stage_ms: median_stages(&records),
+        non_inference_pct_of_inference: old
+            .as_ref()
+            .and_then(|m| m.get("non_inference_pct_of_inference"))
+            .and_then(serde_json::Value::as_f64),
         oracle_noise: old.as_ref().and_then(|m| m.get("oracle_noise")).cloned(),
         ransac: old
             .as_ref()

@@ -203,8 +203,17 @@ pub(super) fn conclude(
     ground_truth: Option<String>,
     oracle_noise: Option<serde_json::Value>,
     ransac: RansacOptions,
+    sessions: Option<usize>,
 ) -> Result<Outcome> {
     let (poses, scene) = compute_metrics(&records, infos);
+    let median_stage_ms = median_stages(&records);
+    let non_inference_pct_of_inference = sessions
+        .zip(rate)
+        .zip(median_stage_ms.get("inference"))
+        .filter(|&(_, &inference)| inference > 0.0)
+        .map(|((sessions, rate), &inference)| {
+            100.0 * (1e3 * sessions as f64 / rate / inference - 1.0)
+        });
     let metrics = MetricsFile {
         mode: mode.into(),
         map: args.map.display().to_string(),
@@ -213,7 +222,8 @@ pub(super) fn conclude(
         poses,
         scene,
         queries_per_s: rate,
-        median_stage_ms: median_stages(&records),
+        median_stage_ms,
+        non_inference_pct_of_inference,
         oracle_noise,
         ransac: Some(ransac),
     };
@@ -348,6 +358,7 @@ pub fn run(args: &LocaliseArgs) -> Result<Outcome> {
         Some(args.queries.display().to_string()),
         Some(serde_json::to_value(noise)?),
         ransac,
+        None,
     )
 }
 

@@ -433,6 +433,7 @@ pub(super) fn run(args: &LocaliseArgs) -> Result<Outcome> {
         truth.as_ref().map(|(name, _)| name.clone()),
         None,
         ransac,
+        Some(workers),
     )
 }
 
