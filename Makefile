@@ -9,7 +9,7 @@ PY := $(VENV)/bin/python
 GUCR := target/release/gucr
 export PATH := $(HOME)/.cargo/bin:$(PATH)
 
-.PHONY: all setup build demo demo-pose test test-rust test-python lint check-deps bench bench-pnp bench-pnp-quick help
+.PHONY: all setup build demo demo-pose test test-rust test-python py-wheel lint check-deps bench bench-pnp bench-pnp-quick help
 
 all: build
 
@@ -71,8 +71,23 @@ test-rust:
 	@echo "[test] cargo test --workspace"
 	@$(CARGO) test --workspace
 
-test-python:
-	@echo "[test] pytest (end to end through the binary, gmap reader, peer-benchmark helpers)"
+# The Python bindings (crates/gucr-py) installed into .venv with maturin
+# (editable: the compiled module lands in crates/gucr-py/python/gucr/); redone
+# only when a Rust or Python source of the bindings or the core is newer
+# than the stamp.
+PY_WHEEL_STAMP := $(VENV)/.gucr-py-installed
+PY_WHEEL_SRC := $(shell find crates/gucr-py/src crates/gucr-py/python crates/gucr-core/src -type f -name '*.rs' -o -type f -name '*.py' -o -type f -name '*.pyi' 2>/dev/null) \
+	crates/gucr-py/Cargo.toml crates/gucr-py/pyproject.toml crates/gucr-core/Cargo.toml Cargo.toml Cargo.lock
+
+py-wheel: $(PY_WHEEL_STAMP)
+
+$(PY_WHEEL_STAMP): $(PY_WHEEL_SRC)
+	@echo "[test] maturin develop (the gucr Python package into $(VENV))"
+	@cd crates/gucr-py && VIRTUAL_ENV="$(abspath $(VENV))" "$(abspath $(VENV))/bin/maturin" develop --quiet
+	@touch $@
+
+test-python: py-wheel
+	@echo "[test] pytest (end to end through the binary, gmap reader, Python bindings, peer-benchmark helpers)"
 	@GUCR_BIN=target/debug/gucr $(PY) -m pytest -q tests crates/gucr-py/tests bench
 
 test: setup lint check-deps test-rust test-python

@@ -1,11 +1,47 @@
-//! gucr-py: Python bindings of gucr (pyo3 + maturin).
+//! gucr-py: the Python bindings of gucr (pyo3 + maturin), the native module
+//! `gucr._gucr` re-exported by the `gucr` package (`python/gucr/`).
 //!
-//! The bindings are built by issue 5. Until then this crate re-exports the
-//! version string that the Python package will expose as `gucr.__version__`.
+//! Conversion only: every computation is a call into `gucr-core`. Arrays
+//! come in as numpy arrays (borrowed without a copy when they are
+//! C-contiguous with the right dtype), go out as owned numpy arrays, and the
+//! GIL is released while the core works. Core errors become `gucr.GucrError`
+//! subclasses with the core's message.
 #![warn(missing_docs)]
 
-/// The version of the gucr crates, as the Python package will report it.
+pub mod arrays;
+pub mod dataset;
+pub mod errors;
+pub mod geometry;
+pub mod json;
+pub mod labels;
+pub mod map;
+
+use pyo3::prelude::*;
+
+/// The version of the gucr crates, as the Python package reports it
+/// (`gucr.__version__`).
 pub const VERSION: &str = env!("CARGO_PKG_VERSION");
+
+/// The native module `gucr._gucr`.
+#[pymodule]
+#[pyo3(name = "_gucr")]
+fn gucr_native(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    let py = m.py();
+    m.add("__version__", VERSION)?;
+    m.add("GucrError", py.get_type::<errors::GucrError>())?;
+    m.add("MapError", py.get_type::<errors::MapError>())?;
+    m.add("DatasetError", py.get_type::<errors::DatasetError>())?;
+    m.add("ModelError", py.get_type::<errors::ModelError>())?;
+    m.add("GeometryError", py.get_type::<errors::GeometryError>())?;
+    m.add_class::<geometry::Camera>()?;
+    m.add_class::<geometry::Pose>()?;
+    m.add_class::<labels::Label>()?;
+    m.add_class::<labels::LabelTable>()?;
+    m.add_class::<labels::PointCloud>()?;
+    m.add_class::<dataset::Dataset>()?;
+    m.add_class::<map::Map>()?;
+    Ok(())
+}
 
 #[cfg(test)]
 mod tests {

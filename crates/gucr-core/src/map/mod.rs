@@ -11,6 +11,7 @@
 //! [`crate::PointCloud`], [`crate::Camera`], JSON provenance), so that
 //! `gucr map build` only glues a dataset reader to these functions.
 
+mod add_network;
 pub mod cuboid;
 pub mod cuboid_targets;
 mod error;

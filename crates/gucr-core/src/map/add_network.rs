@@ -1,0 +1,72 @@
+//! Putting a trained network and its contract into an existing map, keeping
+//! everything else (statistics, cuboids, points, unknown sections).
+//!
+//! `gucr map add-network` and the Python bindings' `Map.add_network` share
+//! this; the caller loads the network once with ONNX Runtime first, which
+//! checks the bytes and that the declared tensors match the contract.
+
+use serde_json::Value;
+
+use super::error::MapError;
+use super::gmap::{GMap, section};
+use crate::model::NetworkContract;
+
+impl GMap {
+    /// A copy of this map with `onnx` and `contract` as its network (a
+    /// network it had is replaced) and `provenance["network"] = network_note`.
+    ///
+    /// Fails with [`MapError::InvalidContent`] when the contract's label count
+    /// is not the map's (the network was trained for another label table) or
+    /// the contract is invalid, and with the builder's errors otherwise.
+    pub fn with_network(
+        &self,
+        onnx: &[u8],
+        contract: NetworkContract,
+        network_note: Value,
+    ) -> Result<GMap, MapError> {
+        contract
+            .validate()
+            .map_err(|e| MapError::content("network contract", e.to_string()))?;
+        if contract.num_labels as usize != self.labels().len() {
+            return Err(MapError::content(
+                "network contract",
+                format!(
+                    "the network predicts {} labels but the map {} has {} labels: it was \
+                     trained for another label table; train it on this map's dataset (or pass \
+                     the map it was trained for)",
+                    contract.num_labels,
+                    self.source().display(),
+                    self.labels().len()
+                ),
+            ));
+        }
+        let mut provenance = self.provenance().clone();
+        if !provenance.is_object() {
+            provenance = Value::Object(serde_json::Map::new());
+        }
+        provenance["network"] = network_note;
+        let cloud = self.point_cloud();
+        // Sections this version does not interpret travel along unchanged.
+        let extras: Vec<_> = self
+            .sections()
+            .iter()
+            .filter(|s| !section::ALL.contains(&s.name.as_str()))
+            .filter_map(|s| self.section(&s.name))
+            .collect();
+        let mut builder = GMap::builder(self.labels(), *self.camera(), self.instances())
+            .ransac(self.ransac().clone())
+            .provenance(provenance)
+            .network(onnx, contract);
+        if let Some(cuboids) = self.cuboids() {
+            builder = builder.cuboids(cuboids);
+        }
+        if let Some(cloud) = &cloud {
+            builder = builder.point_cloud(cloud);
+        }
+        for (info, bytes) in extras {
+            builder =
+                builder.extra_section(info.name.clone(), info.dtype, info.shape.clone(), bytes);
+        }
+        builder.build()
+    }
+}

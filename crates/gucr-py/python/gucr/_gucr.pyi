@@ -1,0 +1,220 @@
+"""Type stubs of the native module ``gucr._gucr`` (re-exported by ``gucr``)."""
+
+from __future__ import annotations
+
+import os
+from typing import Any, Iterator, Literal, Optional, Union
+
+import numpy as np
+import numpy.typing as npt
+
+_PathLike = Union[str, "os.PathLike[str]"]
+_ArrayLike = npt.ArrayLike
+
+__version__: str
+
+class GucrError(Exception):
+    """Base class of every error the gucr core reports; the message names the file and the fix."""
+
+class MapError(GucrError):
+    """A ``.gmap`` file is missing, truncated, corrupt or inconsistent, or map contents are invalid."""
+
+class DatasetError(GucrError):
+    """A dataset folder or one of its files is missing or invalid."""
+
+class ModelError(GucrError):
+    """The ONNX network or ONNX Runtime could not be loaded or run, or its contract is invalid."""
+
+class GeometryError(GucrError):
+    """Degenerate or inconsistent geometric input (too few correspondences, NaN, no consensus)."""
+
+class Camera:
+    """A camera model with its image size. Camera frame: x right, y down, z forward;
+    the centre of pixel ``(col, row)`` is ``(col + 0.5, row + 0.5)``."""
+
+    @staticmethod
+    def equirectangular(width: int, height: int) -> Camera: ...
+    @staticmethod
+    def pinhole(width: int, height: int, fx: float, fy: float, cx: float, cy: float) -> Camera: ...
+    @property
+    def width(self) -> int: ...
+    @property
+    def height(self) -> int: ...
+    @property
+    def kind(self) -> Literal["equirectangular", "pinhole"]: ...
+    @property
+    def intrinsics(self) -> Optional[tuple[float, float, float, float]]:
+        """``(fx, fy, cx, cy)`` of a pinhole camera, ``None`` for a panorama."""
+    def resized(self, width: int, height: int) -> Camera: ...
+    def bearings(self, pixels: _ArrayLike) -> npt.NDArray[np.float64]:
+        """Unit bearings ``(N, 3)`` of continuous pixel coordinates ``(N, 2)``."""
+    def bearing_image(self) -> npt.NDArray[np.float64]:
+        """The bearing of every pixel centre, ``(H, W, 3)``."""
+    def project(self, bearings: _ArrayLike) -> npt.NDArray[np.float64]:
+        """Pixel coordinates ``(N, 2)`` of directions ``(N, 3)``; NaN where they do not project."""
+    def to_dict(self) -> dict[str, Any]: ...
+    def __eq__(self, other: object) -> bool: ...
+
+class Pose:
+    """``camera_from_world``: ``x_cam = R @ x_world + t``."""
+
+    def __init__(self, rotation: _ArrayLike, translation: _ArrayLike) -> None: ...
+    @staticmethod
+    def identity() -> Pose: ...
+    @staticmethod
+    def from_quaternion(quaternion_wxyz: _ArrayLike, translation: _ArrayLike) -> Pose: ...
+    @staticmethod
+    def from_centre(rotation: _ArrayLike, centre: _ArrayLike) -> Pose: ...
+    @property
+    def rotation(self) -> npt.NDArray[np.float64]:
+        """``R``, ``(3, 3)``."""
+    @property
+    def translation(self) -> npt.NDArray[np.float64]:
+        """``t``, ``(3,)``."""
+    @property
+    def centre(self) -> npt.NDArray[np.float64]:
+        """The camera centre in the world, ``-R.T @ t``, ``(3,)``."""
+    @property
+    def quaternion_wxyz(self) -> npt.NDArray[np.float64]: ...
+    @property
+    def matrix(self) -> npt.NDArray[np.float64]:
+        """The homogeneous ``(4, 4)`` matrix."""
+    def inverse(self) -> Pose: ...
+    def compose(self, other: Pose) -> Pose:
+        """``self ∘ other``: first ``other``, then ``self``."""
+    def __matmul__(self, other: Pose) -> Pose: ...
+    def transform(self, points: _ArrayLike) -> npt.NDArray[np.float64]:
+        """Applies the transform to ``(N, 3)`` points or one ``(3,)`` point."""
+    def position_error(self, other: Pose) -> float:
+        """Distance between the camera centres."""
+    def rotation_error_deg(self, other: Pose) -> float:
+        """Angle of the relative rotation, degrees."""
+    def to_dict(self) -> dict[str, Any]: ...
+
+class Label:
+    @property
+    def id(self) -> int: ...
+    @property
+    def name(self) -> str: ...
+    @property
+    def class_name(self) -> str: ...
+    @property
+    def is_instance(self) -> bool: ...
+    def to_dict(self) -> dict[str, Any]:
+        """``{"id", "name", "class", "is_instance"}`` as in ``labels.json``."""
+
+class LabelTable:
+    """Dense label ids: classes, then globally unique instances."""
+
+    def __len__(self) -> int: ...
+    def __getitem__(self, id: int) -> Label: ...
+    def __iter__(self) -> Iterator[Label]: ...
+    @property
+    def labels(self) -> list[Label]: ...
+    @property
+    def names(self) -> list[str]: ...
+    @property
+    def classes(self) -> list[str]:
+        """The class of each label, ``classes[id]``."""
+    @property
+    def is_instance(self) -> npt.NDArray[np.bool_]:
+        """``(L,)``: whether each label id is an instance."""
+    @property
+    def instance_ids(self) -> npt.NDArray[np.uint16]: ...
+    @property
+    def num_classes(self) -> int: ...
+    @property
+    def num_instances(self) -> int: ...
+    def to_list(self) -> list[dict[str, Any]]: ...
+
+class PointCloud:
+    def __init__(
+        self,
+        positions: _ArrayLike,
+        labels: npt.NDArray[np.uint16],
+        colours: Optional[npt.NDArray[np.uint8]] = None,
+    ) -> None: ...
+    def __len__(self) -> int: ...
+    @property
+    def positions(self) -> npt.NDArray[np.float32]:
+        """``(P, 3)`` world positions, metres."""
+    @property
+    def colours(self) -> npt.NDArray[np.uint8]:
+        """``(P, 3)`` RGB."""
+    @property
+    def labels(self) -> npt.NDArray[np.uint16]:
+        """``(P,)`` label ids."""
+
+class Dataset:
+    """A dataset folder (see docs/dataset.md); images are decoded on each call."""
+
+    def __init__(self, root: _PathLike) -> None: ...
+    def __len__(self) -> int: ...
+    @property
+    def root(self) -> str: ...
+    @property
+    def names(self) -> list[str]: ...
+    @property
+    def camera(self) -> Camera: ...
+    @property
+    def labels(self) -> LabelTable: ...
+    @property
+    def info(self) -> dict[str, Any]: ...
+    def index_of(self, name: str) -> Optional[int]: ...
+    def load_rgb(self, i: int) -> npt.NDArray[np.uint8]:
+        """``(H, W, 3)``."""
+    def load_labels(self, i: int) -> npt.NDArray[np.uint16]:
+        """``(H, W)`` label ids."""
+    def load_depth(self, i: int) -> npt.NDArray[np.float32]:
+        """``(H, W)`` metres along each ray; NaN where there is no surface."""
+    def load_scene_coordinates(self, i: int) -> npt.NDArray[np.float32]:
+        """``(H, W, 3)`` world coordinates; NaN where there is no surface."""
+    def camera_from_world(self, i: int) -> Pose: ...
+    def world_from_camera(self, i: int) -> Pose: ...
+    def point_cloud(self) -> Optional[PointCloud]: ...
+
+class Map:
+    """A ``.gmap`` map read by the Rust reader."""
+
+    @staticmethod
+    def open(path: _PathLike) -> Map: ...
+    @staticmethod
+    def add_network(
+        map_path: _PathLike,
+        onnx_path: _PathLike,
+        contract: dict[str, Any],
+        out_path: _PathLike,
+        overwrite: bool = False,
+    ) -> None:
+        """Writes ``map_path`` with the network to ``out_path`` (like ``gucr map add-network``)."""
+    @property
+    def path(self) -> str: ...
+    @property
+    def labels(self) -> LabelTable: ...
+    @property
+    def camera(self) -> Camera: ...
+    @property
+    def instance_labels(self) -> npt.NDArray[np.uint16]:
+        """``(K,)``."""
+    @property
+    def instance_mean(self) -> npt.NDArray[np.float64]:
+        """``M_l``, ``(K, 3)``."""
+    @property
+    def instance_unwhitening(self) -> npt.NDArray[np.float64]:
+        """``W_l``, ``(K, 3, 3)``: ``S = W_l @ C + M_l``."""
+    @property
+    def instance_whitening(self) -> npt.NDArray[np.float64]:
+        """``W_l⁻¹``, ``(K, 3, 3)``: ``C = W_l⁻¹ @ (S - M_l)``."""
+    def point_cloud(self) -> Optional[PointCloud]: ...
+    def cuboids(self) -> Optional[dict[str, npt.NDArray[Any]]]:
+        """``label (C,)``, ``centre (C, 3)``, ``half_extents (C, 3)``, ``yaw (C,)``, or ``None``."""
+    @property
+    def has_network(self) -> bool: ...
+    @property
+    def network_contract(self) -> Optional[dict[str, Any]]: ...
+    def network_onnx(self) -> Optional[bytes]: ...
+    @property
+    def ransac(self) -> dict[str, Any]: ...
+    @property
+    def provenance(self) -> dict[str, Any]: ...
+    def info(self) -> dict[str, Any]: ...

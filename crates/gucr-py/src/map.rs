@@ -1,0 +1,264 @@
+//! `gucr.Map`: a `.gmap` file read (and networks added) through the Rust
+//! reader.
+
+use std::path::{Path, PathBuf};
+
+use gucr_core::map::{GMap, provenance_now};
+use gucr_core::model::{Network, NetworkContract, NetworkOptions};
+use pyo3::exceptions::PyFileExistsError;
+use pyo3::prelude::*;
+use pyo3::types::PyDict;
+
+use crate::arrays;
+use crate::errors;
+use crate::geometry::Camera;
+use crate::labels::{LabelTable, PointCloud};
+
+/// A `.gmap` map (`gucr.Map`); open one with `Map.open(path)`.
+#[pyclass(name = "Map", module = "gucr._gucr", frozen)]
+pub struct Map {
+    /// The core map.
+    pub inner: GMap,
+}
+
+fn mat_rows(m: &nalgebra::Matrix3<f64>) -> [f64; 9] {
+    [
+        m[(0, 0)],
+        m[(0, 1)],
+        m[(0, 2)],
+        m[(1, 0)],
+        m[(1, 1)],
+        m[(1, 2)],
+        m[(2, 0)],
+        m[(2, 1)],
+        m[(2, 2)],
+    ]
+}
+
+/// Reads and checks the network with ONNX Runtime, then writes `out`: the
+/// map with the network (shared by `Map.add_network`).
+fn add_network(
+    map_path: &Path,
+    onnx_path: &Path,
+    contract: NetworkContract,
+    out: &Path,
+) -> Result<(), PyErr> {
+    let map = GMap::open(map_path).map_err(|e| errors::map(&e))?;
+    let onnx = std::fs::read(onnx_path).map_err(|e| {
+        errors::ModelError::new_err(format!(
+            "cannot read the ONNX model {}: {e}; check the path",
+            onnx_path.display()
+        ))
+    })?;
+    let new = map
+        .with_network(
+            &onnx,
+            contract.clone(),
+            serde_json::json!({
+                "onnx": onnx_path.display().to_string(),
+                "contract": "given as a dict to gucr.Map.add_network",
+                "onnx_bytes": onnx.len(),
+                "added": provenance_now(),
+            }),
+        )
+        .map_err(|e| errors::map(&e))?;
+    // Loading it is the check: ONNX Runtime accepts the bytes and the
+    // declared tensors match the contract.
+    Network::from_bytes(
+        &onnx,
+        &onnx_path.display().to_string(),
+        contract,
+        &NetworkOptions::default(),
+    )
+    .map_err(|e| {
+        errors::ModelError::new_err(format!(
+            "checking {} against the contract: {e}",
+            onnx_path.display()
+        ))
+    })?;
+    new.write(out).map_err(|e| errors::map(&e))
+}
+
+#[pymethods]
+impl Map {
+    /// Reads and checks a `.gmap` file (str or os.PathLike).
+    #[staticmethod]
+    fn open(py: Python<'_>, path: PathBuf) -> PyResult<Self> {
+        let inner = py
+            .detach(move || GMap::open(path))
+            .map_err(|e| errors::map(&e))?;
+        Ok(Self { inner })
+    }
+
+    /// Writes a copy of the map `map_path` with the ONNX network `onnx_path`
+    /// and its `contract` (the dict of docs/network.md, as the trainer
+    /// exports it) to `out_path`, like `gucr map add-network`. The network is
+    /// loaded once with ONNX Runtime to check it against the contract.
+    /// Refuses to replace an existing `out_path` unless `overwrite=True`.
+    #[staticmethod]
+    #[pyo3(signature = (map_path, onnx_path, contract, out_path, overwrite = false))]
+    fn add_network(
+        py: Python<'_>,
+        map_path: PathBuf,
+        onnx_path: PathBuf,
+        contract: &Bound<'_, PyAny>,
+        out_path: PathBuf,
+        overwrite: bool,
+    ) -> PyResult<()> {
+        let contract: NetworkContract = crate::json::from_python(contract, "contract")?;
+        if !overwrite && out_path.exists() {
+            return Err(PyFileExistsError::new_err(format!(
+                "{} exists; pass overwrite=True to replace it",
+                out_path.display()
+            )));
+        }
+        py.detach(move || add_network(&map_path, &onnx_path, contract, &out_path))
+    }
+
+    /// The file it was read from.
+    #[getter]
+    fn path(&self) -> PathBuf {
+        self.inner.source().to_path_buf()
+    }
+
+    /// The label table.
+    #[getter]
+    fn labels(&self) -> LabelTable {
+        LabelTable {
+            inner: self.inner.labels().clone(),
+        }
+    }
+
+    /// The camera the map was built for.
+    #[getter]
+    fn camera(&self) -> Camera {
+        Camera {
+            inner: *self.inner.camera(),
+        }
+    }
+
+    /// Label of each instance with statistics: `(K,)` uint16.
+    #[getter]
+    fn instance_labels<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        let v: Vec<u16> = self.inner.instances().iter().map(|s| s.label).collect();
+        let n = v.len();
+        arrays::to_numpy(py, v, &[n])
+    }
+
+    /// `M_l`, the mean of each instance's points: `(K, 3)` float64.
+    #[getter]
+    fn instance_mean<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        let rows: Vec<[f64; 3]> = self
+            .inner
+            .instances()
+            .iter()
+            .map(|s| [s.mean.x, s.mean.y, s.mean.z])
+            .collect();
+        arrays::rows_to_numpy(py, &rows)
+    }
+
+    /// `W_l` (whitened to scene, `S = W_l C + M_l`): `(K, 3, 3)` float64.
+    #[getter]
+    fn instance_unwhitening<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        let flat: Vec<f64> = self
+            .inner
+            .instances()
+            .iter()
+            .flat_map(|s| mat_rows(&s.unwhitening))
+            .collect();
+        arrays::to_numpy(py, flat, &[self.inner.instances().len(), 3, 3])
+    }
+
+    /// `W_l⁻¹` (scene to whitened, `C = W_l⁻¹ (S - M_l)`): `(K, 3, 3)` float64.
+    #[getter]
+    fn instance_whitening<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        let flat: Vec<f64> = self
+            .inner
+            .instances()
+            .iter()
+            .flat_map(|s| mat_rows(&s.whitening))
+            .collect();
+        arrays::to_numpy(py, flat, &[self.inner.instances().len(), 3, 3])
+    }
+
+    /// The map's point cloud, or `None` (a cuboid map).
+    fn point_cloud(&self, py: Python<'_>) -> Option<PointCloud> {
+        py.detach(|| self.inner.point_cloud())
+            .map(|inner| PointCloud { inner })
+    }
+
+    /// The cuboids as a dict of arrays — `label (C,)` uint16, `centre (C, 3)`,
+    /// `half_extents (C, 3)`, `yaw (C,)` float64 (radians about the world's
+    /// vertical) — or `None` when the map has none.
+    fn cuboids<'py>(&self, py: Python<'py>) -> PyResult<Option<Bound<'py, PyDict>>> {
+        let Some(cuboids) = self.inner.cuboids() else {
+            return Ok(None);
+        };
+        let n = cuboids.len();
+        let d = PyDict::new(py);
+        d.set_item(
+            "label",
+            arrays::to_numpy(py, cuboids.iter().map(|c| c.label).collect(), &[n])?,
+        )?;
+        let centre: Vec<[f64; 3]> = cuboids.iter().map(|c| c.centre.into()).collect();
+        d.set_item("centre", arrays::rows_to_numpy(py, &centre)?)?;
+        let half: Vec<[f64; 3]> = cuboids.iter().map(|c| c.half_extents.into()).collect();
+        d.set_item("half_extents", arrays::rows_to_numpy(py, &half)?)?;
+        d.set_item(
+            "yaw",
+            arrays::to_numpy(py, cuboids.iter().map(|c| c.yaw).collect(), &[n])?,
+        )?;
+        Ok(Some(d))
+    }
+
+    /// Whether the map embeds an ONNX network.
+    #[getter]
+    fn has_network(&self) -> bool {
+        self.inner.network_onnx().is_some()
+    }
+
+    /// The network contract as a dict, or `None` without a network.
+    #[getter]
+    fn network_contract<'py>(&self, py: Python<'py>) -> PyResult<Option<Bound<'py, PyAny>>> {
+        self.inner
+            .network_contract()
+            .map(|c| crate::json::to_python(py, c))
+            .transpose()
+    }
+
+    /// The embedded ONNX model's bytes, or `None`.
+    fn network_onnx<'py>(&self, py: Python<'py>) -> Option<Bound<'py, pyo3::types::PyBytes>> {
+        self.inner
+            .network_onnx()
+            .map(|b| pyo3::types::PyBytes::new(py, b))
+    }
+
+    /// RANSAC defaults stored in the map (a dict).
+    #[getter]
+    fn ransac<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        crate::json::to_python(py, self.inner.ransac())
+    }
+
+    /// How the map was made (a dict).
+    #[getter]
+    fn provenance<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        crate::json::to_python(py, self.inner.provenance())
+    }
+
+    /// What `gucr map info` prints, as a dict.
+    fn info<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        crate::json::to_python(py, &self.inner.info())
+    }
+
+    fn __repr__(&self) -> String {
+        format!(
+            "Map({:?}, {} labels, {} instances with statistics, points: {}, cuboids: {}, network: {})",
+            self.inner.source().display().to_string(),
+            self.inner.labels().len(),
+            self.inner.instances().len(),
+            self.inner.point_count().unwrap_or(0),
+            self.inner.cuboids().map_or(0, <[_]>::len),
+            if self.has_network() { "yes" } else { "no" }
+        )
+    }
+}
