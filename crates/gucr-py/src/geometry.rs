@@ -344,7 +344,8 @@ impl Pose {
         crate::json::to_python(py, &self.inner)
     }
 
-    fn __repr__(&self) -> String {
+    /// `Pose(quaternion_wxyz=[...], translation=[...])`.
+    pub fn __repr__(&self) -> String {
         let q = self.inner.quaternion();
         let t = self.inner.translation;
         format!(

@@ -9,12 +9,15 @@
 #![warn(missing_docs)]
 
 pub mod arrays;
+pub mod compute;
 pub mod dataset;
 pub mod errors;
 pub mod geometry;
 pub mod json;
 pub mod labels;
+pub mod localiser;
 pub mod map;
+pub mod synth;
 
 use pyo3::prelude::*;
 
@@ -40,6 +43,17 @@ fn gucr_native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<labels::PointCloud>()?;
     m.add_class::<dataset::Dataset>()?;
     m.add_class::<map::Map>()?;
+    m.add_class::<compute::PoseResult>()?;
+    m.add_class::<localiser::Localiser>()?;
+    m.add_class::<localiser::LocaliseResult>()?;
+    m.add_function(wrap_pyfunction!(compute::unwhiten, m)?)?;
+    m.add_function(wrap_pyfunction!(compute::pnp_ransac, m)?)?;
+    m.add_function(wrap_pyfunction!(compute::instance_stats, m)?)?;
+    m.add_function(wrap_pyfunction!(compute::fit_cuboids, m)?)?;
+    m.add_function(wrap_pyfunction!(compute::project_targets, m)?)?;
+    m.add_function(wrap_pyfunction!(compute::scene_coordinate_metrics, m)?)?;
+    m.add_function(wrap_pyfunction!(compute::pose_metrics, m)?)?;
+    m.add_function(wrap_pyfunction!(synth::synth, m)?)?;
     Ok(())
 }
 

@@ -3,7 +3,8 @@
 
 use std::path::{Path, PathBuf};
 
-use gucr_core::map::{GMap, provenance_now};
+use gucr_core::dataset::Dataset;
+use gucr_core::map::{Cuboid, GMap, MapBuildOptions, WhiteningOptions, build_map, provenance_now};
 use gucr_core::model::{Network, NetworkContract, NetworkOptions};
 use pyo3::exceptions::PyFileExistsError;
 use pyo3::prelude::*;
@@ -79,6 +80,36 @@ fn add_network(
     new.write(out).map_err(|e| errors::map(&e))
 }
 
+/// Cuboids as a dict of arrays: `label (C,)` uint16, `centre (C, 3)`,
+/// `half_extents (C, 3)`, `yaw (C,)` float64.
+pub fn cuboids_dict<'py>(py: Python<'py>, cuboids: &[Cuboid]) -> PyResult<Bound<'py, PyDict>> {
+    let n = cuboids.len();
+    let d = PyDict::new(py);
+    d.set_item(
+        "label",
+        arrays::to_numpy(py, cuboids.iter().map(|c| c.label).collect(), &[n])?,
+    )?;
+    let centre: Vec<[f64; 3]> = cuboids.iter().map(|c| c.centre.into()).collect();
+    d.set_item("centre", arrays::rows_to_numpy(py, &centre)?)?;
+    let half: Vec<[f64; 3]> = cuboids.iter().map(|c| c.half_extents.into()).collect();
+    d.set_item("half_extents", arrays::rows_to_numpy(py, &half)?)?;
+    d.set_item(
+        "yaw",
+        arrays::to_numpy(py, cuboids.iter().map(|c| c.yaw).collect(), &[n])?,
+    )?;
+    Ok(d)
+}
+
+fn refuse_to_overwrite(out: &Path, overwrite: bool) -> PyResult<()> {
+    if !overwrite && out.exists() {
+        return Err(PyFileExistsError::new_err(format!(
+            "{} exists; pass overwrite=True to replace it",
+            out.display()
+        )));
+    }
+    Ok(())
+}
+
 #[pymethods]
 impl Map {
     /// Reads and checks a `.gmap` file (str or os.PathLike).
@@ -106,13 +137,60 @@ impl Map {
         overwrite: bool,
     ) -> PyResult<()> {
         let contract: NetworkContract = crate::json::from_python(contract, "contract")?;
-        if !overwrite && out_path.exists() {
-            return Err(PyFileExistsError::new_err(format!(
-                "{} exists; pass overwrite=True to replace it",
-                out_path.display()
-            )));
-        }
+        refuse_to_overwrite(&out_path, overwrite)?;
         py.detach(move || add_network(&map_path, &onnx_path, contract, &out_path))
+    }
+
+    /// Builds the map of the dataset folder `dataset_root` from its labelled
+    /// point cloud and writes it to `out_path`, like `gucr map build`:
+    /// whitening statistics from the points (or, with `cuboids=True`, from
+    /// the fitted cuboids' surfaces), the cuboids, and the points unless
+    /// `no_points=True`. Returns the map as read back from the file.
+    #[staticmethod]
+    #[pyo3(signature = (dataset_root, out_path, *, cuboids = false, no_points = false, min_std_m = 0.05, overwrite = false))]
+    #[allow(clippy::fn_params_excessive_bools)] // Python keyword arguments
+    fn build(
+        py: Python<'_>,
+        dataset_root: PathBuf,
+        out_path: PathBuf,
+        cuboids: bool,
+        no_points: bool,
+        min_std_m: f64,
+        overwrite: bool,
+    ) -> PyResult<Self> {
+        refuse_to_overwrite(&out_path, overwrite)?;
+        py.detach(move || {
+            let dataset = Dataset::open(&dataset_root).map_err(|e| errors::dataset(&e))?;
+            let Some(cloud) = dataset
+                .load_point_cloud()
+                .map_err(|e| errors::dataset(&e))?
+            else {
+                return Err(errors::DatasetError::new_err(format!(
+                    "dataset {} has no point cloud (dataset.json names none); a map is built \
+                     from the labelled point cloud of the database (gucr synth writes it for \
+                     database/)",
+                    dataset_root.display()
+                )));
+            };
+            let options = MapBuildOptions {
+                cuboids,
+                no_points,
+                whitening: WhiteningOptions {
+                    min_std_m,
+                    ..WhiteningOptions::default()
+                },
+            };
+            let built = build_map(
+                &dataset,
+                &dataset_root.display().to_string(),
+                &cloud,
+                &options,
+            )
+            .map_err(|e| errors::map(&e))?;
+            built.map.write(&out_path).map_err(|e| errors::map(&e))?;
+            let inner = GMap::open(&out_path).map_err(|e| errors::map(&e))?;
+            Ok(Self { inner })
+        })
     }
 
     /// The file it was read from.
@@ -191,24 +269,10 @@ impl Map {
     /// `half_extents (C, 3)`, `yaw (C,)` float64 (radians about the world's
     /// vertical) — or `None` when the map has none.
     fn cuboids<'py>(&self, py: Python<'py>) -> PyResult<Option<Bound<'py, PyDict>>> {
-        let Some(cuboids) = self.inner.cuboids() else {
-            return Ok(None);
-        };
-        let n = cuboids.len();
-        let d = PyDict::new(py);
-        d.set_item(
-            "label",
-            arrays::to_numpy(py, cuboids.iter().map(|c| c.label).collect(), &[n])?,
-        )?;
-        let centre: Vec<[f64; 3]> = cuboids.iter().map(|c| c.centre.into()).collect();
-        d.set_item("centre", arrays::rows_to_numpy(py, &centre)?)?;
-        let half: Vec<[f64; 3]> = cuboids.iter().map(|c| c.half_extents.into()).collect();
-        d.set_item("half_extents", arrays::rows_to_numpy(py, &half)?)?;
-        d.set_item(
-            "yaw",
-            arrays::to_numpy(py, cuboids.iter().map(|c| c.yaw).collect(), &[n])?,
-        )?;
-        Ok(Some(d))
+        self.inner
+            .cuboids()
+            .map(|c| cuboids_dict(py, c))
+            .transpose()
     }
 
     /// Whether the map embeds an ONNX network.

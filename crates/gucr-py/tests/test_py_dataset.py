@@ -14,6 +14,8 @@ import pytest
 
 import gucr
 
+from gucr_py_city import city  # noqa: F401 (the session fixture)
+
 
 def test_metadata_matches_the_json_files(city: Path) -> None:
     root = city / "database"

@@ -10,6 +10,8 @@ import numpy as np
 import pytest
 
 import gucr
+
+from gucr_py_city import city  # noqa: F401 (the session fixture)
 from gucr import gmap
 
 

@@ -27,6 +27,6 @@ def test_every_export_has_a_stub() -> None:
     stub = (Path(gucr.__file__).parent / "_gucr.pyi").read_text()
     assert (Path(gucr.__file__).parent / "py.typed").exists()
     for name in gucr.__all__:
-        if name in ("gmap", "__version__"):
+        if name in ("gmap", "metrics", "__version__"):
             continue
         assert re.search(rf"^class {name}\b|^def {name}\b", stub, re.M), name

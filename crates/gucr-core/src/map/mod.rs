@@ -12,12 +12,14 @@
 //! `gucr map build` only glues a dataset reader to these functions.
 
 mod add_network;
+pub mod build;
 pub mod cuboid;
 pub mod cuboid_targets;
 mod error;
 pub mod gmap;
 pub mod whitening;
 
+pub use build::{BuiltMap, MapBuildOptions, build_map};
 pub use cuboid::{Cuboid, CuboidFitOptions, fit_cuboid, fit_cuboids};
 pub use cuboid_targets::{CuboidTargets, cuboid_targets};
 pub use error::MapError;

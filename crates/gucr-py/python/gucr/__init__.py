@@ -11,7 +11,7 @@ centre at ``(col + 0.5, row + 0.5)``.
 
 from __future__ import annotations
 
-from . import gmap
+from . import gmap, metrics
 from ._gucr import (
     Camera,
     Dataset,
@@ -20,12 +20,21 @@ from ._gucr import (
     GucrError,
     Label,
     LabelTable,
+    Localiser,
+    LocaliseResult,
     Map,
     MapError,
     ModelError,
     PointCloud,
     Pose,
+    PoseResult,
     __version__,
+    fit_cuboids,
+    instance_stats,
+    pnp_ransac,
+    project_targets,
+    synth,
+    unwhiten,
 )
 
 __all__ = [
@@ -36,11 +45,21 @@ __all__ = [
     "GucrError",
     "Label",
     "LabelTable",
+    "LocaliseResult",
+    "Localiser",
     "Map",
     "MapError",
     "ModelError",
     "PointCloud",
     "Pose",
+    "PoseResult",
     "__version__",
+    "fit_cuboids",
     "gmap",
+    "instance_stats",
+    "metrics",
+    "pnp_ransac",
+    "project_targets",
+    "synth",
+    "unwhiten",
 ]

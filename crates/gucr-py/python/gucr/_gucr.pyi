@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+from pathlib import Path
 from typing import Any, Iterator, Literal, Optional, Union
 
 import numpy as np
@@ -151,7 +152,7 @@ class Dataset:
     def __init__(self, root: _PathLike) -> None: ...
     def __len__(self) -> int: ...
     @property
-    def root(self) -> str: ...
+    def root(self) -> Path: ...
     @property
     def names(self) -> list[str]: ...
     @property
@@ -179,6 +180,17 @@ class Map:
     @staticmethod
     def open(path: _PathLike) -> Map: ...
     @staticmethod
+    def build(
+        dataset_root: _PathLike,
+        out_path: _PathLike,
+        *,
+        cuboids: bool = False,
+        no_points: bool = False,
+        min_std_m: float = 0.05,
+        overwrite: bool = False,
+    ) -> Map:
+        """Builds and writes the map of a dataset, like ``gucr map build``."""
+    @staticmethod
     def add_network(
         map_path: _PathLike,
         onnx_path: _PathLike,
@@ -188,7 +200,7 @@ class Map:
     ) -> None:
         """Writes ``map_path`` with the network to ``out_path`` (like ``gucr map add-network``)."""
     @property
-    def path(self) -> str: ...
+    def path(self) -> Path: ...
     @property
     def labels(self) -> LabelTable: ...
     @property
@@ -218,3 +230,144 @@ class Map:
     @property
     def provenance(self) -> dict[str, Any]: ...
     def info(self) -> dict[str, Any]: ...
+
+class PoseResult:
+    """The outcome of :func:`pnp_ransac`."""
+
+    @property
+    def pose(self) -> Pose:
+        """``camera_from_world``."""
+    @property
+    def inliers(self) -> npt.NDArray[np.bool_]:
+        """``(N,)``."""
+    @property
+    def num_inliers(self) -> int: ...
+    @property
+    def iterations(self) -> int: ...
+    @property
+    def refine_iterations(self) -> int: ...
+    @property
+    def quality(self) -> dict[str, float]:
+        """``inlier_ratio``, ``mean_inlier_error_deg``, ``position_sigma_m``, ``rotation_sigma_deg``."""
+
+class LocaliseResult:
+    """The outcome of :meth:`Localiser.localise`."""
+
+    @property
+    def status(self) -> Literal["ok", "failed"]: ...
+    @property
+    def reason(self) -> Optional[str]: ...
+    @property
+    def result(self) -> Optional[PoseResult]: ...
+    @property
+    def pose(self) -> Optional[Pose]: ...
+    @property
+    def labels(self) -> npt.NDArray[np.uint16]:
+        """``(h, w)`` at the network's output resolution."""
+    @property
+    def probability(self) -> npt.NDArray[np.float32]: ...
+    @property
+    def scene_coordinates(self) -> npt.NDArray[np.float32]:
+        """``(h, w, 3)``, NaN off instances."""
+    @property
+    def kept_pixels(self) -> int: ...
+    @property
+    def output_camera(self) -> Camera: ...
+    @property
+    def timings(self) -> dict[str, float]: ...
+
+class Localiser:
+    """A map with its network, ready to localise query images."""
+
+    def __init__(
+        self,
+        map_path: _PathLike,
+        *,
+        intra_threads: Optional[int] = None,
+        min_probability: Optional[float] = None,
+        max_correspondences: Optional[int] = 20000,
+        seed: Optional[int] = None,
+        adaptive: Optional[bool] = None,
+    ) -> None: ...
+    @property
+    def map_camera(self) -> Camera: ...
+    def localise(
+        self, image: Union[_PathLike, bytes, npt.NDArray[np.uint8]], camera: Optional[Camera] = None
+    ) -> LocaliseResult: ...
+
+def unwhiten(
+    labels: npt.NDArray[np.uint16],
+    coords: npt.NDArray[np.float32],
+    stats: Union[Map, tuple[npt.NDArray[np.uint16], npt.ArrayLike, npt.ArrayLike]],
+) -> npt.NDArray[np.float32]:
+    """``S = W_l @ C + M_l`` per pixel, ``(H, W, 3)``; NaN off instances."""
+
+def pnp_ransac(
+    bearings: Optional[_ArrayLike] = None,
+    pixels: Optional[_ArrayLike] = None,
+    camera: Optional[Camera] = None,
+    points: Optional[_ArrayLike] = None,
+    *,
+    threshold_deg: float = 0.22,
+    max_iterations: int = 1000,
+    min_iterations: int = 0,
+    adaptive: bool = True,
+    confidence: float = 0.9999,
+    local_optimisation: bool = True,
+    refine: bool = True,
+    min_inliers: int = 6,
+    solver: Literal["p3p", "epnp"] = "p3p",
+    seed: int = 0,
+    parallel: bool = True,
+) -> PoseResult: ...
+def instance_stats(
+    positions: _ArrayLike,
+    labels: npt.NDArray[np.uint16],
+    label_table: LabelTable,
+    *,
+    min_std_m: float = 0.05,
+    max_condition: float = 100.0,
+) -> dict[str, npt.NDArray[Any]]:
+    """``label``, ``mean``, ``unwhitening``, ``whitening``, ``point_count``, ``std_devs_m``,
+    ``without_points``."""
+
+def fit_cuboids(
+    positions: _ArrayLike,
+    labels: npt.NDArray[np.uint16],
+    label_table: LabelTable,
+    *,
+    outlier_fraction: float = 0.0,
+) -> dict[str, npt.NDArray[Any]]:
+    """``label``, ``centre``, ``half_extents``, ``yaw``."""
+
+def project_targets(
+    camera: Camera,
+    pose: Pose,
+    label_image: npt.NDArray[np.uint16],
+    points: _ArrayLike,
+    point_labels: npt.NDArray[np.uint16],
+    is_instance: Union[LabelTable, npt.NDArray[np.bool_]],
+    *,
+    splat_radius: int = 0,
+) -> dict[str, Any]:
+    """``coords (H, W, 3)`` float32 (NaN without target), ``point_index (H, W)`` int64
+    (-1 without), ``counts`` dict."""
+
+def scene_coordinate_metrics(
+    pred: _ArrayLike, truth: _ArrayLike, mask: Optional[npt.NDArray[np.bool_]] = None
+) -> dict[str, Any]: ...
+def pose_metrics(estimates: Any, truths: Any) -> dict[str, Any]: ...
+def synth(
+    out: _PathLike,
+    *,
+    preset: Literal["tiny", "small", "large"] = "small",
+    seed: int = 0,
+    width: Optional[int] = None,
+    height: Optional[int] = None,
+    database_frames: Optional[int] = None,
+    query_frames: Optional[int] = None,
+    point_density: Optional[float] = None,
+    jpeg: Optional[int] = None,
+    overwrite: bool = False,
+) -> dict[str, Any]:
+    """Writes ``out/database`` and ``out/queries/{track,missing,othercam}`` like ``gucr synth``."""

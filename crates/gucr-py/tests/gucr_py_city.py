@@ -1,6 +1,8 @@
-"""Fixtures of the gucr Python bindings' tests: a tiny synthetic city made by
-the real ``gucr`` binary (``gucr synth`` + ``gucr map build``), shared by the
-session."""
+"""The session fixture of the gucr Python bindings' tests: a tiny synthetic
+city made by the real ``gucr`` binary (``gucr synth`` + ``gucr map build``).
+
+Each test module imports it; it is not in a ``conftest.py`` so that it never
+shadows ``tests/conftest.py`` when one pytest run collects both folders."""
 
 from __future__ import annotations
 

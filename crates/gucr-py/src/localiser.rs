@@ -1,0 +1,250 @@
+//! `gucr.Localiser`: a map's network run on query images, then unwhitening,
+//! RANSAC and refinement (`gucr localise --map` for one image at a time).
+
+use std::path::PathBuf;
+use std::sync::Mutex;
+
+use gucr_core::localise::LocaliseOptions;
+use gucr_core::map::GMap;
+use gucr_core::model::pipeline::{ImageInput, ImageLocaliseOptions, localise_image};
+use gucr_core::model::{Network, NetworkOptions, RgbImage};
+use gucr_core::pose::{AbsolutePoseOptions, RansacOptions};
+use gucr_core::unwhiten::{InstanceTable, unwhiten_image};
+use pyo3::prelude::*;
+use pyo3::types::{PyBytes, PyDict};
+
+use crate::arrays::{self, Dim};
+use crate::compute::PoseResult;
+use crate::errors;
+use crate::geometry::Camera;
+
+/// A loaded map with its network, ready to localise images.
+#[pyclass(name = "Localiser", module = "gucr._gucr", frozen)]
+pub struct Localiser {
+    network: Mutex<Network>,
+    table: InstanceTable,
+    options: ImageLocaliseOptions,
+    map_camera: gucr_core::Camera,
+    path: PathBuf,
+}
+
+/// The outcome of `Localiser.localise` (`gucr.LocaliseResult`).
+#[pyclass(name = "LocaliseResult", module = "gucr._gucr", frozen, get_all)]
+pub struct LocaliseResult {
+    /// `"ok"` or `"failed"`.
+    pub status: &'static str,
+    /// Why it failed (`None` when it did not).
+    pub reason: Option<String>,
+    /// The pose and its support, `None` when it failed.
+    pub result: Option<Py<PoseResult>>,
+    /// Predicted label per output pixel, `(h, w)` uint16.
+    pub labels: Py<PyAny>,
+    /// Softmax probability of that label, `(h, w)` float32.
+    pub probability: Py<PyAny>,
+    /// Predicted scene coordinates (`S = W_l C + M_l` of each pixel's label
+    /// and whitened output), `(h, w, 3)` float32, NaN off instances.
+    pub scene_coordinates: Py<PyAny>,
+    /// Output pixels that passed the confidence filter.
+    pub kept_pixels: usize,
+    /// The camera of the output grid.
+    pub output_camera: Camera,
+    /// Seconds per stage (`decode_secs`, `resize_secs`, `inference_secs`,
+    /// `postprocess_secs`, `localise_secs`).
+    pub timings: Py<PyAny>,
+}
+
+#[pymethods]
+impl LocaliseResult {
+    /// The pose (`camera_from_world`), `None` when it failed.
+    #[getter]
+    fn pose(&self) -> Option<crate::geometry::Pose> {
+        self.result.as_ref().map(|r| r.get().pose)
+    }
+
+    fn __repr__(&self) -> String {
+        match &self.result {
+            Some(r) => format!("LocaliseResult(ok, {})", r.get().__repr__()),
+            None => format!(
+                "LocaliseResult(failed: {})",
+                self.reason.as_deref().unwrap_or("")
+            ),
+        }
+    }
+}
+
+#[pymethods]
+impl Localiser {
+    /// Loads the map `map_path` and its network (ONNX Runtime, found as
+    /// `gucr localise` finds it). `intra_threads`: ONNX Runtime threads
+    /// (`None`: its default). `min_probability`: keep only pixels whose
+    /// label probability is at least this. `max_correspondences`: RANSAC on
+    /// at most this many pixels (`None`: all). `seed`, `adaptive`: RANSAC
+    /// sampling and early stopping (default: the map's RANSAC options).
+    #[new]
+    #[pyo3(signature = (map_path, *, intra_threads = None, min_probability = None, max_correspondences = Some(20_000), seed = None, adaptive = None))]
+    fn new(
+        py: Python<'_>,
+        map_path: PathBuf,
+        intra_threads: Option<usize>,
+        min_probability: Option<f32>,
+        max_correspondences: Option<usize>,
+        seed: Option<u64>,
+        adaptive: Option<bool>,
+    ) -> PyResult<Self> {
+        py.detach(move || {
+            let map = GMap::open(&map_path).map_err(|e| errors::map(&e))?;
+            let (Some(onnx), Some(contract)) = (map.network_onnx(), map.network_contract()) else {
+                return Err(errors::ModelError::new_err(format!(
+                    "the map {} has no network; add one with gucr.Map.add_network (or \
+                     `gucr map add-network`)",
+                    map_path.display()
+                )));
+            };
+            let network = Network::from_bytes(
+                onnx,
+                &map_path.display().to_string(),
+                contract.clone(),
+                &NetworkOptions {
+                    intra_threads: intra_threads.unwrap_or(0),
+                },
+            )
+            .map_err(|e| errors::model(&e))?;
+            let mut ransac: RansacOptions =
+                serde_json::from_value(map.ransac().clone()).unwrap_or_default();
+            if let Some(seed) = seed {
+                ransac.seed = seed;
+            }
+            if let Some(adaptive) = adaptive {
+                ransac.adaptive = adaptive;
+            }
+            ransac.validate().map_err(|e| errors::geometry(&e))?;
+            let options = ImageLocaliseOptions {
+                localise: LocaliseOptions {
+                    pose: AbsolutePoseOptions {
+                        ransac,
+                        ..AbsolutePoseOptions::default()
+                    },
+                    max_correspondences,
+                },
+                min_probability,
+            };
+            Ok(Self {
+                network: Mutex::new(network),
+                table: map.instance_table(),
+                options,
+                map_camera: *map.camera(),
+                path: map_path,
+            })
+        })
+    }
+
+    /// The map's camera.
+    #[getter]
+    fn map_camera(&self) -> Camera {
+        Camera {
+            inner: self.map_camera,
+        }
+    }
+
+    /// Localises one image: a path (str or os.PathLike), encoded PNG/JPEG
+    /// `bytes`, or a `(H, W, 3)` uint8 RGB array. `camera` is the query's
+    /// camera at the image's size (`None`: an equirectangular panorama).
+    /// A query that does not localise gives `status == "failed"` with the
+    /// reason; unreadable images and network errors raise.
+    #[pyo3(signature = (image, camera = None))]
+    fn localise(
+        &self,
+        py: Python<'_>,
+        image: &Bound<'_, PyAny>,
+        camera: Option<Camera>,
+    ) -> PyResult<LocaliseResult> {
+        enum Owned {
+            Path(PathBuf),
+            Bytes(Vec<u8>),
+            Decoded(RgbImage),
+        }
+        let owned = if let Ok(b) = image.cast::<PyBytes>() {
+            Owned::Bytes(b.as_bytes().to_vec())
+        } else if let Ok(path) = image.extract::<PathBuf>() {
+            Owned::Path(path)
+        } else {
+            let a = arrays::exact::<u8>(
+                image,
+                "image",
+                "uint8",
+                &[Dim::Any("H"), Dim::Any("W"), Dim::Fixed(3)],
+            )?;
+            let (h, w) = (a.shape[0] as u32, a.shape[1] as u32);
+            let img = RgbImage::from_raw(w, h, a.slice().to_vec())
+                .ok_or_else(|| errors::value("image must have shape (H, W, 3)"))?;
+            Owned::Decoded(img)
+        };
+        let camera = camera.map(|c| c.inner);
+        let name = self.path.display().to_string();
+        let out = py
+            .detach(|| {
+                let input = match &owned {
+                    Owned::Path(p) => ImageInput::Path(p),
+                    Owned::Bytes(b) => ImageInput::Bytes {
+                        bytes: b,
+                        name: "<bytes>",
+                    },
+                    Owned::Decoded(img) => ImageInput::Decoded(img),
+                };
+                let mut network = self
+                    .network
+                    .lock()
+                    .unwrap_or_else(std::sync::PoisonError::into_inner);
+                localise_image(
+                    &mut network,
+                    input,
+                    camera.as_ref(),
+                    &self.table,
+                    &self.options,
+                )
+            })
+            .map_err(|e| {
+                errors::ModelError::new_err(format!("localising with the map {name}: {e}"))
+            })?;
+        let p = &out.prediction;
+        let (w, h) = (p.width as usize, p.height as usize);
+        // Scene coordinates of every predicted instance pixel, whether or
+        // not the pose was found.
+        let mut coords = vec![f32::NAN; w * h * 3];
+        let points = unwhiten_image(&p.labels, &p.whitened_xyz, None, &self.table)
+            .map_err(|e| errors::geometry(&e))?;
+        for s in &points {
+            let o = &mut coords[3 * s.pixel_index..3 * s.pixel_index + 3];
+            o[0] = s.point_in_world.x as f32;
+            o[1] = s.point_in_world.y as f32;
+            o[2] = s.point_in_world.z as f32;
+        }
+        let (status, reason, result) = match out.localised {
+            Ok(localised) => {
+                let r = PoseResult::from_core(py, localised.result)?;
+                ("ok", None, Some(Py::new(py, r)?))
+            }
+            Err(e) => ("failed", Some(e.to_string()), None),
+        };
+        let timings = PyDict::new(py);
+        timings.set_item("decode_secs", out.timings.decode_secs)?;
+        timings.set_item("resize_secs", out.timings.resize_secs)?;
+        timings.set_item("inference_secs", out.timings.inference_secs)?;
+        timings.set_item("postprocess_secs", out.timings.postprocess_secs)?;
+        timings.set_item("localise_secs", out.timings.localise_secs)?;
+        timings.set_item("total_secs", out.timings.total_secs())?;
+        Ok(LocaliseResult {
+            status,
+            reason,
+            result,
+            labels: arrays::to_numpy(py, out.prediction.labels, &[h, w])?.unbind(),
+            probability: arrays::to_numpy(py, out.prediction.probability, &[h, w])?.unbind(),
+            scene_coordinates: arrays::to_numpy(py, coords, &[h, w, 3])?.unbind(),
+            kept_pixels: out.kept_pixels,
+            output_camera: Camera {
+                inner: out.output_camera,
+            },
+            timings: timings.into_any().unbind(),
+        })
+    }
+}
