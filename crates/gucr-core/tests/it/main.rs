@@ -12,6 +12,7 @@ mod import_labels;
 mod import_peer;
 mod import_roundtrip;
 mod import_synth_roundtrip;
+mod map_build_api;
 mod map_cuboid;
 mod map_gmap;
 mod map_whitening;
