@@ -1,0 +1,412 @@
+"""Training data: a gucr dataset folder and a map's whitening statistics turned
+into a cache at the network's input/output resolution.
+
+Reading goes through the ``gucr`` Python bindings when they are installed
+(``gucr.Dataset``, ``gucr.Map``); otherwise a numpy/Pillow reader of the
+dataset layout of ``docs/dataset.md`` and the numpy ``.gmap`` reader
+(``crates/gucr-py/python/gucr/gmap.py``) are used. Both give the same arrays.
+
+The cache (``.npz``) holds, for ``N`` frames at input ``W x H`` and output
+``w x h = W/s x H/s``:
+
+* ``rgb`` ``(N, H, W, 3) uint8``: the panorama resized by area averaging (the
+  contract's ``area`` filter, which is what gucr applies at test time);
+* ``labels`` ``(N, h, w) int16``: the label under each output pixel's centre;
+* ``scene`` ``(N, h, w, 3) float32``: world scene coordinates there (NaN: none);
+* ``local`` ``(N, h, w, 3) float32``: local whitened coordinates
+  ``C = whitening_l (S - M_l)`` of instance pixels (NaN elsewhere);
+* ``rotation`` ``(N, 3, 3)``, ``translation`` ``(N, 3)``: camera_from_world;
+* ``bearings`` ``(h, w, 3)``: unit bearings of the output pixel centres;
+* the map's ``instance_labels``, ``instance_mean``, ``instance_unwhitening``,
+  ``instance_whitening`` and ``num_labels``, ``is_instance``.
+
+"The truth under each output pixel's centre" follows gucr's evaluation
+(``truth_at_output`` in the CLI): source pixel ``((2 i + 1) * n_src) // (2 n_out)``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+
+class DataError(ValueError):
+    """A dataset, map or cache cannot be used; the message names it and the fix."""
+
+
+# --------------------------------------------------------------------------
+# Geometry helpers (numpy)
+
+
+def equirect_bearings(width: int, height: int) -> np.ndarray:
+    """Unit bearings ``(height, width, 3)`` of pixel centres (gucr's camera convention).
+
+    ``lon = ((col + 0.5) / width - 0.5) * 2 pi``, ``lat = (0.5 - (row + 0.5) / height) * pi``,
+    bearing ``(cos lat sin lon, -sin lat, cos lat cos lon)``: x right, y down, z forward.
+    """
+    lon = ((np.arange(width) + 0.5) / width - 0.5) * 2.0 * math.pi
+    lat = (0.5 - (np.arange(height) + 0.5) / height) * math.pi
+    lat, lon = np.meshgrid(lat, lon, indexing="ij")
+    return np.stack([np.cos(lat) * np.sin(lon), -np.sin(lat), np.cos(lat) * np.cos(lon)], axis=-1).astype(np.float32)
+
+
+def quaternion_to_matrix(wxyz: list[float]) -> np.ndarray:
+    """Rotation matrix of a unit quaternion ``[w, x, y, z]``."""
+    w, x, y, z = (float(v) for v in wxyz)
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    if not math.isfinite(n) or n < 1e-9:
+        raise DataError(f"quaternion {wxyz} is not a rotation")
+    w, x, y, z = w / n, x / n, y / n, z / n
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def matrix_to_quaternion(r: np.ndarray) -> np.ndarray:
+    """Unit quaternion ``[w, x, y, z]`` (w >= 0) of a rotation matrix."""
+    r = np.asarray(r, dtype=np.float64)
+    t = np.trace(r)
+    if t > 0:
+        s = math.sqrt(t + 1.0) * 2
+        q = [0.25 * s, (r[2, 1] - r[1, 2]) / s, (r[0, 2] - r[2, 0]) / s, (r[1, 0] - r[0, 1]) / s]
+    elif r[0, 0] > r[1, 1] and r[0, 0] > r[2, 2]:
+        s = math.sqrt(1.0 + r[0, 0] - r[1, 1] - r[2, 2]) * 2
+        q = [(r[2, 1] - r[1, 2]) / s, 0.25 * s, (r[0, 1] + r[1, 0]) / s, (r[0, 2] + r[2, 0]) / s]
+    elif r[1, 1] > r[2, 2]:
+        s = math.sqrt(1.0 + r[1, 1] - r[0, 0] - r[2, 2]) * 2
+        q = [(r[0, 2] - r[2, 0]) / s, (r[0, 1] + r[1, 0]) / s, 0.25 * s, (r[1, 2] + r[2, 1]) / s]
+    else:
+        s = math.sqrt(1.0 + r[2, 2] - r[0, 0] - r[1, 1]) * 2
+        q = [(r[1, 0] - r[0, 1]) / s, (r[0, 2] + r[2, 0]) / s, (r[1, 2] + r[2, 1]) / s, 0.25 * s]
+    q = np.array(q)
+    q /= np.linalg.norm(q)
+    return q if q[0] >= 0 else -q
+
+
+def area_resize(image: np.ndarray, width: int, height: int) -> np.ndarray:
+    """Area-average resize of ``(H, W, C)`` to ``(height, width, C)`` float32.
+
+    Exact box averaging when the size divides evenly (as cv2 ``INTER_AREA``);
+    otherwise each output pixel averages the input pixels it covers, with
+    fractional weights.
+    """
+    src_h, src_w = image.shape[:2]
+    img = image.astype(np.float32)
+    if src_h % height == 0 and src_w % width == 0:
+        fy, fx = src_h // height, src_w // width
+        return img.reshape(height, fy, width, fx, -1).mean(axis=(1, 3))
+
+    def weights(n_src: int, n_out: int) -> np.ndarray:
+        w = np.zeros((n_out, n_src), np.float32)
+        scale = n_src / n_out
+        for i in range(n_out):
+            a, b = i * scale, (i + 1) * scale
+            for j in range(int(math.floor(a)), min(int(math.ceil(b)), n_src)):
+                w[i, j] = min(b, j + 1) - max(a, j)
+        return w / w.sum(axis=1, keepdims=True)
+
+    wy, wx = weights(src_h, height), weights(src_w, width)
+    return np.einsum("ij,jkc,lk->ilc", wy, img, wx)
+
+
+def centre_indices(n_src: int, n_out: int) -> np.ndarray:
+    """Source index under each output cell's centre, as gucr's ``truth_at_output``."""
+    return np.minimum((2 * np.arange(n_out) + 1) * n_src // (2 * n_out), n_src - 1)
+
+
+# --------------------------------------------------------------------------
+# Readers
+
+
+@dataclass
+class MapStats:
+    """What the trainer needs from a map."""
+
+    num_labels: int
+    is_instance: np.ndarray  # (L,) bool
+    label_names: list[str]
+    instance_labels: np.ndarray  # (K,) int64
+    instance_mean: np.ndarray  # (K, 3) float64
+    instance_unwhitening: np.ndarray  # (K, 3, 3)
+    instance_whitening: np.ndarray  # (K, 3, 3)
+
+
+def _import_gmap_reader():
+    try:
+        import gucr  # noqa: PLC0415
+
+        if hasattr(gucr, "Map"):
+            return gucr, True
+    except ImportError:
+        pass
+    here = Path(__file__).resolve()
+    for parent in here.parents:
+        candidate = parent / "crates" / "gucr-py" / "python"
+        if (candidate / "gucr" / "gmap.py").exists():
+            sys.path.insert(0, str(candidate))
+            try:
+                from gucr import gmap  # noqa: PLC0415
+            finally:
+                sys.path.pop(0)
+            return gmap, False
+    raise DataError(
+        "cannot read .gmap maps: install the gucr bindings (pip install ./crates/gucr-py) "
+        "or run from the gucr repository (crates/gucr-py/python/gucr/gmap.py)"
+    )
+
+
+def read_map_stats(path: str | Path) -> MapStats:
+    """The label table and instance whitening statistics of a ``.gmap`` map."""
+    path = Path(path)
+    if not path.is_file():
+        raise DataError(f"map {path} does not exist: build it with `gucr map build DATASET --out {path}`")
+    module, is_bindings = _import_gmap_reader()
+    if is_bindings:
+        m = module.Map.open(str(path))
+        labels = m.labels
+        return MapStats(
+            num_labels=len(labels),
+            is_instance=np.asarray(labels.is_instance, dtype=bool),
+            label_names=list(labels.names),
+            instance_labels=np.asarray(m.instance_labels, dtype=np.int64),
+            instance_mean=np.asarray(m.instance_mean, dtype=np.float64),
+            instance_unwhitening=np.asarray(m.instance_unwhitening, dtype=np.float64),
+            instance_whitening=np.asarray(m.instance_whitening, dtype=np.float64),
+        )
+    try:
+        m = module.read_gmap(path)
+    except module.GMapError as e:
+        raise DataError(str(e)) from e
+    table = m.labels["labels"] if isinstance(m.labels, dict) else m.labels
+    return MapStats(
+        num_labels=len(table),
+        is_instance=np.array([bool(e["is_instance"]) for e in table]),
+        label_names=[e["name"] for e in table],
+        instance_labels=np.asarray(m.instances["label"], dtype=np.int64),
+        instance_mean=np.asarray(m.instances["mean"], dtype=np.float64),
+        instance_unwhitening=np.asarray(m.instances["unwhitening"], dtype=np.float64),
+        instance_whitening=np.asarray(m.instances["whitening"], dtype=np.float64),
+    )
+
+
+class DatasetFolder:
+    """A gucr dataset folder read with numpy and Pillow (layout: docs/dataset.md)."""
+
+    def __init__(self, root: str | Path):
+        self.root = Path(root)
+        meta_path = self.root / "dataset.json"
+        if not meta_path.is_file():
+            raise DataError(
+                f"{self.root} is not a gucr dataset folder (no dataset.json): "
+                "make one with `gucr synth` or `gucr import`"
+            )
+        try:
+            self.meta = json.loads(meta_path.read_text())
+            camera = json.loads((self.root / "camera.json").read_text())
+            labels = json.loads((self.root / "labels.json").read_text())["labels"]
+            poses = json.loads((self.root / "poses.json").read_text())["frames"]
+        except (OSError, ValueError, KeyError) as e:
+            raise DataError(f"{self.root}: cannot read its dataset files ({e}); regenerate the folder") from e
+        if camera.get("model") != "equirectangular":
+            raise DataError(f"{self.root}: camera model {camera.get('model')!r}; the trainer needs equirectangular panoramas")
+        self.width, self.height = int(camera["width"]), int(camera["height"])
+        self.label_names = [e["name"] for e in labels]
+        self.is_instance = np.array([bool(e["is_instance"]) for e in labels])
+        self.names = [f["name"] for f in poses]
+        self.poses = [
+            (quaternion_to_matrix(f["camera_from_world"]["quaternion_wxyz"]), np.asarray(f["camera_from_world"]["translation"], float))
+            for f in poses
+        ]
+        enc = self.meta.get("depth_encoding", {"type": "log16", "min_m": 0.05, "max_m": 5000.0})
+        if enc.get("type") != "log16":
+            raise DataError(f"{self.root}: depth encoding {enc.get('type')!r} is not log16")
+        self.depth_min, self.depth_max = float(enc["min_m"]), float(enc["max_m"])
+        ext = self.meta.get("image_format", {}).get("type", "png")
+        self.image_ext = "jpg" if ext in ("jpeg", "jpg") else "png"
+
+    def __len__(self) -> int:
+        return len(self.names)
+
+    def _png(self, folder: str, i: int) -> np.ndarray:
+        from PIL import Image  # noqa: PLC0415
+
+        ext = self.image_ext if folder == "images" else "png"
+        path = self.root / folder / f"{self.names[i]}.{ext}"
+        try:
+            with Image.open(path) as im:
+                if folder == "images":
+                    return np.asarray(im.convert("RGB"))
+                return np.asarray(im).astype(np.uint16)
+        except OSError as e:
+            raise DataError(f"cannot read {path}: {e}") from e
+
+    def load_rgb(self, i: int) -> np.ndarray:
+        """``(H, W, 3) uint8``."""
+        return self._png("images", i)
+
+    def load_labels(self, i: int) -> np.ndarray:
+        """``(H, W) uint16`` label ids."""
+        return self._png("labels", i)
+
+    def load_scene_coordinates(self, i: int) -> np.ndarray:
+        """``(H, W, 3) float32`` world coordinates, NaN where there is no surface."""
+        v = self._png("depth", i).astype(np.float64)
+        depth = np.where(v == 0, np.nan, self.depth_min * (self.depth_max / self.depth_min) ** ((v - 1) / 65534.0))
+        r, t = self.poses[i]
+        centre = -r.T @ t
+        rays = equirect_bearings(self.width, self.height).astype(np.float64) @ r  # rows: R^T b
+        return (centre + depth[..., None] * rays).astype(np.float32)
+
+    def camera_from_world(self, i: int) -> tuple[np.ndarray, np.ndarray]:
+        """``(R (3,3), t (3,))`` with ``x_cam = R x_world + t``."""
+        return self.poses[i]
+
+
+def open_dataset(root: str | Path):
+    """The dataset through the gucr bindings when present, else :class:`DatasetFolder`."""
+    try:
+        import gucr  # noqa: PLC0415
+
+        if hasattr(gucr, "Dataset"):
+            return _BindingsDataset(gucr.Dataset(str(root)))
+    except ImportError:
+        pass
+    return DatasetFolder(root)
+
+
+class _BindingsDataset:
+    """Adapts ``gucr.Dataset`` to the reader interface above."""
+
+    def __init__(self, ds):
+        self.ds = ds
+        self.names = list(ds.names)
+        self.width, self.height = int(ds.camera.width), int(ds.camera.height)
+        self.label_names = list(ds.labels.names)
+        self.is_instance = np.asarray(ds.labels.is_instance, dtype=bool)
+
+    def __len__(self) -> int:
+        return len(self.ds)
+
+    def load_rgb(self, i):
+        return np.asarray(self.ds.load_rgb(i))
+
+    def load_labels(self, i):
+        return np.asarray(self.ds.load_labels(i))
+
+    def load_scene_coordinates(self, i):
+        return np.asarray(self.ds.load_scene_coordinates(i), dtype=np.float32)
+
+    def camera_from_world(self, i):
+        p = self.ds.camera_from_world(i)
+        return np.asarray(p.rotation, float), np.asarray(p.translation, float)
+
+
+# --------------------------------------------------------------------------
+# The cache
+
+
+def local_coordinates(labels: np.ndarray, scene: np.ndarray, stats: MapStats) -> np.ndarray:
+    """``C = whitening_l (S - M_l)`` for pixels whose label has statistics; NaN elsewhere."""
+    index = np.full(stats.num_labels, -1, np.int64)
+    index[stats.instance_labels] = np.arange(len(stats.instance_labels))
+    k = index[labels.astype(np.int64)]
+    out = np.full(scene.shape, np.nan, np.float32)
+    ok = (k >= 0) & np.isfinite(scene).all(axis=-1)
+    kk = k[ok]
+    d = scene[ok].astype(np.float64) - stats.instance_mean[kk]
+    out[ok] = np.einsum("nij,nj->ni", stats.instance_whitening[kk], d).astype(np.float32)
+    return out
+
+
+def build_cache(
+    dataset_root: str | Path,
+    map_path: str | Path,
+    out_path: str | Path,
+    input_width: int,
+    input_height: int,
+    output_stride: int,
+    progress: bool = True,
+) -> Path:
+    """Reads every frame once and writes the training cache (see the module docs)."""
+    ds = open_dataset(dataset_root)
+    stats = read_map_stats(map_path)
+    if len(ds.label_names) != stats.num_labels or list(ds.label_names) != stats.label_names:
+        raise DataError(
+            f"the dataset {dataset_root} has {len(ds.label_names)} labels and the map {map_path} "
+            f"{stats.num_labels} (or other names): train on the dataset the map was built from"
+        )
+    n = len(ds)
+    if n == 0:
+        raise DataError(f"the dataset {dataset_root} has no frames")
+    w, h = input_width // output_stride, input_height // output_stride
+    rgb = np.zeros((n, input_height, input_width, 3), np.uint8)
+    labels = np.zeros((n, h, w), np.int16)
+    scene = np.zeros((n, h, w, 3), np.float32)
+    rot = np.zeros((n, 3, 3), np.float64)
+    trans = np.zeros((n, 3), np.float64)
+    rows, cols = centre_indices(ds.height, h), centre_indices(ds.width, w)
+    it = range(n)
+    if progress:
+        from tqdm import tqdm  # noqa: PLC0415
+
+        it = tqdm(it, desc=f"cache {Path(dataset_root).name}", unit="frame")
+    for i in it:
+        img = ds.load_rgb(i)
+        rgb[i] = np.clip(np.rint(area_resize(img, input_width, input_height)), 0, 255).astype(np.uint8)
+        lab = ds.load_labels(i)
+        if lab.max(initial=0) >= stats.num_labels:
+            raise DataError(f"{dataset_root} frame {ds.names[i]}: label {lab.max()} outside the map's {stats.num_labels} labels")
+        labels[i] = lab[np.ix_(rows, cols)]
+        scene[i] = ds.load_scene_coordinates(i)[np.ix_(rows, cols)]
+        rot[i], trans[i] = ds.camera_from_world(i)
+    local = local_coordinates(labels, scene, stats)
+    out_path = Path(out_path)
+    out_path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out_path.with_suffix(".tmp.npz")
+    np.savez(
+        tmp,
+        rgb=rgb,
+        labels=labels,
+        scene=scene,
+        local=local,
+        rotation=rot,
+        translation=trans,
+        bearings=equirect_bearings(w, h),
+        names=np.array(ds.names),
+        num_labels=np.int64(stats.num_labels),
+        is_instance=stats.is_instance,
+        instance_labels=stats.instance_labels,
+        instance_mean=stats.instance_mean,
+        instance_unwhitening=stats.instance_unwhitening,
+        instance_whitening=stats.instance_whitening,
+        geometry=np.array([input_width, input_height, output_stride]),
+        source=np.array([str(Path(dataset_root).resolve()), str(Path(map_path).resolve())]),
+    )
+    tmp.replace(out_path)
+    return out_path
+
+
+def load_cache(path: str | Path, input_width: int, input_height: int, output_stride: int) -> dict[str, np.ndarray]:
+    """Loads a cache and checks it was built for this geometry."""
+    path = Path(path)
+    try:
+        with np.load(path) as z:
+            cache = {k: z[k] for k in z.files}
+    except (OSError, ValueError) as e:
+        raise DataError(f"cannot read the training cache {path} ({e}): delete it to rebuild") from e
+    want = [input_width, input_height, output_stride]
+    if list(cache["geometry"]) != want:
+        raise DataError(
+            f"the cache {path} is for input {cache['geometry'][0]}x{cache['geometry'][1]} stride "
+            f"{cache['geometry'][2]}, not {want[0]}x{want[1]} stride {want[2]}: delete it or pass another --cache"
+        )
+    return cache

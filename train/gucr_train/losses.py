@@ -1,0 +1,132 @@
+"""The paper's five losses (Experiments), the PoseNet geometric loss and the accuracy metric.
+
+Shapes: ``pred [N, L+3, h, w]`` (logits, then 3 coordinate channels),
+``labels [N, h, w]`` int64, ``scene``/``local [N, h, w, 3]`` with NaN where
+there is no truth, ``rotation [N, 3, 3]``, ``translation [N, 3]``
+(camera_from_world: ``x_cam = R x + t``), ``bearings [h, w, 3]`` unit vectors.
+
+For L1-L4 the 3 channels are world scene coordinates in the model's
+normalised units: ``S = coord_mean + coord_scale * channels``, the
+normalisation computed from the training data (a fixed affine map; it only
+keeps the regression targets near unit size). For L5 they are the local
+whitened coordinates ``C`` (already unit size by construction).
+
+Every loss is a mean over the pixels it covers, so values do not depend on
+the image size.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+
+IGNORE = -100
+
+
+def _coords(pred: torch.Tensor, num_labels: int) -> torch.Tensor:
+    """The 3 coordinate channels as ``[N, h, w, 3]``."""
+    return pred[:, num_labels : num_labels + 3].permute(0, 2, 3, 1)
+
+
+def scene_from_pred(pred: torch.Tensor, num_labels: int, coord_mean: torch.Tensor, coord_scale: torch.Tensor) -> torch.Tensor:
+    """World scene coordinates ``[N, h, w, 3]`` predicted by an L1-L4 network."""
+    return coord_mean + coord_scale * _coords(pred, num_labels)
+
+
+def angle_between(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """Angle (radians) between vectors along the last axis; stable near 0 and pi."""
+    cross = torch.linalg.cross(a, b, dim=-1).norm(dim=-1)
+    dot = (a * b).sum(dim=-1)
+    return torch.atan2(cross, dot)
+
+
+def l1_repr(scene_pred: torch.Tensor, rotation: torch.Tensor, translation: torch.Tensor, bearings: torch.Tensor) -> torch.Tensor:
+    """L1-Repr: mean angle between the predicted point seen from the true pose and the pixel's bearing.
+
+    The paper writes the chord ``|| (R S + t)/||R S + t|| - V ||`` (= 2 sin(angle/2)),
+    the same to first order; the angle is what "spherical reprojection" measures.
+    All pixels count.
+    """
+    cam = torch.einsum("nij,nhwj->nhwi", rotation, scene_pred) + translation[:, None, None, :]
+    return angle_between(cam, bearings.expand_as(cam)).mean()
+
+
+def l2_rec(scene_pred: torch.Tensor, scene_gt: torch.Tensor) -> torch.Tensor:
+    """L2-Rec: mean Euclidean distance over pixels with a true scene coordinate."""
+    ok = torch.isfinite(scene_gt).all(dim=-1)
+    if not ok.any():
+        return scene_pred.sum() * 0.0
+    return (scene_pred[ok] - scene_gt[ok]).norm(dim=-1).mean()
+
+
+def l3_rec_repr(scene_pred, scene_gt, rotation, translation, bearings, alpha: float = 0.02) -> torch.Tensor:
+    """L3-Rec-Repr: ``alpha L1 + (1 - alpha) L2``."""
+    return alpha * l1_repr(scene_pred, rotation, translation, bearings) + (1 - alpha) * l2_rec(scene_pred, scene_gt)
+
+
+def cross_entropy(pred: torch.Tensor, labels: torch.Tensor, num_labels: int) -> torch.Tensor:
+    """Per-pixel cross entropy of the panoptic labels (pixels labelled ``IGNORE`` are skipped)."""
+    return F.cross_entropy(pred[:, :num_labels], labels, ignore_index=IGNORE)
+
+
+def l4_rec_lab(pred, labels, scene_pred, scene_gt, num_labels: int, weight: float = 0.1) -> torch.Tensor:
+    """L4-Rec-Lab: cross entropy + ``weight`` x L2 on scene coordinates."""
+    return cross_entropy(pred, labels, num_labels) + weight * l2_rec(scene_pred, scene_gt)
+
+
+def local_l2(pred: torch.Tensor, local_gt: torch.Tensor, num_labels: int) -> torch.Tensor:
+    """Mean Euclidean distance of the local whitened coordinates over instance pixels."""
+    return l2_rec(_coords(pred, num_labels), local_gt)
+
+
+def l5_lrec_lab(pred, labels, local_gt, num_labels: int, weight: float = 0.5) -> torch.Tensor:
+    """L5-LRec-Lab (the method): cross entropy + ``weight`` x L2 on local whitened coordinates."""
+    return cross_entropy(pred, labels, num_labels) + weight * local_l2(pred, local_gt, num_labels)
+
+
+def quaternion_to_matrix(q: torch.Tensor) -> torch.Tensor:
+    """``[N, 4]`` (w, x, y, z) -> ``[N, 3, 3]``; the quaternion is normalised first."""
+    q = F.normalize(q, dim=-1)
+    w, x, y, z = q.unbind(-1)
+    return torch.stack(
+        [
+            1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+            2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+            2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
+        ],
+        dim=-1,
+    ).reshape(q.shape[:-1] + (3, 3))
+
+
+def posenet_geometric(centre_pred, quat_pred, scene_gt, bearings) -> torch.Tensor:
+    """PoseNet's geometric reprojection loss on the sphere.
+
+    The true scene points of the image, seen from the predicted pose
+    (``x_cam = R(q) (X - c)``), must lie along their pixels' bearings: the mean
+    angle between them over pixels with a true scene coordinate.
+    """
+    r = quaternion_to_matrix(quat_pred)
+    ok = torch.isfinite(scene_gt).all(dim=-1)
+    x = torch.where(ok[..., None], scene_gt, torch.zeros_like(scene_gt))
+    cam = torch.einsum("nij,nhwj->nhwi", r, x - centre_pred[:, None, None, :])
+    ang = angle_between(cam, bearings.expand_as(cam))
+    return ang[ok].mean() if ok.any() else centre_pred.sum() * 0.0
+
+
+def unwhiten(labels: torch.Tensor, local: torch.Tensor, label_to_instance: torch.Tensor, mean: torch.Tensor, unwhitening: torch.Tensor):
+    """``S = W_l C + M_l`` per pixel for instance labels; returns ``(S, is_instance)``."""
+    k = label_to_instance[labels]
+    inst = k >= 0
+    kk = k.clamp(min=0)
+    s = torch.einsum("...ij,...j->...i", unwhitening[kk], local) + mean[kk]
+    return s, inst
+
+
+def within(pred_scene: torch.Tensor, truth: torch.Tensor, keep: torch.Tensor, radius: float = 0.5) -> tuple[int, int]:
+    """``(hits, total)`` over pixels in ``keep``: hits are within ``radius`` m of a finite truth.
+
+    Pixels kept without a truth count as misses, as in gucr's metric.
+    """
+    d = (pred_scene - truth).norm(dim=-1)
+    hit = keep & torch.isfinite(d) & (d <= radius)
+    return int(hit.sum()), int(keep.sum())

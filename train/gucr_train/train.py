@@ -1,0 +1,346 @@
+"""The training loop: Adam with the paper's decay, geometric augmentation, per-epoch
+held-out accuracy, CSV log, checkpoints and resume, CUDA and DDP (torchrun).
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import os
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.distributed as dist
+
+from . import losses as L
+from .augment import colour_jitter, lr_factor, roll_batch
+from .config import TrainConfig
+from .data import build_cache, load_cache
+from .model import build_model
+
+#: ImageNet normalisation (torchvision's), written into the network contract.
+MEAN = (0.485, 0.456, 0.406)
+STD = (0.229, 0.224, 0.225)
+
+LOG_FIELDS = [
+    "epoch", "step", "lr", "train_loss", "holdout_loss", "holdout_pct_within_0_5m",
+    "holdout_pct_within_1m", "holdout_label_accuracy", "holdout_median_position_m",
+    "holdout_median_rotation_deg", "elapsed_s", "images_per_s",
+]
+
+
+def seed_everything(seed: int) -> None:
+    """Seeds Python's, numpy's and torch's global generators."""
+    import random  # noqa: PLC0415
+
+    random.seed(seed)
+    np.random.seed(seed)
+    torch.manual_seed(seed)
+
+
+def select_device(name: str) -> torch.device:
+    """``auto``: CUDA when present (the local rank's GPU under torchrun), else CPU."""
+    if name == "auto":
+        name = "cuda" if torch.cuda.is_available() else "cpu"
+    if name == "cuda":
+        if not torch.cuda.is_available():
+            raise RuntimeError("--device cuda but no CUDA device is visible: use --device cpu or auto")
+        return torch.device("cuda", int(os.environ.get("LOCAL_RANK", 0)))
+    return torch.device("cpu")
+
+
+class Data:
+    """The cache as tensors, split into training and held-out frames."""
+
+    def __init__(self, cache: dict[str, np.ndarray], holdout_every: int):
+        n = len(cache["rgb"])
+        idx = np.arange(n)
+        if holdout_every > 1 and n >= 2 * holdout_every:
+            held = idx % holdout_every == holdout_every // 2
+        else:
+            held = np.zeros(n, bool)
+        self.train_idx = idx[~held]
+        self.holdout_idx = idx[held]
+        self.rgb = torch.from_numpy(cache["rgb"])
+        self.labels = torch.from_numpy(cache["labels"].astype(np.int64))
+        self.scene = torch.from_numpy(cache["scene"].astype(np.float32))
+        self.local = torch.from_numpy(cache["local"].astype(np.float32))
+        self.rotation = torch.from_numpy(cache["rotation"].astype(np.float32))
+        self.translation = torch.from_numpy(cache["translation"].astype(np.float32))
+        self.bearings = torch.from_numpy(cache["bearings"].astype(np.float32))
+        self.num_labels = int(cache["num_labels"])
+        self.is_instance = torch.from_numpy(cache["is_instance"].astype(bool))
+        lab2inst = np.full(self.num_labels, -1, np.int64)
+        lab2inst[cache["instance_labels"]] = np.arange(len(cache["instance_labels"]))
+        self.label_to_instance = torch.from_numpy(lab2inst)
+        self.instance_mean = torch.from_numpy(cache["instance_mean"].astype(np.float32))
+        self.instance_unwhitening = torch.from_numpy(cache["instance_unwhitening"].astype(np.float32))
+        self.instance_whitening = torch.from_numpy(cache["instance_whitening"].astype(np.float32))
+        tr = self.scene[self.train_idx]
+        finite = tr[torch.isfinite(tr).all(dim=-1)]
+        if len(finite) == 0:
+            raise ValueError("the training frames have no scene coordinates (all sky?)")
+        self.coord_mean = finite.mean(dim=0)
+        self.coord_scale = finite.std(dim=0).clamp(min=1e-3)
+        centres = -torch.einsum("nji,nj->ni", self.rotation, self.translation)
+        self.centre_mean = centres[self.train_idx].mean(dim=0)
+        self.centre_scale = centres[self.train_idx].std(dim=0).clamp(min=1e-3)
+
+    def batch(self, ids: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Frames ``ids`` as float tensors (image ``[N, 3, H, W]`` in 0..1)."""
+        return {
+            "image": self.rgb[ids].permute(0, 3, 1, 2).float() / 255.0,
+            "labels": self.labels[ids],
+            "scene": self.scene[ids],
+            "local": self.local[ids],
+            "rotation": self.rotation[ids],
+            "translation": self.translation[ids],
+        }
+
+
+def normalise(image: torch.Tensor) -> torch.Tensor:
+    """``(v - mean) / std`` per plane, as the contract tells gucr to do."""
+    mean = torch.tensor(MEAN, device=image.device).view(1, 3, 1, 1)
+    std = torch.tensor(STD, device=image.device).view(1, 3, 1, 1)
+    return (image - mean) / std
+
+
+def compute_loss(config: TrainConfig, output, batch: dict[str, torch.Tensor], data: Data, bearings: torch.Tensor):
+    """The configured loss of one batch (tensors already on the device)."""
+    nl = data.num_labels
+    labels = batch["labels"]
+    if config.loss == "posenet":
+        pos, quat = output
+        centre = data.centre_mean.to(pos.device) + data.centre_scale.to(pos.device) * pos
+        return L.posenet_geometric(centre, quat, batch["scene"], bearings)
+    if config.loss == "l5-lrec-lab":
+        return L.l5_lrec_lab(output, labels, batch["local"], nl, config.l5_weight)
+    scene = L.scene_from_pred(output, nl, data.coord_mean.to(output.device), data.coord_scale.to(output.device))
+    if config.loss == "l1-repr":
+        return L.l1_repr(scene, batch["rotation"], batch["translation"], bearings)
+    if config.loss == "l2-rec":
+        return L.l2_rec(scene, batch["scene"])
+    if config.loss == "l3-rec-repr":
+        return L.l3_rec_repr(scene, batch["scene"], batch["rotation"], batch["translation"], bearings, config.alpha)
+    return L.l4_rec_lab(output, labels, scene, batch["scene"], nl, config.l4_weight)
+
+
+def predicted_scene(config: TrainConfig, output: torch.Tensor, batch, data: Data):
+    """``(scene [N,h,w,3], keep [N,h,w])``: the points gucr would use, as in its metric.
+
+    L5: argmax label, unwhitened with its statistics, kept where that label is
+    an instance. L4: predicted scene coordinates where the argmax is an
+    instance. L1-L3 predict no labels: the true instance mask ("GT mask" in the paper).
+    """
+    nl = data.num_labels
+    dev = output.device
+    if config.loss in ("l5-lrec-lab", "l4-rec-lab"):
+        lab = output[:, :nl].argmax(dim=1)
+    else:
+        lab = batch["labels"]
+    if config.loss == "l5-lrec-lab":
+        local = output[:, nl : nl + 3].permute(0, 2, 3, 1)
+        return L.unwhiten(lab, local, data.label_to_instance.to(dev), data.instance_mean.to(dev), data.instance_unwhitening.to(dev))
+    scene = L.scene_from_pred(output, nl, data.coord_mean.to(dev), data.coord_scale.to(dev))
+    return scene, data.label_to_instance.to(dev)[lab] >= 0
+
+
+def rotation_error_deg(r_pred: torch.Tensor, r_gt: torch.Tensor) -> torch.Tensor:
+    """Angle of ``r_pred r_gt^T`` in degrees, per sample."""
+    rel = r_pred @ r_gt.transpose(1, 2)
+    cos = ((rel.diagonal(dim1=1, dim2=2).sum(-1) - 1) / 2).clamp(-1, 1)
+    return torch.rad2deg(torch.acos(cos))
+
+
+@torch.no_grad()
+def evaluate(config: TrainConfig, model, data: Data, ids: np.ndarray, device: torch.device) -> dict[str, float]:
+    """Held-out loss and accuracy (% of kept pixels within 0.5 m / 1 m, label accuracy; PoseNet: pose errors)."""
+    model.eval()
+    bearings = data.bearings.to(device)
+    hits05 = hits1 = total = correct = labelled = 0
+    loss_sum, n = 0.0, 0
+    pos_err, rot_err = [], []
+    for start in range(0, len(ids), config.batch_size):
+        chunk = torch.from_numpy(ids[start : start + config.batch_size])
+        batch = {k: v.to(device) for k, v in data.batch(chunk).items()}
+        out = model(normalise(batch["image"]))
+        loss_sum += float(compute_loss(config, out, batch, data, bearings)) * len(chunk)
+        n += len(chunk)
+        if config.loss == "posenet":
+            pos, quat = out
+            centre = data.centre_mean.to(device) + data.centre_scale.to(device) * pos
+            gt_centre = -torch.einsum("nji,nj->ni", batch["rotation"], batch["translation"])
+            pos_err += (centre - gt_centre).norm(dim=-1).tolist()
+            rot_err += rotation_error_deg(L.quaternion_to_matrix(quat), batch["rotation"]).tolist()
+            continue
+        scene, keep = predicted_scene(config, out, batch, data)
+        h, t = L.within(scene, batch["scene"], keep, 0.5)
+        h1, _ = L.within(scene, batch["scene"], keep, 1.0)
+        hits05, hits1, total = hits05 + h, hits1 + h1, total + t
+        if config.loss in ("l5-lrec-lab", "l4-rec-lab"):
+            correct += int((out[:, : data.num_labels].argmax(1) == batch["labels"]).sum())
+            labelled += batch["labels"].numel()
+    model.train()
+    pct = (lambda a: 100.0 * a / total) if total else (lambda a: float("nan"))
+    return {
+        "holdout_loss": loss_sum / max(n, 1),
+        "holdout_pct_within_0_5m": pct(hits05),
+        "holdout_pct_within_1m": pct(hits1),
+        "holdout_label_accuracy": 100.0 * correct / labelled if labelled else float("nan"),
+        "holdout_median_position_m": float(np.median(pos_err)) if pos_err else float("nan"),
+        "holdout_median_rotation_deg": float(np.median(rot_err)) if rot_err else float("nan"),
+    }
+
+
+def _dist_info() -> tuple[int, int, bool]:
+    """``(rank, world size, distributed)``; distributed under torchrun (``LOCAL_RANK`` set), even with one process."""
+    world = int(os.environ.get("WORLD_SIZE", 1))
+    rank = int(os.environ.get("RANK", 0))
+    return rank, world, "LOCAL_RANK" in os.environ or world > 1
+
+
+def prepare_cache(config: TrainConfig, rank: int = 0, world: int = 1) -> Path:
+    """The cache path, building the cache (on rank 0) when it is missing."""
+    path = Path(config.cache) if config.cache else Path(config.out) / "cache.npz"
+    if rank == 0 and not path.exists():
+        build_cache(config.data, config.map, path, config.input_width, config.input_height, config.output_stride, progress=not config.quiet)
+    if dist.is_initialized():
+        dist.barrier()
+    return path
+
+
+def train(config: TrainConfig) -> dict:
+    """Runs training; returns ``{"model", "data", "config", "history", "checkpoint"}``."""
+    config.validate()
+    rank, world, distributed = _dist_info()
+    out = Path(config.out)
+    resume_state = None
+    if config.resume:
+        resume_state = torch.load(config.resume, map_location="cpu", weights_only=False)
+        saved = TrainConfig.from_dict(resume_state["config"])
+        config = replace(saved, out=config.out, resume=config.resume, quiet=config.quiet, device=config.device, threads=config.threads)
+    device = select_device(config.device)
+    own_group = distributed and not dist.is_initialized()
+    if own_group:
+        dist.init_process_group("nccl" if device.type == "cuda" else "gloo")
+    if config.threads > 0:
+        torch.set_num_threads(config.threads)
+    seed_everything(config.seed)
+    if rank == 0:
+        out.mkdir(parents=True, exist_ok=True)
+    cache_path = prepare_cache(config, rank, world)
+    data = Data(load_cache(cache_path, config.input_width, config.input_height, config.output_stride), config.holdout_every)
+    model = build_model(data.num_labels, config).to(device)
+    wrapped = model
+    if distributed:
+        wrapped = torch.nn.parallel.DistributedDataParallel(model, device_ids=[device.index] if device.type == "cuda" else None)
+    optimiser = torch.optim.Adam(wrapped.parameters(), lr=config.lr, weight_decay=config.weight_decay)
+    per_rank = math.ceil(len(data.train_idx) / world)
+    steps_per_epoch = max(1, math.ceil(per_rank / config.batch_size))
+    max_steps = config.max_steps or config.epochs * steps_per_epoch
+    epochs = math.ceil(max_steps / steps_per_epoch)
+    scheduler = torch.optim.lr_scheduler.LambdaLR(optimiser, lambda s: lr_factor(s, max_steps))
+    step, first_epoch, elapsed0 = 0, 0, 0.0
+    history: list[dict] = []
+    if resume_state is not None:
+        model.load_state_dict(resume_state["model"])
+        optimiser.load_state_dict(resume_state["optimiser"])
+        scheduler.load_state_dict(resume_state["scheduler"])
+        step, first_epoch = resume_state["step"], resume_state["epoch"] + 1
+        elapsed0 = resume_state.get("elapsed_s", 0.0)
+        history = resume_state.get("history", [])
+    bearings = data.bearings.to(device)
+    log_path = out / "log.csv"
+    if rank == 0 and (resume_state is None or not log_path.exists()):
+        with log_path.open("w", newline="") as f:
+            csv.writer(f).writerow(LOG_FIELDS)
+    started = time.time()
+    images = 0
+    ckpt_path = out / "checkpoint.pt"
+    show = rank == 0 and not config.quiet
+    if show:
+        from tqdm import tqdm  # noqa: PLC0415
+
+        bar = tqdm(total=max_steps, initial=step, unit="step", desc=f"train {config.loss}")
+    for epoch in range(first_epoch, epochs):
+        if step >= max_steps:
+            break
+        gen = torch.Generator().manual_seed(config.seed * 1_000_003 + epoch)
+        order = torch.from_numpy(data.train_idx)[torch.randperm(len(data.train_idx), generator=gen)]
+        order = order[rank::world]
+        loss_sum, loss_n = 0.0, 0
+        for start in range(0, len(order), config.batch_size):
+            if step >= max_steps:
+                break
+            ids = order[start : start + config.batch_size]
+            batch = data.batch(ids)
+            if config.roll:
+                w = batch["labels"].shape[-1]
+                shifts = torch.randint(0, w, (len(ids),), generator=gen).tolist()
+                batch = roll_batch(batch, shifts, config.output_stride)
+            batch["image"] = colour_jitter(batch["image"], config.jitter, gen)
+            batch = {k: v.to(device, non_blocking=True) for k, v in batch.items()}
+            output = wrapped(normalise(batch["image"]))
+            loss = compute_loss(config, output, batch, data, bearings)
+            if not torch.isfinite(loss.detach()):
+                raise FloatingPointError(f"the loss is {float(loss)} at step {step}: lower --lr or check the data")
+            optimiser.zero_grad(set_to_none=True)
+            loss.backward()
+            optimiser.step()
+            scheduler.step()
+            step += 1
+            images += len(ids) * world
+            loss_sum += loss.item()
+            loss_n += 1
+            if show:
+                bar.update(1)
+                bar.set_postfix(loss=f"{float(loss):.3f}", lr=f"{scheduler.get_last_lr()[0]:.2e}", epoch=epoch)
+        if rank == 0:
+            row = {
+                "epoch": epoch,
+                "step": step,
+                "lr": scheduler.get_last_lr()[0],
+                "train_loss": loss_sum / max(loss_n, 1),
+                **evaluate(config, model, data, data.holdout_idx, device),
+                "elapsed_s": elapsed0 + time.time() - started,
+                "images_per_s": images / max(time.time() - started, 1e-9),
+            }
+            history.append(row)
+            with log_path.open("a", newline="") as f:
+                csv.writer(f).writerow([row[k] for k in LOG_FIELDS])
+            if show:
+                bar.write(
+                    f"epoch {epoch}: step {step}/{max_steps} train loss {row['train_loss']:.4f} held-out "
+                    f"{row['holdout_pct_within_0_5m']:.1f}% within 0.5 m, labels {row['holdout_label_accuracy']:.1f}%"
+                )
+            save_checkpoint(ckpt_path, model, optimiser, scheduler, config, step, epoch, row["elapsed_s"], history, data)
+    if show:
+        bar.close()
+    if distributed:
+        dist.barrier()
+    if own_group:
+        dist.destroy_process_group()
+    return {"model": model, "data": data, "config": config, "history": history, "checkpoint": ckpt_path}
+
+
+def save_checkpoint(path: Path, model, optimiser, scheduler, config: TrainConfig, step: int, epoch: int, elapsed: float, history, data: Data) -> None:
+    """Writes the checkpoint atomically (model, optimiser, schedule, config, progress)."""
+    tmp = path.with_suffix(".tmp")
+    torch.save(
+        {
+            "model": model.state_dict(),
+            "optimiser": optimiser.state_dict(),
+            "scheduler": scheduler.state_dict(),
+            "config": config.to_dict(),
+            "step": step,
+            "epoch": epoch,
+            "elapsed_s": elapsed,
+            "history": history,
+            "num_labels": data.num_labels,
+        },
+        tmp,
+    )
+    tmp.replace(path)
