@@ -56,12 +56,29 @@ class TrainConfig:
     alpha: float = field(default=0.02, metadata={"help": "L3: weight of the reprojection term"})
     l4_weight: float = field(default=0.1, metadata={"help": "L4: weight of the scene-coordinate L2 against cross entropy"})
     l5_weight: float = field(default=0.5, metadata={"help": "L5: weight of the local-coordinate L2 against cross entropy"})
+    class_balance: float = field(
+        default=0.5,
+        metadata={
+            "help": "cross-entropy class weights freq^-P (0: plain cross entropy as in the paper; 0.5 lets the rare "
+            "building instances be learnt within a CPU budget)"
+        },
+    )
     # --- optimisation ---
-    lr: float = field(default=2e-4, metadata={"help": "Adam learning rate"})
+    lr: float = field(
+        default=1e-3,
+        metadata={"help": "Adam learning rate (the paper: 2e-4 for a pretrained ResNet-50; 1e-3 trains the tiny encoder from scratch in a CPU budget)"},
+    )
     weight_decay: float = field(default=5e-4, metadata={"help": "Adam weight decay"})
     batch_size: int = field(default=8, metadata={"help": "images per step (per process under torchrun)"})
     epochs: int = field(default=12, metadata={"help": "passes over the training frames (sets max_steps when that is 0)"})
     max_steps: int = field(default=0, metadata={"help": "optimiser steps (0: epochs x steps per epoch)"})
+    time_budget_s: float = field(
+        default=0.0,
+        metadata={
+            "help": "stop after this many seconds of training; the decay then follows max(step/max_steps, time/budget) "
+            "(0: off; for equal-time comparisons; not bit-reproducible)"
+        },
+    )
     # --- augmentation ---
     roll: bool = field(default=True, metadata={"help": "random horizontal roll of the panorama (= yaw rotation)"})
     jitter: float = field(default=0.2, metadata={"help": "colour jitter strength (brightness/contrast/saturation +-)"})

@@ -64,14 +64,27 @@ def l3_rec_repr(scene_pred, scene_gt, rotation, translation, bearings, alpha: fl
     return alpha * l1_repr(scene_pred, rotation, translation, bearings) + (1 - alpha) * l2_rec(scene_pred, scene_gt)
 
 
-def cross_entropy(pred: torch.Tensor, labels: torch.Tensor, num_labels: int) -> torch.Tensor:
-    """Per-pixel cross entropy of the panoptic labels (pixels labelled ``IGNORE`` are skipped)."""
-    return F.cross_entropy(pred[:, :num_labels], labels, ignore_index=IGNORE)
+def cross_entropy(pred: torch.Tensor, labels: torch.Tensor, num_labels: int, class_weights: torch.Tensor | None = None) -> torch.Tensor:
+    """Per-pixel cross entropy of the panoptic labels (pixels labelled ``IGNORE`` are skipped).
+
+    ``class_weights`` (``[L]``, optional) weights each pixel by its true label's
+    weight, normalised by the weights' sum (PyTorch's weighted mean).
+    """
+    return F.cross_entropy(pred[:, :num_labels], labels, weight=class_weights, ignore_index=IGNORE)
 
 
-def l4_rec_lab(pred, labels, scene_pred, scene_gt, num_labels: int, weight: float = 0.1) -> torch.Tensor:
+def balanced_class_weights(counts: torch.Tensor, power: float) -> torch.Tensor | None:
+    """``freq^-power`` per label (0 counts treated as 1), scaled so the pixel-weighted mean is 1; ``None`` for power 0."""
+    if power == 0:
+        return None
+    freq = counts.double().clamp(min=1) / counts.sum().clamp(min=1)
+    w = freq.pow(-power)
+    return (w / (freq * w).sum()).float()
+
+
+def l4_rec_lab(pred, labels, scene_pred, scene_gt, num_labels: int, weight: float = 0.1, class_weights=None) -> torch.Tensor:
     """L4-Rec-Lab: cross entropy + ``weight`` x L2 on scene coordinates."""
-    return cross_entropy(pred, labels, num_labels) + weight * l2_rec(scene_pred, scene_gt)
+    return cross_entropy(pred, labels, num_labels, class_weights) + weight * l2_rec(scene_pred, scene_gt)
 
 
 def local_l2(pred: torch.Tensor, local_gt: torch.Tensor, num_labels: int) -> torch.Tensor:
@@ -79,9 +92,9 @@ def local_l2(pred: torch.Tensor, local_gt: torch.Tensor, num_labels: int) -> tor
     return l2_rec(_coords(pred, num_labels), local_gt)
 
 
-def l5_lrec_lab(pred, labels, local_gt, num_labels: int, weight: float = 0.5) -> torch.Tensor:
+def l5_lrec_lab(pred, labels, local_gt, num_labels: int, weight: float = 0.5, class_weights=None) -> torch.Tensor:
     """L5-LRec-Lab (the method): cross entropy + ``weight`` x L2 on local whitened coordinates."""
-    return cross_entropy(pred, labels, num_labels) + weight * local_l2(pred, local_gt, num_labels)
+    return cross_entropy(pred, labels, num_labels, class_weights) + weight * local_l2(pred, local_gt, num_labels)
 
 
 def quaternion_to_matrix(q: torch.Tensor) -> torch.Tensor:

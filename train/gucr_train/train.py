@@ -72,6 +72,7 @@ class Data:
         self.translation = torch.from_numpy(cache["translation"].astype(np.float32))
         self.bearings = torch.from_numpy(cache["bearings"].astype(np.float32))
         self.num_labels = int(cache["num_labels"])
+        self.label_counts = torch.bincount(self.labels[self.train_idx].flatten(), minlength=self.num_labels)
         self.is_instance = torch.from_numpy(cache["is_instance"].astype(bool))
         lab2inst = np.full(self.num_labels, -1, np.int64)
         lab2inst[cache["instance_labels"]] = np.arange(len(cache["instance_labels"]))
@@ -111,13 +112,16 @@ def normalise(image: torch.Tensor) -> torch.Tensor:
 def compute_loss(config: TrainConfig, output, batch: dict[str, torch.Tensor], data: Data, bearings: torch.Tensor):
     """The configured loss of one batch (tensors already on the device)."""
     nl = data.num_labels
+    weights = L.balanced_class_weights(data.label_counts, config.class_balance)
+    if weights is not None and not isinstance(output, tuple):
+        weights = weights.to(output.device)
     labels = batch["labels"]
     if config.loss == "posenet":
         pos, quat = output
         centre = data.centre_mean.to(pos.device) + data.centre_scale.to(pos.device) * pos
         return L.posenet_geometric(centre, quat, batch["scene"], bearings)
     if config.loss == "l5-lrec-lab":
-        return L.l5_lrec_lab(output, labels, batch["local"], nl, config.l5_weight)
+        return L.l5_lrec_lab(output, labels, batch["local"], nl, config.l5_weight, weights)
     scene = L.scene_from_pred(output, nl, data.coord_mean.to(output.device), data.coord_scale.to(output.device))
     if config.loss == "l1-repr":
         return L.l1_repr(scene, batch["rotation"], batch["translation"], bearings)
@@ -125,7 +129,7 @@ def compute_loss(config: TrainConfig, output, batch: dict[str, torch.Tensor], da
         return L.l2_rec(scene, batch["scene"])
     if config.loss == "l3-rec-repr":
         return L.l3_rec_repr(scene, batch["scene"], batch["rotation"], batch["translation"], bearings, config.alpha)
-    return L.l4_rec_lab(output, labels, scene, batch["scene"], nl, config.l4_weight)
+    return L.l4_rec_lab(output, labels, scene, batch["scene"], nl, config.l4_weight, weights)
 
 
 def predicted_scene(config: TrainConfig, output: torch.Tensor, batch, data: Data):
@@ -212,8 +216,13 @@ def prepare_cache(config: TrainConfig, rank: int = 0, world: int = 1) -> Path:
     return path
 
 
-def train(config: TrainConfig) -> dict:
-    """Runs training; returns ``{"model", "data", "config", "history", "checkpoint"}``."""
+def train(config: TrainConfig, stop_after_epoch: int | None = None) -> dict:
+    """Runs training; returns ``{"model", "data", "config", "history", "checkpoint"}``.
+
+    ``stop_after_epoch`` ends the run after that epoch's checkpoint (the schedule
+    is unchanged), so that ``--resume`` can continue it exactly: the checkpoint
+    holds the optimiser state and the global torch generator (dropout).
+    """
     config.validate()
     rank, world, distributed = _dist_info()
     out = Path(config.out)
@@ -223,6 +232,8 @@ def train(config: TrainConfig) -> dict:
         saved = TrainConfig.from_dict(resume_state["config"])
         config = replace(saved, out=config.out, resume=config.resume, quiet=config.quiet, device=config.device, threads=config.threads)
     device = select_device(config.device)
+    if distributed and config.time_budget_s > 0:
+        raise ValueError("--time-budget-s is not supported under torchrun (ranks would stop at different steps); use --max-steps")
     own_group = distributed and not dist.is_initialized()
     if own_group:
         dist.init_process_group("nccl" if device.type == "cuda" else "gloo")
@@ -242,15 +253,14 @@ def train(config: TrainConfig) -> dict:
     steps_per_epoch = max(1, math.ceil(per_rank / config.batch_size))
     max_steps = config.max_steps or config.epochs * steps_per_epoch
     epochs = math.ceil(max_steps / steps_per_epoch)
-    scheduler = torch.optim.lr_scheduler.LambdaLR(optimiser, lambda s: lr_factor(s, max_steps))
     step, first_epoch, elapsed0 = 0, 0, 0.0
     history: list[dict] = []
     if resume_state is not None:
         model.load_state_dict(resume_state["model"])
         optimiser.load_state_dict(resume_state["optimiser"])
-        scheduler.load_state_dict(resume_state["scheduler"])
         step, first_epoch = resume_state["step"], resume_state["epoch"] + 1
         elapsed0 = resume_state.get("elapsed_s", 0.0)
+        torch.set_rng_state(resume_state["torch_rng"])
         history = resume_state.get("history", [])
     bearings = data.bearings.to(device)
     log_path = out / "log.csv"
@@ -265,15 +275,16 @@ def train(config: TrainConfig) -> dict:
         from tqdm import tqdm  # noqa: PLC0415
 
         bar = tqdm(total=max_steps, initial=step, unit="step", desc=f"train {config.loss}")
+    done = step >= max_steps
     for epoch in range(first_epoch, epochs):
-        if step >= max_steps:
+        if done:
             break
         gen = torch.Generator().manual_seed(config.seed * 1_000_003 + epoch)
         order = torch.from_numpy(data.train_idx)[torch.randperm(len(data.train_idx), generator=gen)]
         order = order[rank::world]
         loss_sum, loss_n = 0.0, 0
         for start in range(0, len(order), config.batch_size):
-            if step >= max_steps:
+            if done:
                 break
             ids = order[start : start + config.batch_size]
             batch = data.batch(ids)
@@ -290,19 +301,26 @@ def train(config: TrainConfig) -> dict:
             optimiser.zero_grad(set_to_none=True)
             loss.backward()
             optimiser.step()
-            scheduler.step()
             step += 1
+            trained = elapsed0 + time.time() - started
+            progress = step / max_steps
+            if config.time_budget_s > 0:
+                progress = max(progress, trained / config.time_budget_s)
+            lr = config.lr * lr_factor(progress, 1)
+            for group in optimiser.param_groups:
+                group["lr"] = lr
+            done = progress >= 1
             images += len(ids) * world
             loss_sum += loss.item()
             loss_n += 1
             if show:
                 bar.update(1)
-                bar.set_postfix(loss=f"{float(loss):.3f}", lr=f"{scheduler.get_last_lr()[0]:.2e}", epoch=epoch)
+                bar.set_postfix(loss=f"{float(loss):.3f}", lr=f"{lr:.2e}", epoch=epoch)
         if rank == 0:
             row = {
                 "epoch": epoch,
                 "step": step,
-                "lr": scheduler.get_last_lr()[0],
+                "lr": optimiser.param_groups[0]["lr"],
                 "train_loss": loss_sum / max(loss_n, 1),
                 **evaluate(config, model, data, data.holdout_idx, device),
                 "elapsed_s": elapsed0 + time.time() - started,
@@ -316,7 +334,9 @@ def train(config: TrainConfig) -> dict:
                     f"epoch {epoch}: step {step}/{max_steps} train loss {row['train_loss']:.4f} held-out "
                     f"{row['holdout_pct_within_0_5m']:.1f}% within 0.5 m, labels {row['holdout_label_accuracy']:.1f}%"
                 )
-            save_checkpoint(ckpt_path, model, optimiser, scheduler, config, step, epoch, row["elapsed_s"], history, data)
+            save_checkpoint(ckpt_path, model, optimiser, config, step, epoch, row["elapsed_s"], history, data)
+        if stop_after_epoch is not None and epoch >= stop_after_epoch:
+            break
     if show:
         bar.close()
     if distributed:
@@ -326,20 +346,20 @@ def train(config: TrainConfig) -> dict:
     return {"model": model, "data": data, "config": config, "history": history, "checkpoint": ckpt_path}
 
 
-def save_checkpoint(path: Path, model, optimiser, scheduler, config: TrainConfig, step: int, epoch: int, elapsed: float, history, data: Data) -> None:
+def save_checkpoint(path: Path, model, optimiser, config: TrainConfig, step: int, epoch: int, elapsed: float, history, data: Data) -> None:
     """Writes the checkpoint atomically (model, optimiser, schedule, config, progress)."""
     tmp = path.with_suffix(".tmp")
     torch.save(
         {
             "model": model.state_dict(),
             "optimiser": optimiser.state_dict(),
-            "scheduler": scheduler.state_dict(),
             "config": config.to_dict(),
             "step": step,
             "epoch": epoch,
             "elapsed_s": elapsed,
             "history": history,
             "num_labels": data.num_labels,
+            "torch_rng": torch.get_rng_state(),
         },
         tmp,
     )

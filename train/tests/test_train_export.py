@@ -1,0 +1,122 @@
+"""A short training run lowers the loss; checkpoints resume; the export agrees with
+PyTorch in onnxruntime and the exported map runs in ``gucr localise``."""
+
+import csv
+import json
+import os
+import socket
+import subprocess
+
+import numpy as np
+import pytest
+import torch
+
+from gucr_train.config import TrainConfig
+from gucr_train.export import ExportError, contract_for, export_checkpoint, export_onnx
+from gucr_train.model import build_model
+from gucr_train.plot import plot
+from gucr_train.train import Data, compute_loss, normalise, train
+from gucr_train.data import load_cache
+
+
+def _config(tiny_city, tiny_cache, out, **kw):
+    base = dict(
+        data=str(tiny_city / "database"), map=str(tiny_city / "city.gmap"), cache=str(tiny_cache), out=str(out),
+        input_width=64, input_height=32, output_stride=4, tiny_width=8, head_channels=16, batch_size=4,
+        holdout_every=10, lr=3e-3, quiet=True, threads=1,
+    )
+    base.update(kw)
+    return TrainConfig(**base)
+
+
+def _train_loss(model, config, data):
+    """Mean loss over the training frames with batch statistics (dropout is 0 here), no augmentation."""
+    model.train()
+    with torch.no_grad():
+        b = data.batch(torch.from_numpy(data.train_idx))
+        out = model(normalise(b["image"]))
+        return float(compute_loss(config, out, b, data, data.bearings))
+
+
+@pytest.mark.parametrize("loss", ["l5-lrec-lab", "l2-rec"])
+def test_twenty_steps_lower_the_loss(tiny_city, tiny_cache, tmp_path, loss):
+    config = _config(tiny_city, tiny_cache, tmp_path, loss=loss, max_steps=20, dropout=0.0, jitter=0.0, roll=False)
+    data = Data(load_cache(tiny_cache, 64, 32, 4), config.holdout_every)
+    torch.manual_seed(config.seed)
+    before = _train_loss(build_model(data.num_labels, config), config, data)
+    result = train(config)
+    after = _train_loss(result["model"], config, data)
+    assert after < 0.9 * before, (before, after)
+    rows = list(csv.DictReader((tmp_path / "log.csv").open()))
+    assert int(rows[-1]["step"]) == 20 and float(rows[-1]["lr"]) == 0.0
+    assert (tmp_path / "checkpoint.pt").exists()
+
+
+def test_resume_continues_the_run_exactly(tiny_city, tiny_cache, tmp_path):
+    whole = train(_config(tiny_city, tiny_cache, tmp_path / "whole", epochs=2))
+    train(_config(tiny_city, tiny_cache, tmp_path / "split", epochs=2), stop_after_epoch=0)
+    ckpt = tmp_path / "split" / "checkpoint.pt"
+    assert torch.load(ckpt, weights_only=False)["epoch"] == 0
+    resumed = train(_config(tiny_city, tiny_cache, tmp_path / "split", epochs=2, resume=str(ckpt)))
+    assert resumed["history"][-1]["step"] == whole["history"][-1]["step"]
+    for a, b in zip(whole["model"].state_dict().values(), resumed["model"].state_dict().values()):
+        assert torch.equal(a, b)
+
+
+def test_export_matches_pytorch_and_the_map_localises(tiny_city, tiny_cache, tmp_path, gucr):
+    config = _config(tiny_city, tiny_cache, tmp_path, max_steps=6)
+    result = train(config)
+    gmap = tmp_path / "net.gmap"
+    info = export_checkpoint(result["checkpoint"], tiny_city / "city.gmap", gmap, str(gucr))
+    assert info["max_abs_diff"] < 1e-4
+    assert gmap.is_file()
+    import onnx
+
+    meta = {p.key: p.value for p in onnx.load(info["onnx"]).metadata_props}
+    assert json.loads(meta["gucr_train_config"])["max_steps"] == 6
+    assert json.loads(meta["gucr_contract"]) == contract_for(config, result["data"].num_labels)
+    out = tmp_path / "loc"
+    queries = tiny_city / "queries" / "track"
+    run = subprocess.run(
+        [str(gucr), "localise", "--map", str(gmap), str(queries), "--out", str(out), "--gt", str(queries), "--quiet"],
+        capture_output=True, text=True,
+    )
+    # An untrained network may fail some queries (exit 2); every query still has its record.
+    assert run.returncode in (0, 2), run.stderr
+    records = [json.loads(line) for line in (out / "poses.jsonl").read_text().splitlines()]
+    assert len(records) == 12 and all(r["status"] for r in records)
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["mode"] == "network" and metrics["n_queries"] == 12
+    assert metrics["n_failed"] == sum(r["status"] != "ok" for r in records)
+
+
+def test_losses_without_the_contracts_layout_are_not_exported(tiny_city, tiny_cache, tmp_path):
+    config = _config(tiny_city, tiny_cache, tmp_path, loss="l2-rec")
+    with pytest.raises(ExportError, match="l5-lrec-lab"):
+        export_onnx(build_model(17, config), config, 17, tmp_path / "x.onnx")
+
+
+def test_plot_draws_the_log(tiny_city, tiny_cache, tmp_path):
+    train(_config(tiny_city, tiny_cache, tmp_path, max_steps=6, epochs=2))
+    png = plot(tmp_path / "log.csv", tmp_path / "log.png")
+    from PIL import Image
+
+    with Image.open(png) as im:
+        assert im.size == (1000, 400)
+        colours = {tuple(c) for c in np.asarray(im.convert("RGB")).reshape(-1, 3).tolist()}
+    # Each series is drawn in its colour.
+    assert {(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40)} <= colours
+
+
+def _free_port():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_ddp_code_path_runs_with_one_gloo_process(tiny_city, tiny_cache, tmp_path, monkeypatch):
+    for k, v in {"LOCAL_RANK": "0", "RANK": "0", "WORLD_SIZE": "1", "MASTER_ADDR": "127.0.0.1", "MASTER_PORT": str(_free_port())}.items():
+        monkeypatch.setenv(k, v)
+    result = train(_config(tiny_city, tiny_cache, tmp_path, max_steps=3))
+    assert result["history"][-1]["step"] == 3
+    assert not torch.distributed.is_initialized()
