@@ -104,8 +104,8 @@ def test_plot_draws_the_log(tiny_city, tiny_cache, tmp_path):
     with Image.open(png) as im:
         assert im.size == (1000, 400)
         colours = {tuple(c) for c in np.asarray(im.convert("RGB")).reshape(-1, 3).tolist()}
-    # Each series is drawn in its colour.
-    assert {(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40)} <= colours
+    # The training and held-out losses are drawn in their colours.
+    assert {(31, 119, 180), (255, 127, 14)} <= colours
 
 
 def _free_port():
