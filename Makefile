@@ -9,7 +9,7 @@ PY := $(VENV)/bin/python
 GUCR := target/release/gucr
 export PATH := $(HOME)/.cargo/bin:$(PATH)
 
-.PHONY: all setup build demo demo-pose test test-rust test-python lint check-deps bench bench-pnp bench-pnp-quick help
+.PHONY: all setup build demo demo-pose test test-rust test-python lint check-deps bench bench-pnp bench-pnp-quick help train-default
 
 all: build
 
@@ -18,6 +18,7 @@ help:
 	@echo "make demo-pose  the pose engine alone on generated problems"
 	@echo "make test       every test: fmt, clippy, layering, cargo tests, pytest"
 	@echo "make bench      criterion benchmarks of the pose engine"
+	@echo "make train-default  retrain maps/default.gmap on the demo city (CPU, ~50 min)"
 	@echo "make bench-pnp  gucr against OpenCV, PoseLib and pycolmap on the same problems (--quick: make bench-pnp-quick)"
 
 setup:
@@ -58,6 +59,19 @@ demo: build
 demo-pose: build
 	@$(CARGO) run --release -q -p gucr-core --example pose_demo
 
+# The committed default map: the trainer's CPU configuration (train/README.md)
+# on the demo city's database, then gucr localise on its track queries.
+TRAIN_DEFAULT := out/train-default
+train-default: demo
+	@echo "[train-default] python -m gucr_train (CPU configuration) -> $(TRAIN_DEFAULT)"
+	@PYTHONPATH=train $(PY) -m gucr_train --data $(DEMO_CITY)/database --map $(DEMO_CITY)/city.gmap \
+	  --out $(TRAIN_DEFAULT) --epochs 28 --time-budget-s 3000 --export-map $(TRAIN_DEFAULT)/default.gmap
+	@mkdir -p maps && cp $(TRAIN_DEFAULT)/default.gmap maps/default.gmap
+	@PYTHONPATH=train $(PY) -m gucr_train.plot $(TRAIN_DEFAULT)/log.csv $(TRAIN_DEFAULT)/log.png
+	@$(GUCR) localise --map maps/default.gmap $(DEMO_CITY)/queries/track --out out/default \
+	  --gt $(DEMO_CITY)/queries/track --quiet || [ $$? -eq 2 ]
+	@cat out/default/metrics.json
+
 lint:
 	@echo "[test] cargo fmt --check"
 	@$(CARGO) fmt --all -- --check
@@ -73,7 +87,7 @@ test-rust:
 
 test-python:
 	@echo "[test] pytest (end to end through the binary, gmap reader, peer-benchmark helpers)"
-	@GUCR_BIN=target/debug/gucr $(PY) -m pytest -q tests crates/gucr-py/tests bench
+	@GUCR_BIN=target/debug/gucr $(PY) -m pytest -q tests crates/gucr-py/tests bench train/tests
 
 test: setup lint check-deps test-rust test-python
 	@echo "[test] all passed"

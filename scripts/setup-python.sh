@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Creates (or brings up to date) the Python environment `.venv` at the repo root.
 #
-#   scripts/setup-python.sh [SET...]     default sets: dev bench
+#   scripts/setup-python.sh [SET...]     default sets: dev bench train
 #
 # Each SET is `requirements/SET.txt` (pinned versions). The script is
 # idempotent: it records a hash of the Python version, the chosen sets and the
@@ -26,7 +26,8 @@ die() { printf 'setup-python: error: %s\n' "$*" >&2; exit 1; }
 
 sets=("$@")
 if [ ${#sets[@]} -eq 0 ]; then
-    sets=(dev bench)
+    # train: PyTorch for the trainer (train/, ~3 GB of CUDA wheels; runs on the CPU too).
+    sets=(dev bench train)
 fi
 req_files=()
 for set in "${sets[@]}"; do

@@ -90,6 +90,15 @@ class Data:
         self.centre_mean = centres[self.train_idx].mean(dim=0)
         self.centre_scale = centres[self.train_idx].std(dim=0).clamp(min=1e-3)
 
+    def normalisation(self) -> dict[str, torch.Tensor]:
+        """The training data's coordinate and camera-centre normalisation (saved in checkpoints)."""
+        return {k: getattr(self, k).clone() for k in ("coord_mean", "coord_scale", "centre_mean", "centre_scale")}
+
+    def set_normalisation(self, values: dict[str, torch.Tensor]) -> None:
+        """Uses a training run's normalisation (to evaluate its network on other frames)."""
+        for k, v in values.items():
+            setattr(self, k, v)
+
     def batch(self, ids: torch.Tensor) -> dict[str, torch.Tensor]:
         """Frames ``ids`` as float tensors (image ``[N, 3, H, W]`` in 0..1)."""
         return {
@@ -360,6 +369,7 @@ def save_checkpoint(path: Path, model, optimiser, config: TrainConfig, step: int
             "history": history,
             "num_labels": data.num_labels,
             "torch_rng": torch.get_rng_state(),
+            "normalisation": data.normalisation(),
         },
         tmp,
     )

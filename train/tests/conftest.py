@@ -6,10 +6,14 @@ import os
 import subprocess
 from pathlib import Path
 
+import sys
+
 import pytest
 import torch
 
 ROOT = Path(__file__).resolve().parents[2]
+# The package is importable without `pip install ./train`.
+sys.path.insert(0, str(ROOT / "train"))
 
 # One thread: fastest on the shared 2-core machines, and deterministic.
 torch.set_num_threads(1)

@@ -38,7 +38,7 @@ def _train_loss(model, config, data):
         return float(compute_loss(config, out, b, data, data.bearings))
 
 
-@pytest.mark.parametrize("loss", ["l5-lrec-lab", "l2-rec"])
+@pytest.mark.parametrize("loss", ["l5-lrec-lab", "l2-rec", "l1-repr", "posenet"])
 def test_twenty_steps_lower_the_loss(tiny_city, tiny_cache, tmp_path, loss):
     config = _config(tiny_city, tiny_cache, tmp_path, loss=loss, max_steps=20, dropout=0.0, jitter=0.0, roll=False)
     data = Data(load_cache(tiny_cache, 64, 32, 4), config.holdout_every)
@@ -120,3 +120,17 @@ def test_ddp_code_path_runs_with_one_gloo_process(tiny_city, tiny_cache, tmp_pat
     result = train(_config(tiny_city, tiny_cache, tmp_path, max_steps=3))
     assert result["history"][-1]["step"] == 3
     assert not torch.distributed.is_initialized()
+
+
+def test_evaluate_reports_pixel_accuracy_and_posenet_pose_errors(tiny_city, tiny_cache, tmp_path):
+    from gucr_train.evaluate import evaluate_checkpoint
+
+    queries = tiny_city / "queries" / "track"
+    for loss in ("l5-lrec-lab", "posenet"):
+        result = train(_config(tiny_city, tiny_cache, tmp_path / loss, loss=loss, max_steps=4))
+        m = evaluate_checkpoint(result["checkpoint"], queries, tiny_city / "city.gmap")
+        assert m["frames"] == 12 and m["loss"] == loss
+        if loss == "posenet":
+            assert m["median_position_m"] > 0 and 0 <= m["median_rotation_deg"] <= 180
+        else:
+            assert 0 <= m["pct_within_0_5m"] <= 100 or np.isnan(m["pct_within_0_5m"])
