@@ -18,7 +18,7 @@ help:
 	@echo "make demo-pose  the pose engine alone on generated problems"
 	@echo "make test       every test: fmt, clippy, layering, cargo tests, pytest"
 	@echo "make bench      criterion benchmarks of the pose engine"
-	@echo "make train-default  retrain maps/default.gmap on the demo city (CPU, ~50 min)"
+	@echo "make train-default  retrain maps/default.gmap on the demo city (CPU, ~40 min)"
 	@echo "make bench-pnp  gucr against OpenCV, PoseLib and pycolmap on the same problems (--quick: make bench-pnp-quick)"
 
 setup:
@@ -65,7 +65,7 @@ TRAIN_DEFAULT := out/train-default
 train-default: demo
 	@echo "[train-default] python -m gucr_train (CPU configuration) -> $(TRAIN_DEFAULT)"
 	@PYTHONPATH=train $(PY) -m gucr_train --data $(DEMO_CITY)/database --map $(DEMO_CITY)/city.gmap \
-	  --out $(TRAIN_DEFAULT) --epochs 28 --time-budget-s 3000 --export-map $(TRAIN_DEFAULT)/default.gmap
+	  --out $(TRAIN_DEFAULT) --epochs 30 --time-budget-s 2280 --export-map $(TRAIN_DEFAULT)/default.gmap
 	@mkdir -p maps && cp $(TRAIN_DEFAULT)/default.gmap maps/default.gmap
 	@PYTHONPATH=train $(PY) -m gucr_train.plot $(TRAIN_DEFAULT)/log.csv $(TRAIN_DEFAULT)/log.png
 	@$(GUCR) localise --map maps/default.gmap $(DEMO_CITY)/queries/track --out out/default \

@@ -50,12 +50,18 @@ class TrainConfig:
     output_stride: int = field(default=4, metadata={"help": "output is input/stride per dimension", "choices": STRIDES})
     head_channels: int = field(default=96, metadata={"help": "channels of the decoder (FCN skip fusion)"})
     tiny_width: int = field(default=32, metadata={"help": "base channel count of the tiny encoder"})
-    dropout: float = field(default=0.5, metadata={"help": "2D dropout on the last features"})
+    dropout: float = field(
+        default=0.0,
+        metadata={"help": "2D dropout on the last features (the paper: 0.5; in a CPU budget it slows the coordinate regression)"},
+    )
     # --- loss ---
     loss: str = field(default="l5-lrec-lab", metadata={"help": "training loss (paper: L1..L5; or PoseNet)", "choices": LOSSES})
     alpha: float = field(default=0.02, metadata={"help": "L3: weight of the reprojection term"})
     l4_weight: float = field(default=0.1, metadata={"help": "L4: weight of the scene-coordinate L2 against cross entropy"})
-    l5_weight: float = field(default=0.5, metadata={"help": "L5: weight of the local-coordinate L2 against cross entropy"})
+    l5_weight: float = field(
+        default=2.0,
+        metadata={"help": "L5: weight of the local-coordinate L2 against cross entropy (the paper: 0.5)"},
+    )
     class_balance: float = field(
         default=0.5,
         metadata={

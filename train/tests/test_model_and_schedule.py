@@ -32,10 +32,11 @@ def test_resnet_fcn_is_dilated_to_one_eighth(backbone):
 
 
 def test_dropout_is_2d_and_active_only_in_training():
-    cfg = TrainConfig(backbone="tiny", tiny_width=8, head_channels=16)
+    cfg = TrainConfig(backbone="tiny", tiny_width=8, head_channels=16, dropout=0.5)
     model = build_model(3, cfg)
     assert isinstance(model.dropout, torch.nn.Dropout2d) and model.dropout.p == 0.5
     x = torch.randn(1, 3, 32, 64)
+    assert not torch.equal(model(x), model(x))
     model.eval()
     assert torch.equal(model(x), model(x))
 
