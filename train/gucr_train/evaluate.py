@@ -41,7 +41,7 @@ def evaluate_checkpoint(checkpoint: str | Path, queries: str | Path, map_path: s
     model = build_model(int(state["num_labels"]), config)
     model.load_state_dict(state["model"])
     metrics = evaluate(config, model, data, np.arange(len(data.rgb)), torch.device("cpu"))
-    out = {k.replace("holdout_", ""): v for k, v in metrics.items()}
+    out = {k.replace("holdout_", "mean_" if k == "holdout_loss" else ""): (None if v != v else v) for k, v in metrics.items()}
     out.update({"checkpoint": str(checkpoint), "queries": str(queries), "loss": config.loss, "frames": len(data.rgb),
                 "step": state["step"], "elapsed_s": state.get("elapsed_s")})
     return out

@@ -131,6 +131,7 @@ def test_evaluate_reports_pixel_accuracy_and_posenet_pose_errors(tiny_city, tiny
         m = evaluate_checkpoint(result["checkpoint"], queries, tiny_city / "city.gmap")
         assert m["frames"] == 12 and m["loss"] == loss
         if loss == "posenet":
-            assert m["median_position_m"] > 0 and 0 <= m["median_rotation_deg"] <= 180
+            assert m["median_position_m"] > 0 and 0 <= m["median_rotation_deg"] <= 180 and m["mean_loss"] > 0
         else:
-            assert 0 <= m["pct_within_0_5m"] <= 100 or np.isnan(m["pct_within_0_5m"])
+            assert m["pct_within_0_5m"] is None or 0 <= m["pct_within_0_5m"] <= 100
+            assert m["median_position_m"] is None
