@@ -9,7 +9,7 @@ PY := $(VENV)/bin/python
 GUCR := target/release/gucr
 export PATH := $(HOME)/.cargo/bin:$(PATH)
 
-.PHONY: all setup build demo demo-pose test test-rust test-python py-wheel lint check-deps bench bench-pnp bench-pnp-quick bench-pipeline help
+.PHONY: all setup build demo demo-pose test test-rust test-python py-wheel lint check-deps bench bench-pnp bench-pnp-quick bench-pipeline help train-default
 
 all: build
 
@@ -18,6 +18,7 @@ help:
 	@echo "make demo-pose  the pose engine alone on generated problems"
 	@echo "make test       every test: fmt, clippy, layering, cargo tests, pytest"
 	@echo "make bench      criterion benchmarks of the pose engine"
+	@echo "make train-default  retrain maps/default.gmap on the demo city (CPU, ~40 min)"
 	@echo "make bench-pnp  gucr against OpenCV, PoseLib and pycolmap on the same problems (--quick: make bench-pnp-quick)"
 	@echo "make bench-pipeline  gucr localise against a Python reference pipeline (onnxruntime + numpy + PoseLib)"
 
@@ -59,6 +60,19 @@ demo: build
 demo-pose: build
 	@$(CARGO) run --release -q -p gucr-core --example pose_demo
 
+# The committed default map: the trainer's CPU configuration (train/README.md)
+# on the demo city's database, then gucr localise on its track queries.
+TRAIN_DEFAULT := out/train-default
+train-default: demo
+	@echo "[train-default] python -m gucr_train (CPU configuration) -> $(TRAIN_DEFAULT)"
+	@PYTHONPATH=train $(PY) -m gucr_train --data $(DEMO_CITY)/database --map $(DEMO_CITY)/city.gmap \
+	  --out $(TRAIN_DEFAULT) --epochs 30 --time-budget-s 2280 --export-map $(TRAIN_DEFAULT)/default.gmap
+	@mkdir -p maps && cp $(TRAIN_DEFAULT)/default.gmap maps/default.gmap
+	@PYTHONPATH=train $(PY) -m gucr_train.plot $(TRAIN_DEFAULT)/log.csv $(TRAIN_DEFAULT)/log.png
+	@$(GUCR) localise --map maps/default.gmap $(DEMO_CITY)/queries/track --out out/default \
+	  --gt $(DEMO_CITY)/queries/track --quiet || [ $$? -eq 2 ]
+	@cat out/default/metrics.json
+
 lint:
 	@echo "[test] cargo fmt --check"
 	@$(CARGO) fmt --all -- --check
@@ -88,8 +102,8 @@ $(PY_WHEEL_STAMP): $(PY_WHEEL_SRC)
 	@touch $@
 
 test-python: py-wheel
-	@echo "[test] pytest (end to end through the binary, gmap reader, Python bindings, peer-benchmark helpers)"
-	@GUCR_BIN=target/debug/gucr $(PY) -m pytest -q tests crates/gucr-py/tests bench
+	@echo "[test] pytest (end to end through the binary, gmap reader, Python bindings, peer-benchmark helpers, trainer)"
+	@GUCR_BIN=target/debug/gucr $(PY) -m pytest -q tests crates/gucr-py/tests bench train/tests
 
 test: setup lint check-deps test-rust test-python
 	@echo "[test] all passed"
