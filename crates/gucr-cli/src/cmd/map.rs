@@ -6,11 +6,7 @@ use std::path::Path;
 use anyhow::{Context, Result, bail};
 use gucr_core::Camera;
 use gucr_core::dataset::Dataset;
-use gucr_core::map::{
-    CuboidFitOptions, GMap, MapInfo, WhiteningOptions, cuboid_stats, fit_cuboids, provenance_now,
-    whiten_instances,
-};
-use gucr_core::pose::RansacOptions;
+use gucr_core::map::{BuiltMap, GMap, MapBuildOptions, MapInfo, WhiteningOptions, build_map};
 
 use super::Outcome;
 use crate::cli::{MapArgs, MapCommand};
@@ -55,47 +51,32 @@ fn build(
             dataset_dir.display()
         );
     };
-    let labels = dataset.labels();
-    let whitening = WhiteningOptions {
-        min_std_m,
-        ..WhiteningOptions::default()
+    let options = MapBuildOptions {
+        cuboids: use_cuboids,
+        no_points,
+        whitening: WhiteningOptions {
+            min_std_m,
+            ..WhiteningOptions::default()
+        },
     };
-    let cuboids = fit_cuboids(&cloud, labels, &CuboidFitOptions::default()).with_context(|| {
-        format!(
-            "fitting cuboids to the point cloud of {}",
-            dataset_dir.display()
-        )
-    })?;
-    let (stats, without_points) = if use_cuboids {
-        (cuboid_stats(&cuboids, &whitening)?, Vec::new())
-    } else {
-        let w = whiten_instances(&cloud, labels, &whitening)?;
-        (w.stats, w.without_points)
-    };
-    let ransac = serde_json::to_value(RansacOptions::default())?;
-    let mut provenance = provenance_now();
-    provenance["dataset"] = serde_json::json!(dataset_dir.display().to_string());
-    provenance["dataset_generator"] = dataset.info().generator.clone();
-    provenance["map_kind"] = serde_json::json!(if use_cuboids {
-        "cuboids"
-    } else {
-        "point_cloud"
-    });
-    provenance["min_std_m"] = serde_json::json!(min_std_m);
-    let mut builder = GMap::builder(labels, *dataset.camera(), &stats)
-        .ransac(ransac)
-        .provenance(provenance)
-        .cuboids(&cuboids);
-    if !no_points {
-        builder = builder.point_cloud(&cloud);
-    }
-    let map = builder.build()?;
+    let BuiltMap {
+        map,
+        without_points,
+    } = build_map(
+        &dataset,
+        &dataset_dir.display().to_string(),
+        &cloud,
+        &options,
+    )
+    .with_context(|| format!("building a map from {}", dataset_dir.display()))?;
+    let labels = map.labels();
+    let n_instances = map.instances().len();
     map.write(out)?;
     println!(
         "wrote {}: {} labels, {} instances ({} map from {} points){}, {}",
         out.display(),
         labels.len(),
-        stats.len(),
+        n_instances,
         if use_cuboids { "cuboid" } else { "point-cloud" },
         cloud.len(),
         if without_points.is_empty() {

@@ -4,7 +4,6 @@
 use std::path::Path;
 
 use anyhow::{Context, Result, bail};
-use gucr_core::map::gmap::section;
 use gucr_core::map::{GMap, provenance_now};
 use gucr_core::model::{Network, NetworkContract, NetworkOptions};
 
@@ -67,36 +66,14 @@ pub(crate) fn add_network(
         )
     })?;
 
-    let mut provenance = map.provenance().clone();
-    provenance["network"] = serde_json::json!({
+    let note = serde_json::json!({
         "onnx": onnx_path.display().to_string(),
         "contract": contract_path.display().to_string(),
         "onnx_bytes": onnx.len(),
         "added": provenance_now(),
     });
-    let cloud = map.point_cloud();
-    // Sections this version does not interpret travel along unchanged.
-    let extras: Vec<_> = map
-        .sections()
-        .iter()
-        .filter(|s| !section::ALL.contains(&s.name.as_str()))
-        .filter_map(|s| map.section(&s.name))
-        .collect();
-    let mut builder = GMap::builder(map.labels(), *map.camera(), map.instances())
-        .ransac(map.ransac().clone())
-        .provenance(provenance)
-        .network(&onnx, contract);
-    if let Some(cuboids) = map.cuboids() {
-        builder = builder.cuboids(cuboids);
-    }
-    if let Some(cloud) = &cloud {
-        builder = builder.point_cloud(cloud);
-    }
-    for (info, bytes) in extras {
-        builder = builder.extra_section(info.name.clone(), info.dtype, info.shape.clone(), bytes);
-    }
-    let new = builder
-        .build()
+    let new = map
+        .with_network(&onnx, contract, note)
         .with_context(|| format!("adding the network to {}", map_path.display()))?;
     new.write(out)?;
     println!(
