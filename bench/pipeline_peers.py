@@ -360,7 +360,9 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         log(f"  gucr: everything but inference adds {g['non_inference_pct_of_inference']:.1f}% to inference "
             "(wall time per query over median inference time, minus 1)")
     result = {"date": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"),
-              "machine": {"platform": platform.platform(), "cpus": os.cpu_count(), "processor": platform.processor()},
+              "machine": {"platform": platform.platform(), "cpus": os.cpu_count(), "processor": platform.processor(),
+                          # Other work on the machine skews every figure: keep how busy it was.
+                          "load_average_1_5_15_min": list(os.getloadavg())},
               "settings": {"width": a.width, "queries": n, "eps": a.eps, "threads": a.threads,
                            "threshold_deg": THRESHOLD_DEG, "reference_iterations_max": ITERATIONS,
                            "reference_confidence": CONFIDENCE},
