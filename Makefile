@@ -8,6 +8,9 @@ VENV := .venv
 PY := $(VENV)/bin/python
 GUCR := target/release/gucr
 export PATH := $(HOME)/.cargo/bin:$(PATH)
+# The viewer renders off-screen (wgpu on lavapipe): give it a private runtime dir.
+export XDG_RUNTIME_DIR ?= /tmp/gucr-runtime-$(shell id -u)
+_xdg := $(shell mkdir -p -m 700 $(XDG_RUNTIME_DIR))
 
 .PHONY: all setup build demo demo-pose test test-rust test-python lint check-deps bench bench-pnp bench-pnp-quick help
 

@@ -31,7 +31,7 @@ fi
 
 # --- System packages --------------------------------------------------------
 # Listed once here; later parts of the product add theirs to this list.
-APT_PACKAGES=(pkg-config)
+APT_PACKAGES=(pkg-config mesa-vulkan-drivers libvulkan1)
 missing=()
 for pkg in "${APT_PACKAGES[@]}"; do
   dpkg -s "$pkg" >/dev/null 2>&1 || missing+=("$pkg")

@@ -37,6 +37,9 @@ pub enum Command {
     /// Import an OpenSfM or COLMAP reconstruction with label PNGs as a
     /// dataset folder: points labelled by voting, targets by projection.
     Import(crate::cmd::import::ImportArgs),
+    /// Show a map and localisation results: a desktop window, or with
+    /// `--screenshot out.png` an off-screen render (no display needed).
+    View(crate::cmd::view::ViewArgs),
 }
 
 /// `gucr map`: map files.

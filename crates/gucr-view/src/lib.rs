@@ -1,41 +1,143 @@
-//! gucr-view: the viewer of maps and localisation results.
+//! gucr-view: the viewer of gucr maps and localisation results.
 //!
-//! The egui/wgpu application is built by issue 6; until then this crate only
-//! holds the scene description that the viewer will draw, so that the
-//! workspace layout is fixed and the crate builds.
+//! - [`scene`]: what is shown, loaded from a `.gmap`, a `gucr localise --out`
+//!   folder and datasets ([`Scene::load`]).
+//! - [`render`]: a custom wgpu point/line renderer (points as instanced
+//!   screen-space quads, lines, level of detail by drawing a prefix of a
+//!   shuffled buffer), used off-screen ([`HeadlessGpu`]) and in egui.
+//! - [`view_camera`]: orbit/pan/zoom and top-down orthographic views.
+//! - [`app`]: the eframe desktop app (3D view through an egui_wgpu paint
+//!   callback, query list, panorama, sequence slider, layers, legend).
+//! - [`screenshot`]: `gucr view --screenshot`, no display needed.
 #![warn(missing_docs)]
 
-use gucr_core::Pose;
+pub mod app;
+pub mod error;
+pub mod render;
+pub mod scene;
+pub mod view_camera;
 
-/// A camera trail: poses in sequence, drawn in one colour.
-#[derive(Debug, Clone, Default)]
-pub struct Trail {
-    /// The poses, `camera_from_world`.
-    pub poses: Vec<Pose>,
+use std::path::Path;
+use std::str::FromStr;
+
+pub use app::{ViewerApp, run_native};
+pub use error::ViewError;
+pub use render::{HeadlessGpu, RenderSettings, SceneRenderer};
+pub use scene::{LoadOptions, Scene};
+pub use view_camera::ViewCamera;
+
+/// Where the screenshot camera looks from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum CameraSpec {
+    /// Top-down orthographic over the whole map (as the paper's city maps).
+    Top,
+    /// Perspective from the south-west, above.
+    Overview,
+    /// Perspective from behind and above query `N` (index in `poses.jsonl`).
+    Query(usize),
 }
 
-impl Trail {
-    /// The camera centres of the trail, in world coordinates.
-    pub fn centres(&self) -> Vec<[f64; 3]> {
-        self.poses
-            .iter()
-            .map(|p| {
-                let c = p.centre_in_world();
-                [c.x, c.y, c.z]
-            })
-            .collect()
+impl FromStr for CameraSpec {
+    type Err = ViewError;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "top" => Ok(Self::Top),
+            "overview" => Ok(Self::Overview),
+            _ => s
+                .strip_prefix("query:")
+                .and_then(|n| n.parse().ok())
+                .map(Self::Query)
+                .ok_or_else(|| {
+                    ViewError::Argument(format!(
+                        "camera {s:?}: expected top, overview or query:N (N: the index of a query in poses.jsonl)"
+                    ))
+                }),
+        }
     }
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use gucr_core::nalgebra::{Rotation3, Vector3};
-
-    #[test]
-    fn trail_centres_are_camera_centres() {
-        let pose = Pose::from_centre(Rotation3::identity(), Vector3::new(1.0, 2.0, 3.0));
-        let trail = Trail { poses: vec![pose] };
-        assert_eq!(trail.centres(), vec![[1.0, 2.0, 3.0]]);
+/// The camera for a spec, for an image of `aspect` = width / height.
+pub fn camera_for(scene: &Scene, spec: CameraSpec, aspect: f32) -> Result<ViewCamera, ViewError> {
+    match spec {
+        CameraSpec::Top => Ok(ViewCamera::top_down(&scene.bounds, aspect)),
+        CameraSpec::Overview => Ok(ViewCamera::overview(&scene.bounds)),
+        CameraSpec::Query(n) => {
+            let q = scene.queries.get(n).ok_or_else(|| {
+                ViewError::Argument(format!(
+                    "camera query:{n}: the results have {} queries (0..{})",
+                    scene.queries.len(),
+                    scene.queries.len().saturating_sub(1)
+                ))
+            })?;
+            let pose = q.estimate.as_ref().or(q.truth.as_ref()).ok_or_else(|| {
+                ViewError::Argument(format!(
+                    "camera query:{n}: query {} has neither an estimate nor a ground truth",
+                    q.name
+                ))
+            })?;
+            Ok(ViewCamera::behind(pose, 40.0))
+        }
     }
+}
+
+/// What [`screenshot`] did.
+#[derive(Debug, Clone)]
+pub struct ScreenshotReport {
+    /// The adapter that rendered it.
+    pub adapter: String,
+    /// Counts uploaded.
+    pub points: usize,
+    /// Fraction of pixels that are not the background.
+    pub coverage: f64,
+    /// Non-fatal loading problems.
+    pub warnings: Vec<String>,
+}
+
+/// Renders `scene` off-screen and writes a PNG of `width` x `height`.
+pub fn screenshot(
+    scene: &Scene,
+    spec: CameraSpec,
+    settings: &RenderSettings,
+    width: u32,
+    height: u32,
+    out: &Path,
+) -> Result<ScreenshotReport, ViewError> {
+    let camera = camera_for(scene, spec, width as f32 / height.max(1) as f32)?;
+    let mut settings = settings.clone();
+    if let CameraSpec::Query(n) = spec {
+        settings.selected = Some(n);
+    }
+    let gpu = HeadlessGpu::new()?;
+    let image = gpu.render(scene, &camera, &settings, width, height)?;
+    let coverage = coverage(&image);
+    if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).map_err(|e| ViewError::Image {
+            path: out.to_path_buf(),
+            message: e.to_string(),
+        })?;
+    }
+    image
+        .save_with_format(out, image::ImageFormat::Png)
+        .map_err(|e| ViewError::Image {
+            path: out.to_path_buf(),
+            message: e.to_string(),
+        })?;
+    Ok(ScreenshotReport {
+        adapter: gpu.adapter,
+        points: scene.map_points.positions.len()
+            + scene
+                .predicted
+                .as_ref()
+                .map_or(0, scene::PredictedPoints::len),
+        coverage,
+        warnings: scene.warnings.clone(),
+    })
+}
+
+/// Fraction of pixels that differ from the background.
+pub fn coverage(image: &image::RgbaImage) -> f64 {
+    let bg = render::BACKGROUND;
+    let n = image.pixels().filter(|p| p.0[..3] != bg[..3]).count();
+    n as f64 / (image.width() as f64 * image.height() as f64).max(1.0)
 }

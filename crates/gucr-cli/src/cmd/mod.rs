@@ -12,6 +12,7 @@ mod map;
 mod network;
 pub mod pnp;
 pub mod synth;
+pub mod view;
 
 /// How a subcommand ended when it did not fail outright.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -47,6 +48,7 @@ pub fn run(cli: Cli) -> Result<Outcome> {
             synth::run(&args)?;
             Ok(Outcome::Success)
         }
+        Command::View(args) => view::run(&args),
     }
 }
 

@@ -5,3 +5,4 @@ mod localise_net;
 mod map_info;
 mod pnp;
 mod synth_cli;
+mod view_cli;

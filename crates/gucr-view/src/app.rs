@@ -1,0 +1,816 @@
+//! The desktop app (eframe, wgpu backend): the 3D view is drawn by
+//! [`SceneRenderer`] into an off-screen target inside an egui_wgpu paint
+//! callback, then copied into egui's pass; a side panel holds the layers, the
+//! legend, the sequence slider and the sortable query list; the selected
+//! query shows its panorama with its predicted labels overlaid.
+
+use std::sync::Arc;
+
+use egui::{Color32, RichText, Sense, Vec2};
+use egui_wgpu::CallbackTrait;
+use gucr_core::nalgebra::Vector3;
+
+use crate::error::ViewError;
+use crate::render::{
+    self, MapColouring, OffscreenTarget, PredictedColouring, RenderSettings, SceneRenderer,
+};
+use crate::scene::{LoadOptions, QueryView, Scene, label_colour};
+use crate::view_camera::ViewCamera;
+
+/// Points drawn from the map while the camera moves (level of detail).
+pub const MOVING_POINT_BUDGET: usize = 2_000_000;
+
+/// Columns the query list sorts by.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SortKey {
+    /// Order in `poses.jsonl`.
+    Index,
+    /// Frame name.
+    Name,
+    /// Failed first.
+    Status,
+    /// Position error.
+    PositionError,
+    /// Rotation error.
+    RotationError,
+    /// Inlier count.
+    Inliers,
+}
+
+/// The GPU side, kept in egui_wgpu's callback resources.
+struct ViewGpu {
+    renderer: SceneRenderer,
+    target: Option<OffscreenTarget>,
+    blit_pipeline: wgpu::RenderPipeline,
+    blit_layout: wgpu::BindGroupLayout,
+    sampler: wgpu::Sampler,
+    blit_bind: Option<wgpu::BindGroup>,
+}
+
+impl ViewGpu {
+    fn new(device: &wgpu::Device, target_format: wgpu::TextureFormat) -> Self {
+        let shader = device.create_shader_module(wgpu::ShaderModuleDescriptor {
+            label: Some("gucr-view blit"),
+            source: wgpu::ShaderSource::Wgsl(include_str!("blit.wgsl").into()),
+        });
+        let blit_layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+            label: Some("gucr-view blit"),
+            entries: &[
+                wgpu::BindGroupLayoutEntry {
+                    binding: 0,
+                    visibility: wgpu::ShaderStages::FRAGMENT,
+                    ty: wgpu::BindingType::Texture {
+                        sample_type: wgpu::TextureSampleType::Float { filterable: true },
+                        view_dimension: wgpu::TextureViewDimension::D2,
+                        multisampled: false,
+                    },
+                    count: None,
+                },
+                wgpu::BindGroupLayoutEntry {
+                    binding: 1,
+                    visibility: wgpu::ShaderStages::FRAGMENT,
+                    ty: wgpu::BindingType::Sampler(wgpu::SamplerBindingType::Filtering),
+                    count: None,
+                },
+            ],
+        });
+        let layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+            label: Some("gucr-view blit"),
+            bind_group_layouts: &[Some(&blit_layout)],
+            immediate_size: 0,
+        });
+        let blit_pipeline = device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
+            label: Some("gucr-view blit"),
+            layout: Some(&layout),
+            vertex: wgpu::VertexState {
+                module: &shader,
+                entry_point: Some("vs_blit"),
+                compilation_options: wgpu::PipelineCompilationOptions::default(),
+                buffers: &[],
+            },
+            primitive: wgpu::PrimitiveState::default(),
+            depth_stencil: None,
+            multisample: wgpu::MultisampleState::default(),
+            fragment: Some(wgpu::FragmentState {
+                module: &shader,
+                entry_point: Some("fs_blit"),
+                compilation_options: wgpu::PipelineCompilationOptions::default(),
+                targets: &[Some(wgpu::ColorTargetState {
+                    format: target_format,
+                    blend: Some(wgpu::BlendState::REPLACE),
+                    write_mask: wgpu::ColorWrites::ALL,
+                })],
+            }),
+            multiview_mask: None,
+            cache: None,
+        });
+        let sampler = device.create_sampler(&wgpu::SamplerDescriptor {
+            label: Some("gucr-view blit"),
+            ..Default::default()
+        });
+        Self {
+            renderer: SceneRenderer::new(device, render::COLOUR_FORMAT),
+            target: None,
+            blit_pipeline,
+            blit_layout,
+            sampler,
+            blit_bind: None,
+        }
+    }
+}
+
+/// One frame of the 3D view.
+struct SceneCallback {
+    camera: ViewCamera,
+    settings: RenderSettings,
+    size_px: [u32; 2],
+}
+
+impl CallbackTrait for SceneCallback {
+    fn prepare(
+        &self,
+        device: &wgpu::Device,
+        queue: &wgpu::Queue,
+        _screen: &egui_wgpu::ScreenDescriptor,
+        encoder: &mut wgpu::CommandEncoder,
+        resources: &mut egui_wgpu::CallbackResources,
+    ) -> Vec<wgpu::CommandBuffer> {
+        let Some(gpu) = resources.get_mut::<ViewGpu>() else {
+            return Vec::new();
+        };
+        if gpu.target.as_ref().is_none_or(|t| t.size != self.size_px) {
+            let target = OffscreenTarget::new(device, self.size_px);
+            gpu.blit_bind = Some(device.create_bind_group(&wgpu::BindGroupDescriptor {
+                label: Some("gucr-view blit"),
+                layout: &gpu.blit_layout,
+                entries: &[
+                    wgpu::BindGroupEntry {
+                        binding: 0,
+                        resource: wgpu::BindingResource::TextureView(&target.colour_view),
+                    },
+                    wgpu::BindGroupEntry {
+                        binding: 1,
+                        resource: wgpu::BindingResource::Sampler(&gpu.sampler),
+                    },
+                ],
+            }));
+            gpu.target = Some(target);
+        }
+        if let Some(target) = &gpu.target {
+            gpu.renderer
+                .prepare(queue, &self.camera, &self.settings, target.size);
+            target.record(encoder, &gpu.renderer, &self.settings);
+        }
+        Vec::new()
+    }
+
+    fn paint(
+        &self,
+        _info: egui::PaintCallbackInfo,
+        pass: &mut wgpu::RenderPass<'static>,
+        resources: &egui_wgpu::CallbackResources,
+    ) {
+        if let Some(gpu) = resources.get::<ViewGpu>()
+            && let Some(bind) = &gpu.blit_bind
+        {
+            pass.set_pipeline(&gpu.blit_pipeline);
+            pass.set_bind_group(0, bind, &[]);
+            pass.draw(0..3, 0..1);
+        }
+    }
+}
+
+/// The viewer app state.
+// Independent UI switches (play, top-down, overlay, GPU ready): an enum would not fit.
+#[allow(clippy::struct_excessive_bools)]
+pub struct ViewerApp {
+    options: LoadOptions,
+    scene: Option<Scene>,
+    load_error: Option<String>,
+    /// What is drawn.
+    pub settings: RenderSettings,
+    /// The 3D view's camera.
+    pub camera: ViewCamera,
+    needs_upload: bool,
+    gpu_ready: bool,
+    sort: SortKey,
+    sort_descending: bool,
+    play: bool,
+    play_clock: f64,
+    panorama: Option<(usize, bool, egui::TextureHandle)>,
+    panorama_error: Option<String>,
+    overlay_labels: bool,
+    moving_budget: usize,
+    top_down: bool,
+}
+
+impl ViewerApp {
+    /// Loads the scene (an error is shown in the window) and sets up the GPU side.
+    pub fn new(cc: &eframe::CreationContext<'_>, options: LoadOptions) -> Self {
+        let (scene, load_error) = match Scene::load(&options) {
+            Ok(s) => (Some(s), None),
+            Err(e) => (None, Some(e.to_string())),
+        };
+        Self::with_scene(cc, options, scene, load_error)
+    }
+
+    /// An app for an already loaded scene (or a load error to show).
+    pub fn with_scene(
+        cc: &eframe::CreationContext<'_>,
+        options: LoadOptions,
+        scene: Option<Scene>,
+        load_error: Option<String>,
+    ) -> Self {
+        let gpu_ready = if let Some(rs) = &cc.wgpu_render_state {
+            rs.renderer
+                .write()
+                .callback_resources
+                .insert(ViewGpu::new(&rs.device, rs.target_format));
+            true
+        } else {
+            false
+        };
+        let camera = scene
+            .as_ref()
+            .map_or(ViewCamera::overview(&crate::scene::Bounds::empty()), |s| {
+                ViewCamera::overview(&s.bounds)
+            });
+        Self {
+            options,
+            scene,
+            load_error,
+            settings: RenderSettings::default(),
+            camera,
+            needs_upload: true,
+            gpu_ready,
+            sort: SortKey::Index,
+            sort_descending: false,
+            play: false,
+            play_clock: 0.0,
+            panorama: None,
+            panorama_error: None,
+            overlay_labels: true,
+            moving_budget: MOVING_POINT_BUDGET,
+            top_down: false,
+        }
+    }
+
+    /// The loaded scene.
+    pub fn scene(&self) -> Option<&Scene> {
+        self.scene.as_ref()
+    }
+
+    /// The load error shown in the window, if any.
+    pub fn load_error(&self) -> Option<&str> {
+        self.load_error.as_deref()
+    }
+
+    /// Selects a query and flies the camera to it.
+    pub fn select(&mut self, index: usize) {
+        self.settings.selected = Some(index);
+        if let Some(q) = self.scene.as_ref().and_then(|s| s.queries.get(index))
+            && let Some(pose) = q.estimate.as_ref().or(q.truth.as_ref())
+        {
+            self.camera = ViewCamera::behind(pose, 40.0);
+            self.top_down = false;
+        }
+    }
+
+    /// Switches between the orbit and the top-down view.
+    pub fn set_top_down(&mut self, top_down: bool, aspect: f32) {
+        self.top_down = top_down;
+        if let Some(s) = &self.scene {
+            self.camera = if top_down {
+                ViewCamera::top_down(&s.bounds, aspect)
+            } else {
+                ViewCamera::overview(&s.bounds)
+            };
+        }
+    }
+
+    fn reload(&mut self) {
+        match Scene::load(&self.options) {
+            Ok(s) => {
+                self.camera = ViewCamera::overview(&s.bounds);
+                self.scene = Some(s);
+                self.load_error = None;
+            }
+            Err(e) => {
+                self.scene = None;
+                self.load_error = Some(e.to_string());
+            }
+        }
+        self.panorama = None;
+        self.settings.selected = None;
+        self.settings.last_query = None;
+        self.needs_upload = true;
+    }
+
+    fn upload_if_needed(&mut self, frame: &eframe::Frame) {
+        if !self.needs_upload {
+            return;
+        }
+        if let (Some(rs), Some(scene)) = (frame.wgpu_render_state(), &self.scene) {
+            let mut renderer = rs.renderer.write();
+            if let Some(gpu) = renderer.callback_resources.get_mut::<ViewGpu>() {
+                gpu.renderer.upload(&rs.device, scene, &self.settings);
+                self.needs_upload = false;
+            }
+        }
+    }
+
+    fn side_panel(&mut self, ui: &mut egui::Ui) {
+        ui.heading("gucr view");
+        if ui.button("Reload").clicked() {
+            self.reload();
+        }
+        let Some(scene) = &self.scene else {
+            return;
+        };
+        ui.label(format!("map {}", scene.map_path.display()));
+        ui.label(format!(
+            "{} map points, {} cuboids, {} database frames, {} queries, {} predicted points",
+            scene.map_points.positions.len(),
+            scene.cuboids.len(),
+            scene.database.len(),
+            scene.queries.len(),
+            scene
+                .predicted
+                .as_ref()
+                .map_or(0, crate::scene::PredictedPoints::len)
+        ));
+        for w in &scene.warnings {
+            ui.colored_label(Color32::from_rgb(230, 180, 60), w);
+        }
+        let n_queries = scene.queries.len();
+        let n_map = scene.map_points.positions.len();
+        ui.separator();
+        egui::CollapsingHeader::new("Layers")
+            .default_open(true)
+            .show(ui, |ui| {
+                let s = &mut self.settings;
+                ui.checkbox(&mut s.show_map_points, "map points");
+                ui.checkbox(&mut s.show_cuboids, "cuboids");
+                ui.checkbox(&mut s.show_database, "database trail (yellow)");
+                ui.checkbox(&mut s.show_truth, "ground truth (green)");
+                ui.checkbox(&mut s.show_estimates, "estimates (red)");
+                ui.checkbox(&mut s.show_links, "estimate to truth lines");
+                ui.checkbox(&mut s.show_predicted, "predicted points");
+                ui.add(egui::Slider::new(&mut s.point_size_px, 1.0..=8.0).text("point size"));
+                ui.add(egui::Slider::new(&mut s.marker_size_px, 3.0..=20.0).text("camera size"));
+                let before = (s.map_colouring, s.predicted_colouring);
+                egui::ComboBox::from_label("map colours")
+                    .selected_text(match s.map_colouring {
+                        MapColouring::Label => "by label",
+                        MapColouring::Rgb => "RGB",
+                    })
+                    .show_ui(ui, |ui| {
+                        ui.selectable_value(&mut s.map_colouring, MapColouring::Label, "by label");
+                        ui.selectable_value(&mut s.map_colouring, MapColouring::Rgb, "RGB");
+                    });
+                egui::ComboBox::from_label("predicted colours")
+                    .selected_text(match s.predicted_colouring {
+                        PredictedColouring::Label => "by label",
+                        PredictedColouring::LabelAndError => "label, red > 0.5 m",
+                    })
+                    .show_ui(ui, |ui| {
+                        ui.selectable_value(
+                            &mut s.predicted_colouring,
+                            PredictedColouring::Label,
+                            "by label",
+                        );
+                        ui.selectable_value(
+                            &mut s.predicted_colouring,
+                            PredictedColouring::LabelAndError,
+                            "label, red > 0.5 m",
+                        );
+                    });
+                if before != (s.map_colouring, s.predicted_colouring) {
+                    self.needs_upload = true;
+                }
+                ui.add(egui::Slider::new(&mut s.map_fraction, 0.01..=1.0).text("map subsampling"));
+                ui.add(
+                    egui::Slider::new(&mut s.predicted_fraction, 0.01..=1.0)
+                        .text("predicted subsampling"),
+                );
+                ui.add(
+                    egui::Slider::new(&mut self.moving_budget, 10_000..=n_map.max(20_000))
+                        .text("points while moving")
+                        .logarithmic(true),
+                );
+            });
+        if n_queries > 0 {
+            egui::CollapsingHeader::new("Sequence")
+                .default_open(true)
+                .show(ui, |ui| {
+                    let mut all = self.settings.last_query.is_none();
+                    ui.horizontal(|ui| {
+                        if ui.checkbox(&mut all, "all queries").changed() {
+                            self.settings.last_query = if all { None } else { Some(0) };
+                        }
+                        let label = if self.play { "pause" } else { "play" };
+                        if ui.button(label).clicked() {
+                            self.play = !self.play;
+                            if self.play && self.settings.last_query.is_none() {
+                                self.settings.last_query = Some(0);
+                            }
+                        }
+                    });
+                    if let Some(k) = &mut self.settings.last_query {
+                        ui.add(egui::Slider::new(k, 0..=n_queries - 1).text("up to query"));
+                    }
+                });
+        }
+        egui::CollapsingHeader::new("Legend")
+            .default_open(true)
+            .show(ui, |ui| {
+                let swatch = |ui: &mut egui::Ui, c: [u8; 3], text: &str| {
+                    ui.horizontal(|ui| {
+                        let (r, _) = ui.allocate_exact_size(Vec2::splat(12.0), Sense::hover());
+                        ui.painter()
+                            .rect_filled(r, 2.0, Color32::from_rgb(c[0], c[1], c[2]));
+                        ui.label(text);
+                    });
+                };
+                let rgb = |c: [u8; 4]| [c[0], c[1], c[2]];
+                swatch(ui, rgb(render::DATABASE_COLOUR), "database trajectory");
+                swatch(ui, rgb(render::TRUTH_COLOUR), "ground-truth camera");
+                swatch(
+                    ui,
+                    rgb(render::ESTIMATE_COLOUR),
+                    "estimated camera; predicted point > 0.5 m off",
+                );
+                swatch(ui, rgb(render::LINK_COLOUR), "estimate to truth");
+                swatch(ui, rgb(render::CUBOID_COLOUR), "cuboid");
+                let mut instances = 0;
+                for l in &scene.labels.labels {
+                    if l.is_instance {
+                        instances += 1;
+                    } else {
+                        swatch(ui, label_colour(&scene.labels, l.id), &l.name);
+                    }
+                }
+                if instances > 0 {
+                    let first = scene
+                        .labels
+                        .labels
+                        .iter()
+                        .find(|l| l.is_instance)
+                        .map_or(0, |l| l.id);
+                    swatch(
+                        ui,
+                        label_colour(&scene.labels, first),
+                        &format!("{instances} instances: one blue-to-magenta hue each"),
+                    );
+                }
+            });
+        if n_queries > 0 {
+            ui.separator();
+            self.query_list(ui);
+        }
+    }
+
+    fn query_list(&mut self, ui: &mut egui::Ui) {
+        let Some(scene) = &self.scene else { return };
+        let mut order: Vec<usize> = (0..scene.queries.len()).collect();
+        let key = |q: &QueryView| -> f64 {
+            match self.sort {
+                SortKey::Index | SortKey::Name => q.index as f64,
+                SortKey::Status => f64::from(u8::from(q.ok)),
+                SortKey::PositionError => q.position_error_m.unwrap_or(f64::INFINITY),
+                SortKey::RotationError => q.rotation_error_deg.unwrap_or(f64::INFINITY),
+                SortKey::Inliers => q.num_inliers.map_or(-1.0, |n| n as f64),
+            }
+        };
+        if self.sort == SortKey::Name {
+            order.sort_by(|&a, &b| scene.queries[a].name.cmp(&scene.queries[b].name));
+        } else {
+            order.sort_by(|&a, &b| key(&scene.queries[a]).total_cmp(&key(&scene.queries[b])));
+        }
+        if self.sort_descending {
+            order.reverse();
+        }
+        let mut clicked_sort = None;
+        let mut clicked_row = None;
+        egui::ScrollArea::vertical()
+            .id_salt("queries")
+            .max_height(280.0)
+            .show(ui, |ui| {
+                egui::Grid::new("query grid")
+                    .striped(true)
+                    .num_columns(5)
+                    .show(ui, |ui| {
+                        for (title, k) in [
+                            ("#", SortKey::Index),
+                            ("name", SortKey::Name),
+                            ("status", SortKey::Status),
+                            ("pos m", SortKey::PositionError),
+                            ("rot °", SortKey::RotationError),
+                            ("inliers", SortKey::Inliers),
+                        ] {
+                            let arrow = match (self.sort == k, self.sort_descending) {
+                                (true, false) => " ^",
+                                (true, true) => " v",
+                                _ => "",
+                            };
+                            if ui.button(format!("{title}{arrow}")).clicked() {
+                                clicked_sort = Some(k);
+                            }
+                        }
+                        ui.end_row();
+                        for &i in &order {
+                            let q = &scene.queries[i];
+                            let selected = self.settings.selected == Some(i);
+                            if ui.selectable_label(selected, q.index.to_string()).clicked() {
+                                clicked_row = Some(i);
+                            }
+                            ui.label(&q.name);
+                            if q.ok {
+                                ui.label("ok");
+                            } else {
+                                ui.colored_label(Color32::from_rgb(235, 80, 80), "failed")
+                                    .on_hover_text(q.reason.as_deref().unwrap_or("?"));
+                            }
+                            ui.label(q.position_error_m.map_or("-".into(), |e| format!("{e:.3}")));
+                            ui.label(
+                                q.rotation_error_deg
+                                    .map_or("-".into(), |e| format!("{e:.3}")),
+                            );
+                            ui.label(q.num_inliers.map_or("-".into(), |n| n.to_string()));
+                            ui.end_row();
+                        }
+                    });
+            });
+        if let Some(k) = clicked_sort {
+            if self.sort == k {
+                self.sort_descending = !self.sort_descending;
+            } else {
+                self.sort = k;
+                self.sort_descending = false;
+            }
+        }
+        if let Some(i) = clicked_row {
+            self.select(i);
+        }
+    }
+
+    fn details_panel(&mut self, ui: &mut egui::Ui) {
+        let Some(i) = self.settings.selected else {
+            return;
+        };
+        let Some(scene) = &self.scene else { return };
+        let Some(q) = scene.queries.get(i) else {
+            return;
+        };
+        ui.horizontal(|ui| {
+            ui.strong(format!("query {} ({})", q.index, q.name));
+            ui.label(if q.ok {
+                "ok".to_owned()
+            } else {
+                format!("failed: {}", q.reason.as_deref().unwrap_or("?"))
+            });
+            ui.label(format!(
+                "inliers {}  ratio {}",
+                q.num_inliers.map_or("-".into(), |n| n.to_string()),
+                q.inlier_ratio.map_or("-".into(), |r| format!("{r:.3}"))
+            ));
+            ui.label(format!(
+                "error {} m, {} °",
+                q.position_error_m.map_or("-".into(), |e| format!("{e:.3}")),
+                q.rotation_error_deg
+                    .map_or("-".into(), |e| format!("{e:.3}"))
+            ));
+        });
+        if let Some(quality) = q.quality.as_ref().and_then(|v| v.as_object()) {
+            let text: Vec<String> = quality
+                .iter()
+                .map(|(k, v)| match v.as_f64() {
+                    Some(x) => format!("{k} {x:.4}"),
+                    None => format!("{k} {v}"),
+                })
+                .collect();
+            ui.label(format!("quality: {}", text.join(", ")));
+        }
+        let fly = ui
+            .horizontal(|ui| {
+                ui.checkbox(&mut self.overlay_labels, "overlay predicted labels");
+                ui.button("fly to").clicked()
+            })
+            .inner;
+        if self
+            .panorama
+            .as_ref()
+            .is_none_or(|(j, o, _)| *j != i || *o != self.overlay_labels)
+        {
+            self.panorama = None;
+            self.panorama_error = None;
+            match panorama_image(scene, i, self.overlay_labels) {
+                Ok(Some(image)) => {
+                    let tex = ui.ctx().load_texture(
+                        format!("panorama {i}"),
+                        image,
+                        egui::TextureOptions::LINEAR,
+                    );
+                    self.panorama = Some((i, self.overlay_labels, tex));
+                }
+                Ok(None) => {}
+                Err(e) => self.panorama_error = Some(e.to_string()),
+            }
+        }
+        if let Some((_, _, tex)) = &self.panorama {
+            let size = tex.size_vec2();
+            let w = ui.available_width().min(size.x * 2.0);
+            ui.add(egui::Image::new((
+                tex.id(),
+                Vec2::new(w, w * size.y / size.x),
+            )));
+        } else if let Some(e) = &self.panorama_error {
+            ui.colored_label(Color32::from_rgb(235, 80, 80), e);
+        } else {
+            ui.label("no panorama: pass the query dataset with --gt D");
+        }
+        if fly {
+            self.select(i);
+        }
+    }
+
+    fn view_3d(&mut self, ui: &mut egui::Ui) {
+        let rect = ui.available_rect_before_wrap();
+        let response = ui.allocate_rect(rect, Sense::click_and_drag());
+        let mut moving = false;
+        let delta = response.drag_delta();
+        if response.dragged() && delta != Vec2::ZERO {
+            moving = true;
+            let pan = response.dragged_by(egui::PointerButton::Secondary)
+                || response.dragged_by(egui::PointerButton::Middle)
+                || ui.input(|i| i.modifiers.shift)
+                || matches!(self.camera, ViewCamera::TopDown { .. });
+            if pan {
+                self.camera.pan(delta.x, delta.y, rect.height());
+            } else {
+                self.camera.orbit(-delta.x * 0.008, delta.y * 0.008);
+            }
+        }
+        if response.hovered() {
+            let scroll = ui.input(|i| i.smooth_scroll_delta.y);
+            if scroll != 0.0 {
+                moving = true;
+                self.camera.zoom((-scroll * 0.002).exp());
+            }
+        }
+        let ppp = ui.ctx().pixels_per_point();
+        let size_px = [
+            (rect.width() * ppp).round().max(1.0) as u32,
+            (rect.height() * ppp).round().max(1.0) as u32,
+        ];
+        let mut settings = self.settings.clone();
+        if moving {
+            let n = self
+                .scene
+                .as_ref()
+                .map_or(0, |s| s.map_points.positions.len());
+            if n > self.moving_budget {
+                settings.map_fraction = settings
+                    .map_fraction
+                    .min(self.moving_budget as f32 / n as f32);
+            }
+        }
+        if self.gpu_ready {
+            ui.painter().add(egui_wgpu::Callback::new_paint_callback(
+                rect,
+                SceneCallback {
+                    camera: self.camera,
+                    settings,
+                    size_px,
+                },
+            ));
+        } else {
+            ui.painter().text(
+                rect.center(),
+                egui::Align2::CENTER_CENTER,
+                "no wgpu render state: run with the wgpu renderer",
+                egui::FontId::proportional(16.0),
+                Color32::LIGHT_RED,
+            );
+        }
+        let mut top = self.top_down;
+        let toggled = egui::Area::new(egui::Id::unique("gucr-view buttons"))
+            .fixed_pos(rect.left_top() + Vec2::splat(8.0))
+            .show(ui.ctx(), |ui| {
+                ui.horizontal(|ui| {
+                    let t = ui.checkbox(&mut top, "top-down").changed();
+                    let reset = ui.button("reset view").clicked();
+                    t || reset
+                })
+                .inner
+            })
+            .inner;
+        if toggled {
+            self.set_top_down(top, rect.width() / rect.height().max(1.0));
+        }
+    }
+}
+
+impl eframe::App for ViewerApp {
+    fn ui(&mut self, ui: &mut egui::Ui, frame: &mut eframe::Frame) {
+        self.upload_if_needed(frame);
+        if self.play
+            && let (Some(k), Some(scene)) = (self.settings.last_query, &self.scene)
+        {
+            let now = ui.input(|i| i.time);
+            if now - self.play_clock > 0.05 {
+                self.play_clock = now;
+                if k + 1 < scene.queries.len() {
+                    self.settings.last_query = Some(k + 1);
+                } else {
+                    self.play = false;
+                }
+            }
+            ui.ctx().request_repaint();
+        }
+        egui::Panel::left("side")
+            .default_size(380.0)
+            .show(ui, |ui| {
+                egui::ScrollArea::vertical()
+                    .id_salt("side scroll")
+                    .show(ui, |ui| self.side_panel(ui));
+            });
+        if self.settings.selected.is_some() {
+            egui::Panel::bottom("details")
+                .default_size(260.0)
+                .show(ui, |ui| self.details_panel(ui));
+        }
+        egui::CentralPanel::no_frame().show(ui, |ui| {
+            if let Some(e) = &self.load_error {
+                ui.add_space(20.0);
+                ui.colored_label(Color32::from_rgb(235, 80, 80), RichText::new(e).size(16.0));
+                ui.label("fix the file and press Reload, or restart with other arguments");
+            } else {
+                self.view_3d(ui);
+            }
+        });
+    }
+}
+
+/// The panorama of query `index` from the query dataset (`None` without one),
+/// with its predicted points projected through the estimate, coloured by label.
+pub fn panorama_image(
+    scene: &Scene,
+    index: usize,
+    overlay: bool,
+) -> Result<Option<egui::ColorImage>, ViewError> {
+    let (Some(dataset), Some(q)) = (&scene.query_dataset, scene.queries.get(index)) else {
+        return Ok(None);
+    };
+    let Some(frame) = dataset.index_of(&q.name) else {
+        return Ok(None);
+    };
+    let rgb = dataset
+        .load_rgb(frame)
+        .map_err(|source| ViewError::Dataset {
+            path: dataset.rgb_path(frame),
+            source,
+        })?;
+    let (w, h) = (rgb.width as usize, rgb.height as usize);
+    let mut bytes: Vec<u8> = rgb.data.iter().flatten().copied().collect();
+    if overlay
+        && let (Some(p), Some(pose)) = (&scene.predicted, &q.estimate)
+        && index + 1 < p.offsets.len()
+    {
+        let camera = dataset.camera();
+        for k in p.offsets[index]..p.offsets[index + 1] {
+            let x = Vector3::from(p.positions[k].map(f64::from));
+            let Some(px) = camera.pixel_from_bearing(pose.transform_point(&x)) else {
+                continue;
+            };
+            let (c, r) = (px.x.floor(), px.y.floor());
+            if c < 0.0 || r < 0.0 || c as usize >= w || r as usize >= h {
+                continue;
+            }
+            let o = (r as usize * w + c as usize) * 3;
+            let l = label_colour(&scene.labels, p.labels[k]);
+            for ch in 0..3 {
+                bytes[o + ch] = ((u16::from(bytes[o + ch]) + u16::from(l[ch]) * 3) / 4) as u8;
+            }
+        }
+    }
+    Ok(Some(egui::ColorImage::from_rgb([w, h], &bytes)))
+}
+
+/// Opens the desktop window (needs a display).
+pub fn run_native(options: LoadOptions) -> Result<(), ViewError> {
+    let native = eframe::NativeOptions {
+        viewport: egui::ViewportBuilder::default()
+            .with_inner_size([1400.0, 900.0])
+            .with_title("gucr view"),
+        renderer: eframe::Renderer::Wgpu,
+        ..Default::default()
+    };
+    let options = Arc::new(options);
+    eframe::run_native(
+        "gucr view",
+        native,
+        Box::new(move |cc| Ok(Box::new(ViewerApp::new(cc, (*options).clone())))),
+    )
+    .map_err(|e| ViewError::Render(format!("cannot open the window: {e}")))
+}

@@ -1,0 +1,600 @@
+//! What the viewer shows, loaded from a map, a results folder and datasets.
+//!
+//! - The map (`.gmap`): point cloud (positions, RGB, labels), cuboids, label table.
+//! - The database trajectory: from `--database D`, else from the dataset the
+//!   map was built from (its `provenance.dataset`, resolved against the working
+//!   directory and the map's folders). The map itself stores no database poses.
+//! - A results folder of `gucr localise --out O`: `O/poses.jsonl` (estimates)
+//!   and, when present, `O/points.ply` (the cumulative predicted cloud with the
+//!   extra properties `query` and `error_m`).
+//! - Ground truth: the query dataset (`--gt D`, else `metrics.json`'s
+//!   `ground_truth`), matched to results by frame name; its panoramas are shown
+//!   for the selected query.
+
+use std::path::{Path, PathBuf};
+
+use gucr_core::dataset::Dataset;
+use gucr_core::map::{Cuboid, GMap};
+use gucr_core::nalgebra::Vector3;
+use gucr_core::{LabelId, LabelTable, Pose};
+use serde_json::Value;
+
+use crate::error::ViewError;
+
+/// Where to load a scene from.
+#[derive(Debug, Clone, Default)]
+pub struct LoadOptions {
+    /// The map file.
+    pub map: PathBuf,
+    /// A results folder of `gucr localise --out`.
+    pub results: Option<PathBuf>,
+    /// The query dataset with ground-truth poses (and panoramas).
+    pub gt: Option<PathBuf>,
+    /// The database dataset (for the yellow trail); default: the map's provenance.
+    pub database: Option<PathBuf>,
+}
+
+/// The map's point cloud.
+#[derive(Debug, Clone, Default)]
+pub struct MapPoints {
+    /// World positions, metres.
+    pub positions: Vec<[f32; 3]>,
+    /// RGB colours.
+    pub rgb: Vec<[u8; 3]>,
+    /// Labels (ids into the map's label table).
+    pub labels: Vec<LabelId>,
+}
+
+/// The cumulative predicted point cloud of a results folder, sorted by query.
+#[derive(Debug, Clone, Default)]
+pub struct PredictedPoints {
+    /// World positions, metres.
+    pub positions: Vec<[f32; 3]>,
+    /// Predicted labels.
+    pub labels: Vec<LabelId>,
+    /// Index (in `Scene::queries`) of the query each point came from.
+    pub query: Vec<u32>,
+    /// Distance to the true scene coordinate, metres (NaN without ground truth).
+    pub error_m: Vec<f32>,
+    /// Points of query `q` are `offsets[q]..offsets[q + 1]`.
+    pub offsets: Vec<usize>,
+}
+
+impl PredictedPoints {
+    /// Number of points.
+    pub fn len(&self) -> usize {
+        self.positions.len()
+    }
+
+    /// Whether there are no points.
+    pub fn is_empty(&self) -> bool {
+        self.positions.is_empty()
+    }
+}
+
+/// One query of a results folder.
+#[derive(Debug, Clone)]
+pub struct QueryView {
+    /// Its index in `poses.jsonl`.
+    pub index: usize,
+    /// Frame name.
+    pub name: String,
+    /// Whether it was localised.
+    pub ok: bool,
+    /// The failure reason, when it failed.
+    pub reason: Option<String>,
+    /// The estimate, `camera_from_world`.
+    pub estimate: Option<Pose>,
+    /// The ground truth, `camera_from_world`, when a ground-truth dataset has this frame.
+    pub truth: Option<Pose>,
+    /// RANSAC inliers.
+    pub num_inliers: Option<u64>,
+    /// Inlier ratio.
+    pub inlier_ratio: Option<f64>,
+    /// The quality figures, as written by `gucr localise`.
+    pub quality: Option<Value>,
+    /// Position error, metres (from the results, else from `truth`).
+    pub position_error_m: Option<f64>,
+    /// Rotation error, degrees.
+    pub rotation_error_deg: Option<f64>,
+}
+
+/// An axis-aligned box.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Bounds {
+    /// Smallest corner.
+    pub min: [f32; 3],
+    /// Largest corner.
+    pub max: [f32; 3],
+}
+
+impl Default for Bounds {
+    fn default() -> Self {
+        Self::empty()
+    }
+}
+
+impl Bounds {
+    /// The empty box (grows with [`Bounds::extend`]).
+    pub fn empty() -> Self {
+        Self {
+            min: [f32::INFINITY; 3],
+            max: [f32::NEG_INFINITY; 3],
+        }
+    }
+
+    /// Grows the box to hold `p` (non-finite points are ignored).
+    pub fn extend(&mut self, p: [f32; 3]) {
+        if p.iter().all(|v| v.is_finite()) {
+            for (k, v) in p.into_iter().enumerate() {
+                self.min[k] = self.min[k].min(v);
+                self.max[k] = self.max[k].max(v);
+            }
+        }
+    }
+
+    /// Whether nothing was added.
+    pub fn is_empty(&self) -> bool {
+        self.min[0] > self.max[0]
+    }
+
+    /// The centre.
+    pub fn centre(&self) -> [f32; 3] {
+        std::array::from_fn(|k| 0.5 * (self.min[k] + self.max[k]))
+    }
+
+    /// The largest side length.
+    pub fn size(&self) -> f32 {
+        (0..3)
+            .map(|k| self.max[k] - self.min[k])
+            .fold(0.0, f32::max)
+    }
+
+    /// Whether `p` lies inside the box grown by `margin` on every side.
+    pub fn contains(&self, p: [f32; 3], margin: f32) -> bool {
+        (0..3).all(|k| p[k] >= self.min[k] - margin && p[k] <= self.max[k] + margin)
+    }
+}
+
+/// Everything the viewer draws.
+#[derive(Debug, Default)]
+pub struct Scene {
+    /// The map file.
+    pub map_path: PathBuf,
+    /// The map's labels.
+    pub labels: LabelTable,
+    /// The map's point cloud (empty for a cuboid-only map).
+    pub map_points: MapPoints,
+    /// The map's cuboids.
+    pub cuboids: Vec<Cuboid>,
+    /// Database camera centres in order (the yellow trail).
+    pub database: Vec<[f32; 3]>,
+    /// The results' queries, in `poses.jsonl` order.
+    pub queries: Vec<QueryView>,
+    /// The cumulative predicted cloud, when the results have one.
+    pub predicted: Option<PredictedPoints>,
+    /// The query dataset, for panoramas.
+    pub query_dataset: Option<Dataset>,
+    /// Non-fatal problems met while loading (shown to the user).
+    pub warnings: Vec<String>,
+    /// Bounds of the map (points, cuboids, database trail).
+    pub bounds: Bounds,
+}
+
+impl Scene {
+    /// Loads a scene. Errors name the file and the fix; missing optional parts
+    /// (no database found, no `points.ply`) become [`Scene::warnings`].
+    pub fn load(options: &LoadOptions) -> Result<Self, ViewError> {
+        let map = GMap::open(&options.map)?;
+        let mut scene = Self {
+            map_path: options.map.clone(),
+            labels: map.labels().clone(),
+            ..Self::default()
+        };
+        if let (Some(p), Some(c), Some(l)) = (
+            map.point_positions(),
+            map.point_colours(),
+            map.point_labels(),
+        ) {
+            scene.map_points = MapPoints {
+                positions: p.to_vec(),
+                rgb: c.to_vec(),
+                labels: l.to_vec(),
+            };
+        }
+        scene.cuboids = map.cuboids().map(<[Cuboid]>::to_vec).unwrap_or_default();
+        scene.load_database(&map, options)?;
+        scene.compute_bounds();
+        if let Some(results) = &options.results {
+            scene.load_results(&map, results, options.gt.as_deref())?;
+        } else if let Some(gt) = &options.gt {
+            scene.query_dataset = Some(open_dataset(gt)?);
+        }
+        Ok(scene)
+    }
+
+    fn load_database(&mut self, map: &GMap, options: &LoadOptions) -> Result<(), ViewError> {
+        let dir = if let Some(d) = &options.database {
+            Some(d.clone())
+        } else {
+            let recorded = map.provenance().get("dataset").and_then(Value::as_str);
+            match recorded {
+                Some(p) => {
+                    let found = resolve_recorded(p, &options.map);
+                    if found.is_none() {
+                        self.warnings.push(format!(
+                            "the map was built from the database {p}, which is not found: \
+                             pass --database D to show the database trail"
+                        ));
+                    }
+                    found
+                }
+                None => None,
+            }
+        };
+        if let Some(dir) = dir {
+            let dataset = open_dataset(&dir)?;
+            self.database = dataset
+                .frames()
+                .iter()
+                .map(|f| to_f32(&f.camera_from_world.centre_in_world()))
+                .collect();
+        }
+        Ok(())
+    }
+
+    fn compute_bounds(&mut self) {
+        let mut b = Bounds::empty();
+        for &p in &self.map_points.positions {
+            b.extend(p);
+        }
+        for c in &self.cuboids {
+            for corner in c.corners() {
+                b.extend(to_f32(&corner));
+            }
+        }
+        for &p in &self.database {
+            b.extend(p);
+        }
+        self.bounds = b;
+    }
+
+    fn load_results(
+        &mut self,
+        map: &GMap,
+        results: &Path,
+        gt: Option<&Path>,
+    ) -> Result<(), ViewError> {
+        let poses_path = results.join("poses.jsonl");
+        let text = std::fs::read_to_string(&poses_path).map_err(|source| ViewError::Io {
+            path: poses_path.clone(),
+            source,
+        })?;
+        let metrics_path = results.join("metrics.json");
+        let metrics: Option<Value> = std::fs::read_to_string(&metrics_path)
+            .ok()
+            .and_then(|t| serde_json::from_str(&t).ok());
+        if let Some(recorded) = metrics
+            .as_ref()
+            .and_then(|m| m.get("map"))
+            .and_then(Value::as_str)
+        {
+            check_same_map(map, &options_map(map), recorded, &metrics_path)?;
+        }
+        for (line_no, line) in text.lines().enumerate() {
+            if line.trim().is_empty() {
+                continue;
+            }
+            let bad = |message: String| ViewError::BadResults {
+                path: poses_path.clone(),
+                message: format!("line {}: {message}", line_no + 1),
+            };
+            let v: Value = serde_json::from_str(line).map_err(|e| {
+                bad(format!(
+                    "not JSON ({e}); is this a poses.jsonl of `gucr localise --out`?"
+                ))
+            })?;
+            self.queries
+                .push(parse_query(&v, self.queries.len()).map_err(bad)?);
+        }
+        if self.queries.is_empty() {
+            return Err(ViewError::BadResults {
+                path: poses_path,
+                message: "no queries; run `gucr localise` again".into(),
+            });
+        }
+        // Ground truth: the flag, else what the results recorded.
+        let gt_dir = gt.map(Path::to_path_buf).or_else(|| {
+            metrics
+                .as_ref()
+                .and_then(|m| m.get("ground_truth"))
+                .and_then(Value::as_str)
+                .and_then(|p| resolve_recorded(p, results))
+        });
+        if let Some(dir) = gt_dir {
+            let dataset = open_dataset(&dir)?;
+            let mut matched = 0;
+            for q in &mut self.queries {
+                if let Some(i) = dataset.index_of(&q.name) {
+                    let truth = dataset.frames()[i].camera_from_world;
+                    if q.position_error_m.is_none()
+                        && let Some(e) = &q.estimate
+                    {
+                        q.position_error_m = Some(e.position_error(&truth));
+                        q.rotation_error_deg = Some(e.rotation_error_deg(&truth));
+                    }
+                    q.truth = Some(truth);
+                    matched += 1;
+                }
+            }
+            if matched == 0 {
+                self.warnings.push(format!(
+                    "no query of {} is a frame of the ground truth {}: pass the query folder as --gt",
+                    poses_path.display(),
+                    dir.display()
+                ));
+            }
+            self.query_dataset = Some(dataset);
+        }
+        self.check_poses_in_map(&poses_path, map)?;
+        let ply = results.join("points.ply");
+        if ply.exists() {
+            self.predicted = Some(self.load_predicted(&ply)?);
+        } else {
+            self.warnings.push(format!(
+                "{} is absent: no cumulative point cloud",
+                ply.display()
+            ));
+        }
+        Ok(())
+    }
+
+    /// Results of another map put every camera far outside this map.
+    fn check_poses_in_map(&self, poses_path: &Path, map: &GMap) -> Result<(), ViewError> {
+        if self.bounds.is_empty() {
+            return Ok(());
+        }
+        let centres: Vec<[f32; 3]> = self
+            .queries
+            .iter()
+            .filter_map(|q| q.estimate.as_ref())
+            .map(|p| to_f32(&p.centre_in_world()))
+            .collect();
+        let margin = 0.25 * self.bounds.size().max(10.0);
+        if !centres.is_empty() && centres.iter().all(|&c| !self.bounds.contains(c, margin)) {
+            return Err(ViewError::WrongMap {
+                path: poses_path.to_path_buf(),
+                map: map.source().to_path_buf(),
+                reason: format!(
+                    "none of its {} estimated cameras lies within the map's extent",
+                    centres.len()
+                ),
+            });
+        }
+        Ok(())
+    }
+
+    fn load_predicted(&self, ply: &Path) -> Result<PredictedPoints, ViewError> {
+        let (cloud, extras) = gucr_core::ply::read_ply_with_extras(ply, &["query", "error_m"])?;
+        let bad = |message: String| ViewError::BadResults {
+            path: ply.to_path_buf(),
+            message,
+        };
+        let Some(query) = extras.first().cloned().flatten() else {
+            return Err(bad(
+                "no per-point `query` property; write it with `gucr localise --out`".into(),
+            ));
+        };
+        let error_m = extras
+            .get(1)
+            .cloned()
+            .flatten()
+            .unwrap_or_else(|| vec![f64::NAN; cloud.len()]);
+        let n_queries = self.queries.len();
+        let n_labels = self.labels.len();
+        let mut order: Vec<usize> = (0..cloud.len()).collect();
+        for (i, &q) in query.iter().enumerate() {
+            if !(q >= 0.0 && (q as usize) < n_queries) {
+                return Err(ViewError::WrongMap {
+                    path: ply.to_path_buf(),
+                    map: self.map_path.clone(),
+                    reason: format!(
+                        "point {i} comes from query {q}, but poses.jsonl has {n_queries} queries"
+                    ),
+                });
+            }
+            if usize::from(cloud.labels[i]) >= n_labels {
+                return Err(ViewError::WrongMap {
+                    path: ply.to_path_buf(),
+                    map: self.map_path.clone(),
+                    reason: format!(
+                        "point {i} has label {}, but the map has {n_labels} labels",
+                        cloud.labels[i]
+                    ),
+                });
+            }
+        }
+        order.sort_by_key(|&i| query[i] as u32);
+        let mut offsets = vec![0usize; n_queries + 1];
+        for &q in &query {
+            offsets[q as usize + 1] += 1;
+        }
+        for q in 0..n_queries {
+            offsets[q + 1] += offsets[q];
+        }
+        Ok(PredictedPoints {
+            positions: order
+                .iter()
+                .map(|&i| {
+                    let p = cloud.positions[i];
+                    [p.x, p.y, p.z]
+                })
+                .collect(),
+            labels: order.iter().map(|&i| cloud.labels[i]).collect(),
+            query: order.iter().map(|&i| query[i] as u32).collect(),
+            error_m: order.iter().map(|&i| error_m[i] as f32).collect(),
+            offsets,
+        })
+    }
+}
+
+fn options_map(map: &GMap) -> PathBuf {
+    map.source().to_path_buf()
+}
+
+/// When `metrics.json` names a map that exists and differs in content from
+/// ours, the results belong to another map.
+fn check_same_map(
+    map: &GMap,
+    map_path: &Path,
+    recorded: &str,
+    metrics_path: &Path,
+) -> Result<(), ViewError> {
+    let Some(other) = resolve_recorded(recorded, metrics_path) else {
+        return Ok(());
+    };
+    if let (Ok(a), Ok(b)) = (
+        std::fs::canonicalize(&other),
+        std::fs::canonicalize(map_path),
+    ) && a == b
+    {
+        return Ok(());
+    }
+    let same = match GMap::open(&other) {
+        Ok(o) => {
+            o.sections().len() == map.sections().len()
+                && o.sections()
+                    .iter()
+                    .zip(map.sections())
+                    .all(|(x, y)| x.crc32 == y.crc32 || x.name == "provenance")
+        }
+        Err(_) => true,
+    };
+    if same {
+        Ok(())
+    } else {
+        Err(ViewError::WrongMap {
+            path: metrics_path.to_path_buf(),
+            map: map_path.to_path_buf(),
+            reason: format!("it records the map {recorded}, whose contents differ"),
+        })
+    }
+}
+
+/// A path recorded in a file (relative to where the tool ran): tried as is,
+/// then against `anchor`'s folders, nearest first.
+fn resolve_recorded(recorded: &str, anchor: &Path) -> Option<PathBuf> {
+    let p = PathBuf::from(recorded);
+    if p.exists() {
+        return Some(p);
+    }
+    if p.is_absolute() {
+        return None;
+    }
+    let start = if anchor.is_dir() {
+        Some(anchor)
+    } else {
+        anchor.parent()
+    };
+    start?
+        .ancestors()
+        .map(|dir| dir.join(&p))
+        .find(|candidate| candidate.exists())
+}
+
+fn open_dataset(dir: &Path) -> Result<Dataset, ViewError> {
+    Dataset::open(dir).map_err(|source| ViewError::Dataset {
+        path: dir.to_path_buf(),
+        source,
+    })
+}
+
+fn to_f32(v: &Vector3<f64>) -> [f32; 3] {
+    [v.x as f32, v.y as f32, v.z as f32]
+}
+
+fn parse_query(v: &Value, position: usize) -> Result<QueryView, String> {
+    let index = v
+        .get("index")
+        .and_then(Value::as_u64)
+        .map_or(position, |i| i as usize);
+    let name = v
+        .get("name")
+        .and_then(Value::as_str)
+        .ok_or("no `name`")?
+        .to_owned();
+    let status = v
+        .get("status")
+        .and_then(Value::as_str)
+        .ok_or("no `status`")?;
+    let ok = status == "ok";
+    let estimate = match v.get("camera_from_world") {
+        Some(p) if !p.is_null() => Some(
+            serde_json::from_value::<Pose>(p.clone())
+                .map_err(|e| format!("bad camera_from_world: {e}"))?,
+        ),
+        _ => None,
+    };
+    if ok && estimate.is_none() {
+        return Err("status ok but no camera_from_world".into());
+    }
+    let f = |key: &str| v.get(key).and_then(Value::as_f64);
+    Ok(QueryView {
+        index,
+        name,
+        ok,
+        reason: v.get("reason").and_then(Value::as_str).map(str::to_owned),
+        estimate,
+        truth: None,
+        num_inliers: v.get("num_inliers").and_then(Value::as_u64),
+        inlier_ratio: f("inlier_ratio"),
+        quality: v.get("quality").filter(|q| !q.is_null()).cloned(),
+        position_error_m: f("position_error_m"),
+        rotation_error_deg: f("rotation_error_deg"),
+    })
+}
+
+/// The display colour of a label: fixed colours for the stuff classes, a
+/// distinct blue-to-magenta hue per instance, so that red, green and yellow
+/// stay reserved for estimates, ground truth and the database.
+pub fn label_colour(labels: &LabelTable, id: LabelId) -> [u8; 3] {
+    let Some(label) = labels.get(id) else {
+        return [128, 128, 128];
+    };
+    if label.is_instance {
+        // Golden-ratio hues in [180°, 330°), three lightness levels.
+        let k = f32::from(id);
+        let hue = 180.0 + (k * 0.618_034).fract() * 150.0;
+        let value = [0.95, 0.75, 0.6][usize::from(id) % 3];
+        return hsv(hue, 0.55, value);
+    }
+    match label.class.as_str() {
+        "sky" => [170, 200, 235],
+        "road" => [90, 90, 96],
+        "sidewalk" => [150, 150, 150],
+        "ground" => [140, 120, 95],
+        "tree" => [70, 110, 60],
+        "pole" => [160, 110, 200],
+        "car" => [230, 140, 40],
+        _ => hsv((f32::from(id) * 47.0) % 360.0, 0.3, 0.7),
+    }
+}
+
+fn hsv(h: f32, s: f32, v: f32) -> [u8; 3] {
+    let c = v * s;
+    let x = c * (1.0 - ((h / 60.0) % 2.0 - 1.0).abs());
+    let m = v - c;
+    let (r, g, b) = match (h / 60.0) as u32 {
+        0 => (c, x, 0.0),
+        1 => (x, c, 0.0),
+        2 => (0.0, c, x),
+        3 => (0.0, x, c),
+        4 => (x, 0.0, c),
+        _ => (c, 0.0, x),
+    };
+    [
+        ((r + m) * 255.0).round() as u8,
+        ((g + m) * 255.0).round() as u8,
+        ((b + m) * 255.0).round() as u8,
+    ]
+}

@@ -1,0 +1,219 @@
+//! A tiny synthetic scene: a ground grid, two buildings (points + cuboids), a
+//! database trail, three queries (one failed) and their predicted points,
+//! written to disk as a map and a results folder, as `gucr localise` would.
+
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+use gucr_core::map::{Cuboid, GMap};
+use gucr_core::nalgebra::{Matrix3, Rotation3, Vector3};
+use gucr_core::ply::{ExtraValues, PointExtra, write_ply_with_extras};
+use gucr_core::{Camera, Label, LabelTable, PointCloud, Pose};
+
+/// A fresh, empty temporary folder.
+pub fn temp_dir(tag: &str) -> PathBuf {
+    static COUNTER: AtomicUsize = AtomicUsize::new(0);
+    let n = COUNTER.fetch_add(1, Ordering::Relaxed);
+    let dir = std::env::temp_dir().join(format!("gucr-view-{tag}-{}-{n}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    dir
+}
+
+pub fn labels() -> LabelTable {
+    let l = |id: u16, name: &str, class: &str, is_instance| Label {
+        id,
+        name: name.into(),
+        class: class.into(),
+        is_instance,
+    };
+    LabelTable {
+        labels: vec![
+            l(0, "sky", "sky", false),
+            l(1, "road", "road", false),
+            l(2, "building_0000", "building", true),
+            l(3, "building_0001", "building", true),
+        ],
+    }
+}
+
+pub fn cuboids() -> Vec<Cuboid> {
+    vec![
+        Cuboid {
+            label: 2,
+            centre: Vector3::new(-10.0, 10.0, 5.0),
+            half_extents: Vector3::new(5.0, 4.0, 5.0),
+            yaw: 0.0,
+        },
+        Cuboid {
+            label: 3,
+            centre: Vector3::new(12.0, -10.0, 4.0),
+            half_extents: Vector3::new(4.0, 6.0, 4.0),
+            yaw: 0.3,
+        },
+    ]
+}
+
+/// Ground every 1 m on [-30, 30]², and points on the buildings' roofs.
+pub fn map_cloud() -> PointCloud {
+    let mut cloud = PointCloud::default();
+    for i in -30..=30 {
+        for j in -30..=30 {
+            cloud.positions.push(Vector3::new(i as f32, j as f32, 0.0));
+            cloud.colours.push([100, 100, 100]);
+            cloud.labels.push(1);
+        }
+    }
+    for c in cuboids() {
+        let h = c.half_extents;
+        for a in 0..20 {
+            for b in 0..20 {
+                let local = Vector3::new(
+                    -h.x + 2.0 * h.x * f64::from(a) / 19.0,
+                    -h.y + 2.0 * h.y * f64::from(b) / 19.0,
+                    h.z,
+                );
+                let p = c.world_from_local(&local);
+                cloud.positions.push(p.cast::<f32>());
+                cloud.colours.push([200, 180, 160]);
+                cloud.labels.push(c.label);
+            }
+        }
+    }
+    cloud
+}
+
+/// Database camera centres: along the x axis at 2 m height.
+pub fn database_centres() -> Vec<[f32; 3]> {
+    (0..25)
+        .map(|i| [-24.0 + 2.0 * i as f32, 0.0, 2.0])
+        .collect()
+}
+
+/// A camera looking along +x (z forward) at a centre.
+pub fn pose_at(centre: [f64; 3]) -> Pose {
+    // Camera z (forward) = world x, camera x (right) = world -y, camera y (down) = world -z.
+    let r = Rotation3::from_matrix_unchecked(Matrix3::new(
+        0.0, -1.0, 0.0, //
+        0.0, 0.0, -1.0, //
+        1.0, 0.0, 0.0,
+    ));
+    Pose::from_centre(r, Vector3::from(centre))
+}
+
+/// (estimate, truth) centres of the three queries; query 2 failed.
+pub const ESTIMATES: [[f64; 3]; 2] = [[5.0, 12.0, 2.0], [-5.0, -14.0, 2.0]];
+pub const TRUTHS: [[f64; 3]; 3] = [[9.0, 12.0, 2.0], [-9.0, -14.0, 2.0], [20.0, 20.0, 2.0]];
+
+/// Writes the map; returns its path.
+pub fn write_map(dir: &Path) -> PathBuf {
+    let labels = labels();
+    let cloud = map_cloud();
+    let boxes = cuboids();
+    let map = GMap::builder(
+        &labels,
+        Camera::Equirectangular {
+            width: 64,
+            height: 32,
+        },
+        &[],
+    )
+    .point_cloud(&cloud)
+    .cuboids(&boxes)
+    .build()
+    .expect("map builds");
+    let path = dir.join("tiny.gmap");
+    map.write(&path).expect("map writes");
+    path
+}
+
+fn pose_json(p: &Pose) -> serde_json::Value {
+    serde_json::to_value(p).expect("pose json")
+}
+
+/// Writes `poses.jsonl` and `points.ply` (20 points per localised query,
+/// every other one 1 m off: error_m 1.0, else 0.1); returns the folder.
+pub fn write_results(dir: &Path, with_points: bool) -> PathBuf {
+    let out = dir.join("results");
+    std::fs::create_dir_all(&out).expect("results dir");
+    let mut lines = String::new();
+    for (i, truth) in TRUTHS.iter().enumerate() {
+        let t = pose_at(*truth);
+        let v = if let Some(e) = ESTIMATES.get(i) {
+            let e = pose_at(*e);
+            serde_json::json!({
+                "index": i, "name": format!("q{i:03}"), "status": "ok",
+                "camera_from_world": pose_json(&e), "world_from_camera": pose_json(&e.inverse()),
+                "camera_centre": e.centre_in_world().as_slice(),
+                "num_inliers": 100 + i, "inlier_ratio": 0.5, "iterations": 10,
+                "quality": {"inlier_ratio": 0.5, "position_sigma_m": 0.01},
+                "position_error_m": e.position_error(&t), "rotation_error_deg": 0.0,
+            })
+        } else {
+            serde_json::json!({"index": i, "name": format!("q{i:03}"), "status": "failed", "reason": "too few inliers (3 < 6)"})
+        };
+        lines.push_str(&v.to_string());
+        lines.push('\n');
+    }
+    std::fs::write(out.join("poses.jsonl"), lines).expect("poses.jsonl");
+    if with_points {
+        let (cloud, query, error) = predicted_cloud();
+        write_ply_with_extras(
+            &out.join("points.ply"),
+            &cloud,
+            &[
+                PointExtra {
+                    name: "query",
+                    values: ExtraValues::U32(&query),
+                },
+                PointExtra {
+                    name: "error_m",
+                    values: ExtraValues::F32(&error),
+                },
+            ],
+        )
+        .expect("points.ply");
+    }
+    out
+}
+
+/// Predicted points in a line in front of each estimate (written in reverse
+/// query order, to check that the viewer sorts them).
+pub fn predicted_cloud() -> (PointCloud, Vec<u32>, Vec<f32>) {
+    let mut cloud = PointCloud::default();
+    let (mut query, mut error) = (Vec::new(), Vec::new());
+    for (qi, e) in ESTIMATES.iter().enumerate().rev() {
+        for k in 0..20 {
+            cloud.positions.push(Vector3::new(
+                e[0] as f32 + 3.0 + k as f32 * 0.5,
+                e[1] as f32,
+                0.5,
+            ));
+            cloud.colours.push([0, 0, 0]);
+            cloud.labels.push(2 + qi as u16);
+            query.push(qi as u32);
+            error.push(if k % 2 == 0 { 1.0 } else { 0.1 });
+        }
+    }
+    (cloud, query, error)
+}
+
+/// The scene loaded from disk, with the database trail set in memory.
+pub fn scene(dir: &Path) -> gucr_view::Scene {
+    let map = write_map(dir);
+    let results = write_results(dir, true);
+    let mut scene = gucr_view::Scene::load(&gucr_view::LoadOptions {
+        map,
+        results: Some(results),
+        gt: None,
+        database: None,
+    })
+    .expect("scene loads");
+    // Ground truth and the database come from dataset folders in real use;
+    // set them here (Scene::load's dataset paths are tested in load.rs).
+    for (q, t) in scene.queries.iter_mut().zip(TRUTHS) {
+        q.truth = Some(pose_at(t));
+    }
+    scene.database = database_centres();
+    scene
+}

@@ -1,0 +1,75 @@
+//! egui_kittest snapshots of the app on the tiny scene (point cloud, trails,
+//! cuboids, predictions), rendered through wgpu (lavapipe on CI). Regenerate
+//! with `UPDATE_SNAPSHOTS=1 cargo test -p gucr-view --test it snapshot`.
+
+use egui_kittest::{Harness, SnapshotOptions};
+use gucr_view::{LoadOptions, ViewerApp};
+
+use crate::fixture;
+
+fn options() -> SnapshotOptions {
+    // Software rasterisers differ by a few levels at edges; text antialiasing too.
+    SnapshotOptions::new().threshold(2.0).max_failed_pixels(400)
+}
+
+fn harness(select: Option<usize>, top_down: bool) -> Harness<'static, ViewerApp> {
+    let dir = fixture::temp_dir("snapshot");
+    let mut scene = fixture::scene(&dir);
+    // The path is part of the picture: make it the same on every run.
+    scene.map_path = "tiny.gmap".into();
+    let mut harness = Harness::builder()
+        .with_size([1100.0, 700.0])
+        .wgpu()
+        .build_eframe(move |cc| {
+            let mut app = ViewerApp::with_scene(cc, LoadOptions::default(), Some(scene), None);
+            if top_down {
+                app.set_top_down(true, 720.0 / 700.0);
+            }
+            if let Some(i) = select {
+                app.select(i);
+            }
+            app
+        });
+    harness.run();
+    harness
+}
+
+#[test]
+fn snapshot_overview() {
+    let mut h = harness(None, false);
+    h.snapshot_options("overview", &options());
+}
+
+#[test]
+fn snapshot_top_down_with_selected_query() {
+    let mut h = harness(Some(0), true);
+    // Selecting flies to the query; go back to the top-down view of the map.
+    h.state_mut().set_top_down(true, 720.0 / 440.0);
+    h.run();
+    h.snapshot_options("top_down_selected", &options());
+}
+
+#[test]
+fn snapshot_load_error_is_shown_in_the_window() {
+    // A fixed path: the message is part of the picture.
+    let missing = std::path::PathBuf::from("/nonexistent/gucr-view/missing.gmap");
+    let mut h = Harness::builder()
+        .with_size([700.0, 300.0])
+        .wgpu()
+        .build_eframe(move |cc| {
+            ViewerApp::new(
+                cc,
+                LoadOptions {
+                    map: missing,
+                    ..LoadOptions::default()
+                },
+            )
+        });
+    h.run();
+    assert!(
+        h.state()
+            .load_error()
+            .is_some_and(|e| e.contains("missing.gmap"))
+    );
+    h.snapshot_options("load_error", &options());
+}
