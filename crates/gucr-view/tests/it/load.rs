@@ -156,3 +156,97 @@ fn bad_poses_jsonl_names_the_line() {
         "{text}"
     );
 }
+
+/// A query dataset (grey panoramas, ground-truth poses) as `gucr synth` writes one.
+fn write_query_dataset(dir: &std::path::Path) -> std::path::PathBuf {
+    use gucr_core::dataset::{
+        DatasetSpec, DatasetWriter, DepthEncoding, Frame, ImageFormat, Plane,
+    };
+    let root = dir.join("queries");
+    let camera = gucr_core::Camera::Equirectangular {
+        width: 64,
+        height: 32,
+    };
+    let writer = DatasetWriter::create(
+        &root,
+        DatasetSpec {
+            name: "queries".into(),
+            description: "test queries".into(),
+            camera,
+            labels: fixture::labels(),
+            image_format: ImageFormat::Png,
+            depth_encoding: DepthEncoding::Log16 {
+                min_m: 0.05,
+                max_m: 5000.0,
+            },
+            generator: serde_json::json!({}),
+        },
+    )
+    .expect("dataset");
+    fn plane<T: Clone>(v: T) -> Plane<T> {
+        Plane {
+            width: 64,
+            height: 32,
+            data: vec![v; 64 * 32],
+        }
+    }
+    let mut frames = Vec::new();
+    for (i, t) in fixture::TRUTHS.iter().enumerate() {
+        let name = format!("q{i:03}");
+        writer
+            .write_frame(
+                &name,
+                &plane([128u8, 128, 128]),
+                &plane(1u16),
+                &plane(10.0f32),
+            )
+            .expect("frame");
+        frames.push(Frame {
+            name,
+            camera_from_world: fixture::pose_at(*t),
+        });
+    }
+    writer.finish(&frames, None).expect("finish");
+    root
+}
+
+#[test]
+fn ground_truth_and_panorama_come_from_the_query_dataset() {
+    let dir = fixture::temp_dir("load-gt");
+    let map = fixture::write_map(&dir);
+    let results = fixture::write_results(&dir, true);
+    let gt = write_query_dataset(&dir);
+    let scene = Scene::load(&LoadOptions {
+        map,
+        results: Some(results),
+        gt: Some(gt),
+        database: None,
+    })
+    .expect("loads");
+    let truth = scene.queries[2]
+        .truth
+        .as_ref()
+        .expect("the failed query has a ground truth");
+    assert!((truth.centre_in_world() - Vector3::from(fixture::TRUTHS[2])).norm() < 1e-9);
+    // The panorama of query 0 with its predicted points projected through the estimate.
+    let plain = gucr_view::app::panorama_image(&scene, 0, false)
+        .expect("loads")
+        .expect("has one");
+    assert_eq!(plain.size, [64, 32]);
+    assert!(plain.pixels.iter().all(|p| p.r() == 128));
+    let overlaid = gucr_view::app::panorama_image(&scene, 0, true)
+        .expect("loads")
+        .expect("has one");
+    let changed = overlaid
+        .pixels
+        .iter()
+        .filter(|p| p.r() != 128 || p.b() != 128)
+        .count();
+    assert!(changed > 0, "no predicted label drawn");
+    // Points lie ahead (+x, camera forward) and below the horizon: lower half.
+    let rows: Vec<usize> = (0..64 * 32)
+        .filter(|&i| overlaid.pixels[i] != plain.pixels[i])
+        .map(|i| i / 64)
+        .collect();
+    assert!(rows.iter().all(|&r| r >= 16), "rows {rows:?}");
+}
