@@ -6,3 +6,4 @@ mod localise_outputs;
 mod map_info;
 mod pnp;
 mod synth_cli;
+mod view_cli;
