@@ -3,6 +3,7 @@
 import json
 import subprocess
 import sys
+from pathlib import Path
 from dataclasses import fields
 
 import pytest
@@ -75,7 +76,7 @@ def test_every_option_is_on_the_command_line_with_its_default():
     for f in fields(TrainConfig):
         assert "--" + f.name.replace("_", "-") in text, f.name
     assert "(default: l5-lrec-lab)" in text and "(default: 0.001)" in text
-    out = subprocess.run([sys.executable, "-m", "gucr_train", "--help"], capture_output=True, text=True, check=True).stdout
+    out = subprocess.run([sys.executable, "-m", "gucr_train", "--help"], capture_output=True, text=True, check=True, cwd=Path(__file__).resolve().parents[1]).stdout
     assert "--output-stride" in out and "--resume" in out
 
 
