@@ -38,6 +38,7 @@ build: setup
 # labels (the network lands with the trainer).
 DEMO_CITY := out/city
 DEMO_OUT := out/demo
+DEFAULT_MAP := maps/default.gmap
 ORACLE := --oracle --noise-m 0.3 --label-error 0.1 --quiet
 
 demo: build
@@ -50,14 +51,21 @@ demo: build
 	@echo "[demo] gucr map build (point-cloud map and cuboid map)"
 	@$(GUCR) map build $(DEMO_CITY)/database --out $(DEMO_CITY)/city.gmap --overwrite
 	@$(GUCR) map build $(DEMO_CITY)/database --out $(DEMO_CITY)/cuboids.gmap --cuboids --overwrite
-	@echo "[demo] queries on the database track -> $(DEMO_OUT)"
-	@$(GUCR) localise $(ORACLE) --map $(DEMO_CITY)/city.gmap $(DEMO_CITY)/queries/track --out $(DEMO_OUT)
-	@echo "[demo] the same poses with 20% of the buildings removed -> $(DEMO_OUT)/missing"
+	@echo "[demo] the default map's network (maps/default.gmap) on the database track -> $(DEMO_OUT)"
+	@$(GUCR) localise --map $(DEFAULT_MAP) $(DEMO_CITY)/queries/track --out $(DEMO_OUT) \
+	  --mcap $(DEMO_OUT)/demo.mcap --quiet || [ $$? -eq 2 ]
+	@echo "[demo] the oracle (ground truth + 0.3 m noise, 10% wrong labels) through the same pose engine -> $(DEMO_OUT)/oracle"
+	@$(GUCR) localise $(ORACLE) --map $(DEMO_CITY)/city.gmap $(DEMO_CITY)/queries/track --out $(DEMO_OUT)/oracle
+	@echo "[demo] oracle, 20% of the buildings removed -> $(DEMO_OUT)/missing"
 	@$(GUCR) localise $(ORACLE) --map $(DEMO_CITY)/city.gmap $(DEMO_CITY)/queries/missing --out $(DEMO_OUT)/missing
-	@echo "[demo] another camera (offsets, resolution, colour) -> $(DEMO_OUT)/othercam"
+	@echo "[demo] oracle, another camera (offsets, resolution, colour) -> $(DEMO_OUT)/othercam"
 	@$(GUCR) localise $(ORACLE) --map $(DEMO_CITY)/city.gmap $(DEMO_CITY)/queries/othercam --out $(DEMO_OUT)/othercam
-	@echo "[demo] the approximate cuboid map on the track queries -> $(DEMO_OUT)/cuboids"
+	@echo "[demo] oracle, the approximate cuboid map -> $(DEMO_OUT)/cuboids"
 	@$(GUCR) localise $(ORACLE) --map $(DEMO_CITY)/cuboids.gmap $(DEMO_CITY)/queries/track --out $(DEMO_OUT)/cuboids
+	@echo "[demo] picture of the network's run (off-screen viewer) -> out/demo.png"
+	@$(GUCR) view --screenshot out/demo.png --map $(DEMO_CITY)/city.gmap --results $(DEMO_OUT) \
+	  --gt $(DEMO_CITY)/queries/track --width 1280 --height 720
+	@echo "[demo] network results: $(DEMO_OUT)/metrics.json, poses.jsonl, poses.tum, points.ply, demo.mcap (Foxglove, Rerun); picture: out/demo.png"
 
 # The pose engine alone on generated problems with a known pose.
 demo-pose: build

@@ -747,16 +747,24 @@ pub fn finalise(
     }
     print_summary(metrics);
     println!("  wrote {} in {}", wrote.join(", "), out.display());
-    let mut failed = false;
-    for record in records.iter().filter(|r| !r.ok()) {
-        failed = true;
+    // The first failures with their reasons; all of them are in poses.jsonl.
+    const SHOWN: usize = 10;
+    let failures: Vec<&QueryRecord> = records.iter().filter(|r| !r.ok()).collect();
+    for record in failures.iter().take(SHOWN) {
         eprintln!(
             "  failed: {} ({})",
             record.name,
             record.reason.as_deref().unwrap_or("?")
         );
     }
-    Ok(failed)
+    if failures.len() > SHOWN {
+        eprintln!(
+            "  ... and {} more failed queries: their reasons are in {} (status \"failed\")",
+            failures.len() - SHOWN,
+            out.join("poses.jsonl").display()
+        );
+    }
+    Ok(!failures.is_empty())
 }
 
 /// Writes the cumulative cloud of the localised queries' points.
