@@ -13,7 +13,10 @@
 //!   labels by voting.
 //! * [`targets`]: per-pixel training targets by projecting the labelled cloud.
 //! * [`model`]: the network, run with ONNX Runtime: pre-processing, inference,
-//!   post-processing and the per-image localisation chain.
+//!   post-processing and the per-image localisation chain. Inference
+//!   (`Network`, `pipeline`, `runtime`) needs the default `onnx` feature;
+//!   without it (the wasm32 viewer) the module keeps contracts and
+//!   pre/post-processing.
 //! * [`synth`]: a `SceneCity`-like synthetic city, its ray-casting renderer
 //!   and trajectories; [`dataset`]: the dataset folder; [`ply`]: labelled
 //!   point clouds as binary PLY.

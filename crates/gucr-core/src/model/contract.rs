@@ -347,6 +347,7 @@ pub fn check_model(
 }
 
 /// Checks an output tensor's actual shape for a batch of `n` images.
+#[cfg(feature = "onnx")]
 pub(crate) fn check_output_shape(
     contract: &NetworkContract,
     n: usize,

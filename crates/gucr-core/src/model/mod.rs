@@ -28,14 +28,20 @@
 
 pub mod contract;
 pub mod ortlib;
+#[cfg(feature = "onnx")]
 pub mod pipeline;
 pub mod postprocess;
 pub mod preprocess;
 
-use std::path::{Path, PathBuf};
+#[cfg(feature = "onnx")]
+use std::path::Path;
+use std::path::PathBuf;
+#[cfg(feature = "onnx")]
 use std::time::Instant;
 
+#[cfg(feature = "onnx")]
 use ort::session::Session;
+#[cfg(feature = "onnx")]
 use ort::value::TensorRef;
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
@@ -43,7 +49,9 @@ use thiserror::Error;
 pub use contract::{
     ChannelOrder, ModelShape, NetworkContract, OutputLayout, ResizeFilter, TensorInfo, check_model,
 };
-pub use ortlib::{FoundLibrary, LibraryError, LibrarySource, runtime};
+#[cfg(feature = "onnx")]
+pub use ortlib::runtime;
+pub use ortlib::{FoundLibrary, LibraryError, LibrarySource};
 pub use postprocess::{Prediction, postprocess};
 pub use preprocess::{Edges, InputBatch, decode_image, preprocess_into, read_image};
 
@@ -144,6 +152,7 @@ pub enum ModelError {
     },
 }
 
+#[cfg(feature = "onnx")]
 fn runtime_error(context: impl Into<String>) -> impl FnOnce(ort::Error) -> ModelError {
     let context = context.into();
     move |e| ModelError::Runtime {
@@ -170,6 +179,7 @@ pub struct RunTimings {
     pub postprocess_secs: f64,
 }
 
+#[cfg(feature = "onnx")]
 /// A loaded network, checked against its contract.
 pub struct Network {
     session: Session,
@@ -178,6 +188,7 @@ pub struct Network {
     source_name: String,
 }
 
+#[cfg(feature = "onnx")]
 impl std::fmt::Debug for Network {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("Network")
@@ -188,6 +199,7 @@ impl std::fmt::Debug for Network {
     }
 }
 
+#[cfg(feature = "onnx")]
 fn tensor_info(outlet: &ort::value::Outlet) -> TensorInfo {
     let dtype = outlet.dtype();
     TensorInfo {
@@ -204,6 +216,7 @@ fn tensor_info(outlet: &ort::value::Outlet) -> TensorInfo {
     }
 }
 
+#[cfg(feature = "onnx")]
 impl Network {
     /// Loads a network from ONNX bytes (as the map embeds them) and checks it
     /// against `contract`. `source_name` names the bytes in errors (the map

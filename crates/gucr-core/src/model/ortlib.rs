@@ -19,6 +19,7 @@ use std::ffi::OsString;
 use std::fmt;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
+#[cfg(feature = "onnx")]
 use std::sync::OnceLock;
 
 use thiserror::Error;
@@ -306,6 +307,7 @@ fn python_package_dir(python: &OsString) -> Result<Option<PathBuf>, String> {
     Ok((!line.is_empty()).then(|| PathBuf::from(line)))
 }
 
+#[cfg(feature = "onnx")]
 /// The process's ONNX Runtime: the loaded library and its environment.
 #[derive(Debug)]
 pub struct Runtime {
@@ -315,8 +317,10 @@ pub struct Runtime {
     pub environment: ort::environment::Environment,
 }
 
+#[cfg(feature = "onnx")]
 static RUNTIME: OnceLock<Result<Runtime, LibraryError>> = OnceLock::new();
 
+#[cfg(feature = "onnx")]
 /// The process's ONNX Runtime, found ([`LibrarySearch::from_process`]) and
 /// loaded on the first call. Thread-safe; later calls return the same
 /// runtime, or the same error.
@@ -327,6 +331,7 @@ pub fn runtime() -> Result<&'static Runtime, LibraryError> {
         .map_err(Clone::clone)
 }
 
+#[cfg(feature = "onnx")]
 fn load(library: FoundLibrary) -> Result<Runtime, LibraryError> {
     let builder = ort::init_from(&library.path).map_err(|e| LibraryError::Load {
         path: library.path.clone(),
