@@ -12,7 +12,7 @@ export PATH := $(HOME)/.cargo/bin:$(PATH)
 export XDG_RUNTIME_DIR ?= /tmp/gucr-runtime-$(shell id -u)
 _xdg := $(shell mkdir -p -m 700 $(XDG_RUNTIME_DIR))
 
-.PHONY: all setup build demo demo-pose test test-rust test-python lint check-deps bench bench-pnp bench-pnp-quick help
+.PHONY: all setup build demo demo-pose test test-rust test-python test-web lint check-deps bench bench-pnp bench-pnp-quick help
 
 all: build
 
@@ -20,6 +20,7 @@ help:
 	@echo "make demo       build, make a synthetic city and its map, localise its queries, print the metrics"
 	@echo "make demo-pose  the pose engine alone on generated problems"
 	@echo "make test       every test: fmt, clippy, layering, cargo tests, pytest"
+	@echo "make test-web   the web viewer (wasm32) served by gucr view --serve, checked in headless Chromium"
 	@echo "make bench      criterion benchmarks of the pose engine"
 	@echo "make bench-pnp  gucr against OpenCV, PoseLib and pycolmap on the same problems (--quick: make bench-pnp-quick)"
 
@@ -80,6 +81,11 @@ test-python:
 
 test: setup lint check-deps test-rust test-python
 	@echo "[test] all passed"
+
+# The web viewer in headless Chromium (not in `make test`: needs chromium and
+# a release wasm build): build, serve a tiny city, check the screenshot.
+test-web:
+	@crates/gucr-view/web/test-web.sh
 
 bench: setup
 	@$(CARGO) bench -p gucr-core --bench pose

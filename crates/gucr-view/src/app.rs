@@ -4,8 +4,6 @@
 //! legend, the sequence slider and the sortable query list; the selected
 //! query shows its panorama with its predicted labels overlaid.
 
-use std::sync::Arc;
-
 use egui::{Color32, RichText, Sense, Vec2};
 use egui_wgpu::CallbackTrait;
 use gucr_core::nalgebra::Vector3;
@@ -202,6 +200,8 @@ pub struct ViewerApp {
     overlay_labels: bool,
     moving_budget: usize,
     top_down: bool,
+    /// Whether the scene came from files on disk (the Reload button).
+    reloadable: bool,
 }
 
 impl ViewerApp {
@@ -252,6 +252,7 @@ impl ViewerApp {
             overlay_labels: true,
             moving_budget: MOVING_POINT_BUDGET,
             top_down: false,
+            reloadable: true,
         }
     }
 
@@ -288,8 +289,21 @@ impl ViewerApp {
         }
     }
 
+    /// Replaces the scene with one loaded elsewhere (the web build fetches
+    /// its files after the app starts), or shows `Err`'s message. Such a
+    /// scene has no files to reload, so the Reload button goes.
+    pub fn set_scene(&mut self, scene: Result<Scene, String>) {
+        self.reloadable = false;
+        self.replace_scene(scene);
+    }
+
     fn reload(&mut self) {
-        match Scene::load(&self.options) {
+        let loaded = Scene::load(&self.options).map_err(|e| e.to_string());
+        self.replace_scene(loaded);
+    }
+
+    fn replace_scene(&mut self, scene: Result<Scene, String>) {
+        match scene {
             Ok(s) => {
                 self.camera = ViewCamera::overview(&s.bounds);
                 self.scene = Some(s);
@@ -297,7 +311,7 @@ impl ViewerApp {
             }
             Err(e) => {
                 self.scene = None;
-                self.load_error = Some(e.to_string());
+                self.load_error = Some(e);
             }
         }
         self.panorama = None;
@@ -321,7 +335,7 @@ impl ViewerApp {
 
     fn side_panel(&mut self, ui: &mut egui::Ui) {
         ui.heading("gucr view");
-        if ui.button("Reload").clicked() {
+        if self.reloadable && ui.button("Reload").clicked() {
             self.reload();
         }
         let Some(scene) = &self.scene else {
@@ -744,7 +758,11 @@ impl eframe::App for ViewerApp {
             if let Some(e) = &self.load_error {
                 ui.add_space(20.0);
                 ui.colored_label(Color32::from_rgb(235, 80, 80), RichText::new(e).size(16.0));
-                ui.label("fix the file and press Reload, or restart with other arguments");
+                ui.label(if self.reloadable {
+                    "fix the file and press Reload, or restart with other arguments"
+                } else {
+                    "open other files (the file pickers above), or another ?map=...&results=... URL"
+                });
             } else {
                 self.view_3d(ui);
             }
@@ -798,6 +816,7 @@ pub fn panorama_image(
 }
 
 /// Opens the desktop window (needs a display).
+#[cfg(not(target_arch = "wasm32"))]
 pub fn run_native(options: LoadOptions) -> Result<(), ViewError> {
     let native = eframe::NativeOptions {
         viewport: egui::ViewportBuilder::default()
@@ -806,7 +825,7 @@ pub fn run_native(options: LoadOptions) -> Result<(), ViewError> {
         renderer: eframe::Renderer::Wgpu,
         ..Default::default()
     };
-    let options = Arc::new(options);
+    let options = std::sync::Arc::new(options);
     eframe::run_native(
         "gucr view",
         native,

@@ -9,21 +9,32 @@
 //! - [`app`]: the eframe desktop app (3D view through an egui_wgpu paint
 //!   callback, query list, panorama, sequence slider, layers, legend).
 //! - [`screenshot`]: `gucr view --screenshot`, no display needed.
+//! - `web` (wasm32 only): the same app in a browser through WebGL2, loading
+//!   a map and results by URL or file picker; `web/index.html` is its page
+//!   and `scripts/build-web.sh` builds it into `target/web/`.
+//! - [`serve`]: `gucr view --serve`, a small HTTP server of the web build
+//!   and the data on 127.0.0.1.
 #![warn(missing_docs)]
 
 pub mod app;
 pub mod error;
 pub mod render;
 pub mod scene;
+#[cfg(not(target_arch = "wasm32"))]
+pub mod serve;
 pub mod view_camera;
+#[cfg(target_arch = "wasm32")]
+pub mod web;
 
 use std::path::Path;
 use std::str::FromStr;
 
-pub use app::{ViewerApp, run_native};
+pub use app::ViewerApp;
+#[cfg(not(target_arch = "wasm32"))]
+pub use app::run_native;
 pub use error::ViewError;
 pub use render::{HeadlessGpu, RenderSettings, SceneRenderer};
-pub use scene::{LoadOptions, Scene};
+pub use scene::{LoadOptions, ResultFiles, Scene};
 pub use view_camera::ViewCamera;
 
 /// Where the screenshot camera looks from.

@@ -34,6 +34,18 @@ pub struct LoadOptions {
     pub database: Option<PathBuf>,
 }
 
+/// The files of a results folder of `gucr localise --out`, already read
+/// (fetched by the web build, or picked by the user).
+#[derive(Debug, Clone, Default)]
+pub struct ResultFiles {
+    /// Where they came from (a URL or a folder name), for messages.
+    pub source: String,
+    /// `poses.jsonl`.
+    pub poses_jsonl: String,
+    /// `points.ply`, when the results have one.
+    pub points_ply: Option<Vec<u8>>,
+}
+
 /// The map's point cloud.
 #[derive(Debug, Clone, Default)]
 pub struct MapPoints {
@@ -186,8 +198,50 @@ impl Scene {
     /// (no database found, no `points.ply`) become [`Scene::warnings`].
     pub fn load(options: &LoadOptions) -> Result<Self, ViewError> {
         let map = GMap::open(&options.map)?;
+        let mut scene = Self::from_map(&map, options.map.clone());
+        scene.load_database(&map, options)?;
+        scene.compute_bounds();
+        if let Some(results) = &options.results {
+            scene.load_results(&map, results, options.gt.as_deref())?;
+        } else if let Some(gt) = &options.gt {
+            scene.query_dataset = Some(open_dataset(gt)?);
+        }
+        Ok(scene)
+    }
+
+    /// A scene from files already in memory (the web build): the map's bytes
+    /// (`map_name` is its URL or file name, for messages) and optionally a
+    /// results folder's files. There is no database trail and no ground
+    /// truth: those live in dataset folders, which a browser cannot read.
+    pub fn from_bytes(
+        map_name: &str,
+        map_bytes: &[u8],
+        results: Option<&ResultFiles>,
+    ) -> Result<Self, ViewError> {
+        let map = GMap::from_bytes(map_bytes)?;
+        let mut scene = Self::from_map(&map, PathBuf::from(map_name));
+        scene.compute_bounds();
+        if let Some(r) = results {
+            let dir = Path::new(&r.source);
+            let poses_path = dir.join("poses.jsonl");
+            scene.parse_poses(&r.poses_jsonl, &poses_path)?;
+            scene.check_poses_in_map(&poses_path, &scene.map_path)?;
+            let ply = dir.join("points.ply");
+            match &r.points_ply {
+                Some(bytes) => scene.predicted = Some(scene.parse_predicted(bytes, &ply)?),
+                None => scene.warnings.push(format!(
+                    "{} is absent: no cumulative point cloud",
+                    ply.display()
+                )),
+            }
+        }
+        Ok(scene)
+    }
+
+    /// The map's labels, points and cuboids.
+    fn from_map(map: &GMap, map_path: PathBuf) -> Self {
         let mut scene = Self {
-            map_path: options.map.clone(),
+            map_path,
             labels: map.labels().clone(),
             ..Self::default()
         };
@@ -203,14 +257,7 @@ impl Scene {
             };
         }
         scene.cuboids = map.cuboids().map(<[Cuboid]>::to_vec).unwrap_or_default();
-        scene.load_database(&map, options)?;
-        scene.compute_bounds();
-        if let Some(results) = &options.results {
-            scene.load_results(&map, results, options.gt.as_deref())?;
-        } else if let Some(gt) = &options.gt {
-            scene.query_dataset = Some(open_dataset(gt)?);
-        }
-        Ok(scene)
+        scene
     }
 
     fn load_database(&mut self, map: &GMap, options: &LoadOptions) -> Result<(), ViewError> {
@@ -281,28 +328,7 @@ impl Scene {
         {
             check_same_map(map, &options_map(map), recorded, &metrics_path)?;
         }
-        for (line_no, line) in text.lines().enumerate() {
-            if line.trim().is_empty() {
-                continue;
-            }
-            let bad = |message: String| ViewError::BadResults {
-                path: poses_path.clone(),
-                message: format!("line {}: {message}", line_no + 1),
-            };
-            let v: Value = serde_json::from_str(line).map_err(|e| {
-                bad(format!(
-                    "not JSON ({e}); is this a poses.jsonl of `gucr localise --out`?"
-                ))
-            })?;
-            self.queries
-                .push(parse_query(&v, self.queries.len()).map_err(bad)?);
-        }
-        if self.queries.is_empty() {
-            return Err(ViewError::BadResults {
-                path: poses_path,
-                message: "no queries; run `gucr localise` again".into(),
-            });
-        }
+        self.parse_poses(&text, &poses_path)?;
         // Ground truth: the flag, else what the results recorded.
         let gt_dir = gt.map(Path::to_path_buf).or_else(|| {
             metrics
@@ -336,10 +362,14 @@ impl Scene {
             }
             self.query_dataset = Some(dataset);
         }
-        self.check_poses_in_map(&poses_path, map)?;
+        self.check_poses_in_map(&poses_path, map.source())?;
         let ply = results.join("points.ply");
         if ply.exists() {
-            self.predicted = Some(self.load_predicted(&ply)?);
+            let bytes = std::fs::read(&ply).map_err(|source| ViewError::Io {
+                path: ply.clone(),
+                source,
+            })?;
+            self.predicted = Some(self.parse_predicted(&bytes, &ply)?);
         } else {
             self.warnings.push(format!(
                 "{} is absent: no cumulative point cloud",
@@ -349,8 +379,35 @@ impl Scene {
         Ok(())
     }
 
+    /// Reads `poses.jsonl` (named `poses_path` in messages) into the queries.
+    fn parse_poses(&mut self, text: &str, poses_path: &Path) -> Result<(), ViewError> {
+        for (line_no, line) in text.lines().enumerate() {
+            if line.trim().is_empty() {
+                continue;
+            }
+            let bad = |message: String| ViewError::BadResults {
+                path: poses_path.to_path_buf(),
+                message: format!("line {}: {message}", line_no + 1),
+            };
+            let v: Value = serde_json::from_str(line).map_err(|e| {
+                bad(format!(
+                    "not JSON ({e}); is this a poses.jsonl of `gucr localise --out`?"
+                ))
+            })?;
+            self.queries
+                .push(parse_query(&v, self.queries.len()).map_err(bad)?);
+        }
+        if self.queries.is_empty() {
+            return Err(ViewError::BadResults {
+                path: poses_path.to_path_buf(),
+                message: "no queries; run `gucr localise` again".into(),
+            });
+        }
+        Ok(())
+    }
+
     /// Results of another map put every camera far outside this map.
-    fn check_poses_in_map(&self, poses_path: &Path, map: &GMap) -> Result<(), ViewError> {
+    fn check_poses_in_map(&self, poses_path: &Path, map: &Path) -> Result<(), ViewError> {
         if self.bounds.is_empty() {
             return Ok(());
         }
@@ -364,7 +421,7 @@ impl Scene {
         if !centres.is_empty() && centres.iter().all(|&c| !self.bounds.contains(c, margin)) {
             return Err(ViewError::WrongMap {
                 path: poses_path.to_path_buf(),
-                map: map.source().to_path_buf(),
+                map: map.to_path_buf(),
                 reason: format!(
                     "none of its {} estimated cameras lies within the map's extent",
                     centres.len()
@@ -374,8 +431,9 @@ impl Scene {
         Ok(())
     }
 
-    fn load_predicted(&self, ply: &Path) -> Result<PredictedPoints, ViewError> {
-        let (cloud, extras) = gucr_core::ply::read_ply_with_extras(ply, &["query", "error_m"])?;
+    fn parse_predicted(&self, bytes: &[u8], ply: &Path) -> Result<PredictedPoints, ViewError> {
+        let (cloud, extras) =
+            gucr_core::ply::parse_ply_with_extras(bytes, ply, &["query", "error_m"])?;
         let bad = |message: String| ViewError::BadResults {
             path: ply.to_path_buf(),
             message,

@@ -1,5 +1,6 @@
 //! `gucr view`: the viewer. With `--screenshot` it renders off-screen (no
-//! display needed) and writes a PNG; otherwise it opens the desktop window.
+//! display needed) and writes a PNG; with `--serve` it serves the web build
+//! and the data on 127.0.0.1; otherwise it opens the desktop window.
 
 use std::path::PathBuf;
 
@@ -48,6 +49,17 @@ pub struct ViewArgs {
     /// Hide the map's point cloud (show cuboids, trails and predictions only).
     #[arg(long)]
     pub no_map_points: bool,
+    /// Serve the web build with the map and results on 127.0.0.1 and print
+    /// its URL (build it first with scripts/build-web.sh or make test-web).
+    #[arg(long, conflicts_with = "screenshot")]
+    pub serve: bool,
+    /// The port for --serve (0: any free one).
+    #[arg(long, default_value_t = 8765, requires = "serve")]
+    pub port: u16,
+    /// The web build folder for --serve (default: $GUCR_WEB_DIR, else
+    /// target/web next to this executable, else ./target/web).
+    #[arg(long, requires = "serve")]
+    pub web_dir: Option<PathBuf>,
 }
 
 /// Runs `gucr view`.
@@ -65,6 +77,9 @@ pub fn run(args: &ViewArgs) -> Result<Outcome> {
         gt: args.gt.clone(),
         database: args.database.clone(),
     };
+    if args.serve {
+        return serve(args);
+    }
     let Some(out) = &args.screenshot else {
         gucr_view::run_native(options)?;
         return Ok(Outcome::Success);
@@ -101,5 +116,35 @@ pub fn run(args: &ViewArgs) -> Result<Outcome> {
         report.coverage * 100.0,
         report.adapter
     );
+    Ok(Outcome::Success)
+}
+
+/// `gucr view --serve`: runs until interrupted.
+fn serve(args: &ViewArgs) -> Result<Outcome> {
+    if args.gt.is_some() || args.database.is_some() {
+        eprintln!(
+            "warning: the web view shows no ground truth or database trail (a browser cannot read dataset folders); --gt and --database are ignored"
+        );
+    }
+    let web_dir = gucr_view::serve::find_web_build(args.web_dir.as_deref())?;
+    let server = gucr_view::serve::Server::bind(gucr_view::serve::ServeOptions {
+        web_dir: web_dir.clone(),
+        map: args.map.clone(),
+        results: args.results.clone(),
+        port: args.port,
+    })?;
+    eprintln!(
+        "serving {} with {}{} (Ctrl-C stops)",
+        web_dir.display(),
+        args.map.display(),
+        args.results
+            .as_ref()
+            .map(|r| format!(" and {}", r.display()))
+            .unwrap_or_default()
+    );
+    // The URL alone on stdout, so that scripts can read it.
+    println!("{}", server.url());
+    std::io::Write::flush(&mut std::io::stdout()).context("cannot write the URL to stdout")?;
+    server.run();
     Ok(Outcome::Success)
 }

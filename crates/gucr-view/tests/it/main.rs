@@ -5,3 +5,4 @@ mod fixture;
 mod load;
 mod render;
 mod snapshot;
+mod web;

@@ -1,0 +1,84 @@
+#!/usr/bin/env python3
+"""Checks a headless-Chromium screenshot of the web viewer shows the scene.
+
+Usage: check_screenshot.py SHOT.png WIDTH HEIGHT
+
+Fails (exit 1) unless the PNG has that size, is not one uniform colour, and
+its 3D view (the canvas right of the side panel) has enough pixels that are
+not the renderer's background, in enough distinct colours (label colours of
+points, red/green/yellow trails) - a blank canvas, an egui error message or a
+page that never loaded all fail. Standard library only (zlib PNG decoding).
+"""
+
+import struct
+import sys
+import zlib
+
+BACKGROUND = (18, 20, 26)  # gucr_view::render::BACKGROUND
+BAR_PX = 30  # the page's file-picker bar (CSS pixels, device scale 1)
+SIDE_PANEL_PX = 400  # the egui side panel is 380 px wide
+
+
+def read_png(path):
+    data = open(path, "rb").read()
+    if data[:8] != b"\x89PNG\r\n\x1a\n":
+        raise SystemExit(f"{path}: not a PNG")
+    pos, idat, header = 8, b"", None
+    while pos < len(data):
+        (length,) = struct.unpack(">I", data[pos : pos + 4])
+        kind, body = data[pos + 4 : pos + 8], data[pos + 8 : pos + 8 + length]
+        pos += 12 + length
+        if kind == b"IHDR":
+            header = struct.unpack(">IIBBBBB", body)
+        elif kind == b"IDAT":
+            idat += body
+    width, height, depth, colour, _, _, interlace = header
+    if depth != 8 or colour not in (2, 6) or interlace:
+        raise SystemExit(f"{path}: unsupported PNG (depth {depth}, colour {colour})")
+    bpp = 3 if colour == 2 else 4
+    raw, stride = zlib.decompress(idat), width * bpp
+    rows, prev = [], bytearray(stride)
+    for y in range(height):
+        f, line = raw[y * (stride + 1)], bytearray(raw[y * (stride + 1) + 1 : (y + 1) * (stride + 1)])
+        for i in range(stride):
+            a = line[i - bpp] if i >= bpp else 0
+            b, c = prev[i], prev[i - bpp] if i >= bpp else 0
+            if f == 1:
+                line[i] = (line[i] + a) & 255
+            elif f == 2:
+                line[i] = (line[i] + b) & 255
+            elif f == 3:
+                line[i] = (line[i] + (a + b) // 2) & 255
+            elif f == 4:
+                p = a + b - c
+                pa, pb, pc = abs(p - a), abs(p - b), abs(p - c)
+                line[i] = (line[i] + (a if pa <= pb and pa <= pc else b if pb <= pc else c)) & 255
+        rows.append([tuple(line[x * bpp : x * bpp + 3]) for x in range(width)])
+        prev = line
+    return width, height, rows
+
+
+def main():
+    path, want_w, want_h = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
+    width, height, rows = read_png(path)
+    if (width, height) != (want_w, want_h):
+        raise SystemExit(f"{path}: {width}x{height}, expected {want_w}x{want_h}")
+    colours = {p for row in rows for p in row}
+    if len(colours) < 2:
+        raise SystemExit(f"{path}: one uniform colour {colours}: blank page")
+    view = [p for row in rows[BAR_PX + 2 :] for p in row[SIDE_PANEL_PX:]]
+    background = sum(p == BACKGROUND for p in view) / len(view)
+    drawn = [p for p in view if p != BACKGROUND]
+    distinct = len(set(drawn))
+    print(
+        f"{path}: {width}x{height}, {len(colours)} colours; 3D view: "
+        f"{background:.1%} background, {len(drawn) / len(view):.1%} drawn in {distinct} colours"
+    )
+    if background < 0.1:
+        raise SystemExit("the 3D view is not showing: too little of the renderer's background")
+    if len(drawn) / len(view) < 0.01 or distinct < 16:
+        raise SystemExit("the 3D view shows no scene: too few drawn pixels or colours")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,42 @@
+#!/usr/bin/env bash
+# Builds the web viewer (gucr-view for wasm32 + WebGL2) into target/web/:
+# index.html, gucr_view.js and gucr_view_bg.wasm. Installs what is missing:
+# the rustup target wasm32-unknown-unknown and wasm-bindgen-cli 0.2.130 (the
+# version of the wasm-bindgen crate in Cargo.lock; they must match).
+#
+# Usage: scripts/build-web.sh            (release, as shipped)
+#        WEB_PROFILE=dev scripts/build-web.sh   (quicker build, slower app)
+# Serve it with `gucr view --serve --map M --results O`; `make test-web`
+# builds it and checks it renders in headless Chromium.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+WASM_BINDGEN_VERSION=0.2.130
+PROFILE=${WEB_PROFILE:-release}
+
+if ! rustup target list --installed | grep -qx wasm32-unknown-unknown; then
+  echo "[build-web] rustup target add wasm32-unknown-unknown"
+  rustup target add wasm32-unknown-unknown
+fi
+if ! wasm-bindgen --version 2>/dev/null | grep -q " ${WASM_BINDGEN_VERSION}\$"; then
+  echo "[build-web] cargo install wasm-bindgen-cli --version ${WASM_BINDGEN_VERSION} (a few minutes, once)"
+  cargo install wasm-bindgen-cli --version "${WASM_BINDGEN_VERSION}"
+fi
+
+TARGET_DIR=${CARGO_TARGET_DIR:-target}
+case "$PROFILE" in
+  dev) PROFILE_DIR=debug ;;
+  *) PROFILE_DIR=$PROFILE ;;
+esac
+
+echo "[build-web] cargo rustc -p gucr-view --lib --target wasm32-unknown-unknown --profile ${PROFILE}"
+# The cdylib is asked for here only, so that native builds link no extra .so.
+cargo rustc -p gucr-view --lib --target wasm32-unknown-unknown --profile "$PROFILE" \
+  --crate-type cdylib
+
+OUT="$TARGET_DIR/web"
+mkdir -p "$OUT"
+wasm-bindgen --target web --no-typescript --out-dir "$OUT" \
+  "$TARGET_DIR/wasm32-unknown-unknown/$PROFILE_DIR/gucr_view.wasm"
+cp crates/gucr-view/web/index.html "$OUT/index.html"
+echo "[build-web] wrote $OUT: $(du -sh "$OUT/gucr_view_bg.wasm" | cut -f1) of wasm"
