@@ -14,6 +14,7 @@
 use std::path::{Path, PathBuf};
 
 use gucr_core::dataset::Dataset;
+use gucr_core::map::gmap::section;
 use gucr_core::map::{Cuboid, GMap};
 use gucr_core::nalgebra::Vector3;
 use gucr_core::{LabelId, LabelTable, Pose};
@@ -500,8 +501,8 @@ fn options_map(map: &GMap) -> PathBuf {
     map.source().to_path_buf()
 }
 
-/// When `metrics.json` names a map that exists and differs in content from
-/// ours, the results belong to another map.
+/// When `metrics.json` names a map that exists and is of another city (other
+/// labels, camera or instances) than ours, the results belong to another map.
 fn check_same_map(
     map: &GMap,
     map_path: &Path,
@@ -518,14 +519,20 @@ fn check_same_map(
     {
         return Ok(());
     }
+    // The same city: the same label table, camera and instances. The point
+    // cloud, cuboids, statistics, network and provenance may differ, so a
+    // network map's results (often built without points) show on the
+    // point-cloud map of the same city.
+    let crc = |m: &GMap, name: &str| {
+        m.sections()
+            .iter()
+            .find(|s| s.name == name)
+            .map(|s| s.crc32)
+    };
     let same = match GMap::open(&other) {
-        Ok(o) => {
-            o.sections().len() == map.sections().len()
-                && o.sections()
-                    .iter()
-                    .zip(map.sections())
-                    .all(|(x, y)| x.crc32 == y.crc32 || x.name == "provenance")
-        }
+        Ok(o) => [section::LABELS, section::CAMERA, section::INSTANCE_LABEL]
+            .iter()
+            .all(|name| crc(&o, name) == crc(map, name)),
         Err(_) => true,
     };
     if same {
