@@ -1,10 +1,8 @@
 """Training data: a gucr dataset folder and a map's whitening statistics turned
 into a cache at the network's input/output resolution.
 
-Reading goes through the ``gucr`` Python bindings when they are installed
-(``gucr.Dataset``, ``gucr.Map``); otherwise a numpy/Pillow reader of the
-dataset layout of ``docs/dataset.md`` and the numpy ``.gmap`` reader
-(``crates/gucr-py/python/gucr/gmap.py``) are used. Both give the same arrays.
+Reading goes through the ``gucr`` Python bindings (``gucr.Dataset``,
+``gucr.Map``): the same readers as the engine, no second copy here.
 
 The cache (``.npz``) holds, for ``N`` frames at input ``W x H`` and output
 ``w x h = W/s x H/s``:
@@ -26,9 +24,7 @@ The cache (``.npz``) holds, for ``N`` frames at input ``W x H`` and output
 
 from __future__ import annotations
 
-import json
 import math
-import sys
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -140,28 +136,16 @@ class MapStats:
     instance_whitening: np.ndarray  # (K, 3, 3)
 
 
-def _import_gmap_reader():
+def _gucr():
+    """The gucr bindings: the one reader of datasets and maps the trainer uses."""
     try:
         import gucr  # noqa: PLC0415
-
-        if hasattr(gucr, "Map"):
-            return gucr, True
-    except ImportError:
-        pass
-    here = Path(__file__).resolve()
-    for parent in here.parents:
-        candidate = parent / "crates" / "gucr-py" / "python"
-        if (candidate / "gucr" / "gmap.py").exists():
-            sys.path.insert(0, str(candidate))
-            try:
-                from gucr import gmap  # noqa: PLC0415
-            finally:
-                sys.path.pop(0)
-            return gmap, False
-    raise DataError(
-        "cannot read .gmap maps: install the gucr bindings (pip install ./crates/gucr-py) "
-        "or run from the gucr repository (crates/gucr-py/python/gucr/gmap.py)"
-    )
+    except ImportError as e:
+        raise DataError(
+            "the trainer reads datasets and maps through the gucr bindings: "
+            "pip install ./crates/gucr-py (make test installs them into .venv)"
+        ) from e
+    return gucr
 
 
 def read_map_stats(path: str | Path) -> MapStats:
@@ -169,118 +153,30 @@ def read_map_stats(path: str | Path) -> MapStats:
     path = Path(path)
     if not path.is_file():
         raise DataError(f"map {path} does not exist: build it with `gucr map build DATASET --out {path}`")
-    module, is_bindings = _import_gmap_reader()
-    if is_bindings:
-        m = module.Map.open(str(path))
-        labels = m.labels
-        return MapStats(
-            num_labels=len(labels),
-            is_instance=np.asarray(labels.is_instance, dtype=bool),
-            label_names=list(labels.names),
-            instance_labels=np.asarray(m.instance_labels, dtype=np.int64),
-            instance_mean=np.asarray(m.instance_mean, dtype=np.float64),
-            instance_unwhitening=np.asarray(m.instance_unwhitening, dtype=np.float64),
-            instance_whitening=np.asarray(m.instance_whitening, dtype=np.float64),
-        )
+    gucr = _gucr()
     try:
-        m = module.read_gmap(path)
-    except module.GMapError as e:
+        m = gucr.Map.open(str(path))
+    except gucr.GucrError as e:
         raise DataError(str(e)) from e
-    table = m.labels["labels"] if isinstance(m.labels, dict) else m.labels
+    labels = m.labels
     return MapStats(
-        num_labels=len(table),
-        is_instance=np.array([bool(e["is_instance"]) for e in table]),
-        label_names=[e["name"] for e in table],
-        instance_labels=np.asarray(m.instances["label"], dtype=np.int64),
-        instance_mean=np.asarray(m.instances["mean"], dtype=np.float64),
-        instance_unwhitening=np.asarray(m.instances["unwhitening"], dtype=np.float64),
-        instance_whitening=np.asarray(m.instances["whitening"], dtype=np.float64),
+        num_labels=len(labels),
+        is_instance=np.asarray(labels.is_instance, dtype=bool),
+        label_names=list(labels.names),
+        instance_labels=np.asarray(m.instance_labels, dtype=np.int64),
+        instance_mean=np.asarray(m.instance_mean, dtype=np.float64),
+        instance_unwhitening=np.asarray(m.instance_unwhitening, dtype=np.float64),
+        instance_whitening=np.asarray(m.instance_whitening, dtype=np.float64),
     )
 
 
-class DatasetFolder:
-    """A gucr dataset folder read with numpy and Pillow (layout: docs/dataset.md)."""
-
-    def __init__(self, root: str | Path):
-        self.root = Path(root)
-        meta_path = self.root / "dataset.json"
-        if not meta_path.is_file():
-            raise DataError(
-                f"{self.root} is not a gucr dataset folder (no dataset.json): "
-                "make one with `gucr synth` or `gucr import`"
-            )
-        try:
-            self.meta = json.loads(meta_path.read_text())
-            camera = json.loads((self.root / "camera.json").read_text())
-            labels = json.loads((self.root / "labels.json").read_text())["labels"]
-            poses = json.loads((self.root / "poses.json").read_text())["frames"]
-        except (OSError, ValueError, KeyError) as e:
-            raise DataError(f"{self.root}: cannot read its dataset files ({e}); regenerate the folder") from e
-        if camera.get("model") != "equirectangular":
-            raise DataError(f"{self.root}: camera model {camera.get('model')!r}; the trainer needs equirectangular panoramas")
-        self.width, self.height = int(camera["width"]), int(camera["height"])
-        self.label_names = [e["name"] for e in labels]
-        self.is_instance = np.array([bool(e["is_instance"]) for e in labels])
-        self.names = [f["name"] for f in poses]
-        self.poses = [
-            (quaternion_to_matrix(f["camera_from_world"]["quaternion_wxyz"]), np.asarray(f["camera_from_world"]["translation"], float))
-            for f in poses
-        ]
-        enc = self.meta.get("depth_encoding", {"type": "log16", "min_m": 0.05, "max_m": 5000.0})
-        if enc.get("type") != "log16":
-            raise DataError(f"{self.root}: depth encoding {enc.get('type')!r} is not log16")
-        self.depth_min, self.depth_max = float(enc["min_m"]), float(enc["max_m"])
-        ext = self.meta.get("image_format", {}).get("type", "png")
-        self.image_ext = "jpg" if ext in ("jpeg", "jpg") else "png"
-
-    def __len__(self) -> int:
-        return len(self.names)
-
-    def _png(self, folder: str, i: int) -> np.ndarray:
-        from PIL import Image  # noqa: PLC0415
-
-        ext = self.image_ext if folder == "images" else "png"
-        path = self.root / folder / f"{self.names[i]}.{ext}"
-        try:
-            with Image.open(path) as im:
-                if folder == "images":
-                    return np.asarray(im.convert("RGB"))
-                return np.asarray(im).astype(np.uint16)
-        except OSError as e:
-            raise DataError(f"cannot read {path}: {e}") from e
-
-    def load_rgb(self, i: int) -> np.ndarray:
-        """``(H, W, 3) uint8``."""
-        return self._png("images", i)
-
-    def load_labels(self, i: int) -> np.ndarray:
-        """``(H, W) uint16`` label ids."""
-        return self._png("labels", i)
-
-    def load_scene_coordinates(self, i: int) -> np.ndarray:
-        """``(H, W, 3) float32`` world coordinates, NaN where there is no surface."""
-        v = self._png("depth", i).astype(np.float64)
-        depth = np.where(v == 0, np.nan, self.depth_min * (self.depth_max / self.depth_min) ** ((v - 1) / 65534.0))
-        r, t = self.poses[i]
-        centre = -r.T @ t
-        rays = equirect_bearings(self.width, self.height).astype(np.float64) @ r  # rows: R^T b
-        return (centre + depth[..., None] * rays).astype(np.float32)
-
-    def camera_from_world(self, i: int) -> tuple[np.ndarray, np.ndarray]:
-        """``(R (3,3), t (3,))`` with ``x_cam = R x_world + t``."""
-        return self.poses[i]
-
-
 def open_dataset(root: str | Path):
-    """The dataset through the gucr bindings when present, else :class:`DatasetFolder`."""
+    """The dataset folder through the gucr bindings (``gucr.Dataset``)."""
+    gucr = _gucr()
     try:
-        import gucr  # noqa: PLC0415
-
-        if hasattr(gucr, "Dataset"):
-            return _BindingsDataset(gucr.Dataset(str(root)))
-    except ImportError:
-        pass
-    return DatasetFolder(root)
+        return _BindingsDataset(gucr.Dataset(str(root)))
+    except gucr.GucrError as e:
+        raise DataError(str(e)) from e
 
 
 class _BindingsDataset:

@@ -105,7 +105,7 @@ def test_a_cache_for_another_geometry_is_refused(tiny_cache):
 
 
 def test_a_folder_that_is_not_a_dataset_is_refused(tmp_path):
-    from gucr_train.data import DatasetFolder
+    from gucr_train.data import open_dataset
 
-    with pytest.raises(DataError, match="no dataset.json"):
-        DatasetFolder(tmp_path)
+    with pytest.raises(DataError, match="dataset.json"):
+        open_dataset(tmp_path)
