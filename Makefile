@@ -75,7 +75,7 @@ demo-pose: build
 # The committed default map: the trainer's CPU configuration (train/README.md)
 # on the demo city's database, then gucr localise on its track queries.
 TRAIN_DEFAULT := out/train-default
-train-default: demo
+train-default: demo py-wheel
 	@echo "[train-default] python -m gucr_train (CPU configuration) -> $(TRAIN_DEFAULT)"
 	@$(GUCR) map build $(DEMO_CITY)/database --out $(DEMO_CITY)/city-nopoints.gmap --no-points --overwrite
 	@PYTHONPATH=train $(PY) -m gucr_train --data $(DEMO_CITY)/database --map $(DEMO_CITY)/city-nopoints.gmap \
