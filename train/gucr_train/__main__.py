@@ -27,7 +27,12 @@ def main(argv: list[str] | None = None) -> int:
         except ExportError as e:
             print(f"gucr_train: error: {e}", file=sys.stderr)
             return 1
-        print(json.dumps({"map": str(out), "onnx": str(onnx_path), "onnx_max_abs_diff": diff}))
+        report = {"map": str(out), "onnx": str(onnx_path), "onnx_max_abs_diff": diff}
+        if config.calibrate_percentile > 0:
+            from .calibrate import calibrate  # noqa: PLC0415
+
+            report["calibration"] = calibrate(out, config.data, None, config.holdout_every, config.calibrate_percentile)
+        print(json.dumps(report))
     if result["history"]:
         print(json.dumps({"final": result["history"][-1]}))
     return 0

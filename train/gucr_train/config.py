@@ -100,6 +100,13 @@ class TrainConfig:
     export_map: str = field(
         default="", metadata={"help": "after training, export ONNX and write this .gmap (map + network)"}
     )
+    calibrate_percentile: float = field(
+        default=75.0,
+        metadata={
+            "help": "after export, set the map's RANSAC inlier threshold to this percentile of the network's angular "
+            "errors on the held-out frames (gucr_train.calibrate; 0: keep the map's threshold, the paper's 0.22 deg)"
+        },
+    )
     quiet: bool = field(default=False, metadata={"help": "no progress bar"})
 
     def validate(self) -> None:
@@ -120,6 +127,8 @@ class TrainConfig:
             raise ValueError(f"--dropout {self.dropout}: must be in [0, 1)")
         if self.lr <= 0:
             raise ValueError(f"--lr {self.lr}: must be positive")
+        if not 0.0 <= self.calibrate_percentile <= 100.0:
+            raise ValueError(f"--calibrate-percentile {self.calibrate_percentile}: must be in [0, 100] (0: no calibration)")
         if self.epochs < 1 and self.max_steps < 1:
             raise ValueError("--epochs and --max-steps are both 0: give one of them")
 

@@ -101,6 +101,27 @@ pub enum MapCommand {
         #[arg(long)]
         overwrite: bool,
     },
+    /// Print a map's RANSAC defaults (which `gucr localise` starts from), or
+    /// write a copy of the map with some of them changed.
+    Ransac {
+        /// The map file.
+        map: PathBuf,
+        /// Inlier threshold on the angular error, degrees.
+        #[arg(long)]
+        threshold_deg: Option<f64>,
+        /// Iterations at most.
+        #[arg(long)]
+        max_iterations: Option<usize>,
+        /// Fewest inliers for a pose to count as localised.
+        #[arg(long)]
+        min_inliers: Option<usize>,
+        /// Where to write the changed map (needed with any change).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Replace an existing output file.
+        #[arg(long)]
+        overwrite: bool,
+    },
     /// Check a .gmap file and print what it holds.
     ///
     /// Prints the camera, network input, labels, instances, points, cuboids,
@@ -184,9 +205,22 @@ pub struct LocaliseArgs {
     /// Seed of RANSAC and of the oracle's noise.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// The paper's RANSAC: exactly 1000 iterations (no adaptive stopping).
-    #[arg(long)]
+    /// The paper's RANSAC: exactly 1000 iterations, no adaptive stopping,
+    /// inliers under 0.22 degrees (whatever the map says).
+    #[arg(long, conflicts_with_all = ["threshold_deg", "max_iterations"])]
     pub paper: bool,
+    /// RANSAC inlier threshold on the angular error, degrees (default: the
+    /// map's, which the trainer calibrates to its network; 0.22 in maps
+    /// without a network).
+    #[arg(long)]
+    pub threshold_deg: Option<f64>,
+    /// RANSAC iterations at most (default: the map's, 1000).
+    #[arg(long)]
+    pub max_iterations: Option<usize>,
+    /// Fewest inliers a pose needs to count as localised (default: the
+    /// map's, 6).
+    #[arg(long)]
+    pub min_inliers: Option<usize>,
     /// Use at most this many correspondences per query (0: all instance pixels).
     #[arg(long, default_value_t = 20_000)]
     pub max_correspondences: usize,

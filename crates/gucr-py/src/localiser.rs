@@ -8,7 +8,7 @@ use gucr_core::localise::LocaliseOptions;
 use gucr_core::map::GMap;
 use gucr_core::model::pipeline::{ImageInput, ImageLocaliseOptions, localise_image};
 use gucr_core::model::{Network, NetworkOptions, RgbImage};
-use gucr_core::pose::{AbsolutePoseOptions, RansacOptions};
+use gucr_core::pose::AbsolutePoseOptions;
 use gucr_core::unwhiten::{InstanceTable, unwhiten_image};
 use pyo3::prelude::*;
 use pyo3::types::{PyBytes, PyDict};
@@ -109,8 +109,7 @@ impl Localiser {
                 },
             )
             .map_err(|e| errors::model(&e))?;
-            let mut ransac: RansacOptions =
-                serde_json::from_value(map.ransac().clone()).unwrap_or_default();
+            let mut ransac = map.ransac_options().map_err(|e| errors::map(&e))?;
             if let Some(seed) = seed {
                 ransac.seed = seed;
             }

@@ -6,6 +6,7 @@ use std::path::{Path, PathBuf};
 use gucr_core::dataset::Dataset;
 use gucr_core::map::{Cuboid, GMap, MapBuildOptions, WhiteningOptions, build_map, provenance_now};
 use gucr_core::model::{Network, NetworkContract, NetworkOptions};
+use gucr_core::pose::RansacOptions;
 use pyo3::exceptions::PyFileExistsError;
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
@@ -139,6 +140,54 @@ impl Map {
         let contract: NetworkContract = crate::json::from_python(contract, "contract")?;
         refuse_to_overwrite(&out_path, overwrite)?;
         py.detach(move || add_network(&map_path, &onnx_path, contract, &out_path))
+    }
+
+    /// Writes a copy of the map `map_path` to `out_path` whose RANSAC
+    /// defaults (what `gucr localise` and `Localiser` start from) are the
+    /// map's with `options` (a dict of `Map.ransac` keys, e.g.
+    /// `{"threshold_deg": 6.0}`) changed, like `gucr map ransac`.
+    /// Refuses to replace an existing `out_path` unless `overwrite=True`.
+    #[staticmethod]
+    #[pyo3(signature = (map_path, out_path, options, overwrite = false, note = None))]
+    fn set_ransac(
+        py: Python<'_>,
+        map_path: PathBuf,
+        out_path: PathBuf,
+        options: &Bound<'_, PyAny>,
+        overwrite: bool,
+        note: Option<&Bound<'_, PyAny>>,
+    ) -> PyResult<()> {
+        let change: serde_json::Value = crate::json::from_python(options, "options")?;
+        let note: serde_json::Value = match note {
+            Some(n) => crate::json::from_python(n, "note")?,
+            None => serde_json::json!({ "set_by": "gucr.Map.set_ransac", "at": provenance_now() }),
+        };
+        refuse_to_overwrite(&out_path, overwrite)?;
+        py.detach(move || {
+            let map = GMap::open(&map_path).map_err(|e| errors::map(&e))?;
+            let mut merged =
+                serde_json::to_value(map.ransac_options().map_err(|e| errors::map(&e))?)
+                    .map_err(|e| errors::MapError::new_err(e.to_string()))?;
+            let Some(fields) = change.as_object() else {
+                return Err(errors::MapError::new_err(
+                    "options must be a dict of RANSAC options (the keys of Map.ransac)",
+                ));
+            };
+            for (k, v) in fields {
+                if merged.get(k).is_none() {
+                    return Err(errors::MapError::new_err(format!(
+                        "unknown RANSAC option {k:?}; the options are the keys of Map.ransac"
+                    )));
+                }
+                merged[k] = v.clone();
+            }
+            let options: RansacOptions = serde_json::from_value(merged)
+                .map_err(|e| errors::MapError::new_err(format!("invalid RANSAC options: {e}")))?;
+            let new = map
+                .with_ransac(&options, note)
+                .map_err(|e| errors::map(&e))?;
+            new.write(&out_path).map_err(|e| errors::map(&e))
+        })
     }
 
     /// Builds the map of the dataset folder `dataset_root` from its labelled

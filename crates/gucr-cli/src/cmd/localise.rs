@@ -313,7 +313,7 @@ pub fn run(args: &LocaliseArgs) -> Result<Outcome> {
         coord_noise_m: args.noise_m,
         label_error_rate: args.label_error,
     };
-    let (ransac, options) = localise_options(args)?;
+    let (ransac, options) = localise_options(args, &map)?;
     let out = out_dir(args)?;
     let names: Vec<String> = dataset.frames().iter().map(|f| f.name.clone()).collect();
     let manifest = manifest(
@@ -362,17 +362,34 @@ pub fn run(args: &LocaliseArgs) -> Result<Outcome> {
     )
 }
 
-/// The pose options of the flags (RANSAC per query, on its thread: queries
-/// run in parallel).
-pub(super) fn localise_options(args: &LocaliseArgs) -> Result<(RansacOptions, LocaliseOptions)> {
-    let ransac = RansacOptions {
-        adaptive: !args.paper,
-        seed: args.seed,
-        // Queries run in parallel; each RANSAC stays on its thread.
-        parallel: false,
-        ..RansacOptions::default()
-    };
-    ransac.validate()?;
+/// The pose options: the map's RANSAC defaults, overridden by the flags
+/// (RANSAC per query, on its thread: queries run in parallel).
+pub(super) fn localise_options(
+    args: &LocaliseArgs,
+    map: &GMap,
+) -> Result<(RansacOptions, LocaliseOptions)> {
+    let mut ransac = map.ransac_options()?;
+    if args.paper {
+        let paper = RansacOptions::default();
+        ransac.adaptive = false;
+        ransac.max_iterations = paper.max_iterations;
+        ransac.threshold_deg = paper.threshold_deg;
+    }
+    if let Some(t) = args.threshold_deg {
+        ransac.threshold_deg = t;
+    }
+    if let Some(n) = args.max_iterations {
+        ransac.max_iterations = n;
+    }
+    if let Some(n) = args.min_inliers {
+        ransac.min_inliers = n;
+    }
+    ransac.seed = args.seed;
+    // Queries run in parallel; each RANSAC stays on its thread.
+    ransac.parallel = false;
+    ransac
+        .validate()
+        .context("in the RANSAC options (--threshold-deg, --max-iterations, --min-inliers)")?;
     let options = LocaliseOptions {
         pose: AbsolutePoseOptions {
             ransac: ransac.clone(),

@@ -346,7 +346,7 @@ pub(super) fn run(args: &LocaliseArgs) -> Result<Outcome> {
             map.labels().len()
         );
     }
-    let (ransac, localise) = localise_options(args)?;
+    let (ransac, localise) = localise_options(args, &map)?;
     let options = ImageLocaliseOptions {
         localise,
         min_probability: args.min_probability,
@@ -460,7 +460,7 @@ pub(super) fn run_single(args: &LocaliseArgs) -> Result<Outcome> {
         &NetworkOptions { intra_threads },
     )
     .with_context(|| format!("loading the network of {}", args.map.display()))?;
-    let (_, localise) = localise_options(args)?;
+    let (_, localise) = localise_options(args, &map)?;
     let options = ImageLocaliseOptions {
         localise,
         min_probability: args.min_probability,

@@ -6,7 +6,9 @@ use std::path::Path;
 use anyhow::{Context, Result, bail};
 use gucr_core::Camera;
 use gucr_core::dataset::Dataset;
-use gucr_core::map::{BuiltMap, GMap, MapBuildOptions, MapInfo, WhiteningOptions, build_map};
+use gucr_core::map::{
+    BuiltMap, GMap, MapBuildOptions, MapInfo, WhiteningOptions, build_map, provenance_now,
+};
 
 use super::Outcome;
 use crate::cli::{MapArgs, MapCommand};
@@ -15,6 +17,23 @@ use crate::cli::{MapArgs, MapCommand};
 pub fn run(args: MapArgs) -> Result<Outcome> {
     match args.command {
         MapCommand::Info { file, json } => info(&file, json),
+        MapCommand::Ransac {
+            map,
+            threshold_deg,
+            max_iterations,
+            min_inliers,
+            out,
+            overwrite,
+        } => ransac(
+            &map,
+            RansacChange {
+                threshold_deg,
+                max_iterations,
+                min_inliers,
+            },
+            out.as_deref(),
+            overwrite,
+        ),
         MapCommand::AddNetwork {
             map,
             onnx,
@@ -31,6 +50,65 @@ pub fn run(args: MapArgs) -> Result<Outcome> {
             overwrite,
         } => build(&dataset, &out, cuboids, no_points, min_std_m, overwrite),
     }
+}
+
+/// The options `gucr map ransac` changes.
+#[derive(Clone, Copy)]
+struct RansacChange {
+    threshold_deg: Option<f64>,
+    max_iterations: Option<usize>,
+    min_inliers: Option<usize>,
+}
+
+/// `gucr map ransac MAP [--threshold-deg T] [--max-iterations N] [--min-inliers K] [--out NEW]`.
+fn ransac(
+    map_path: &Path,
+    change: RansacChange,
+    out: Option<&Path>,
+    overwrite: bool,
+) -> Result<Outcome> {
+    let map = GMap::open(map_path)?;
+    let mut options = map.ransac_options()?;
+    let changed = change.threshold_deg.is_some()
+        || change.max_iterations.is_some()
+        || change.min_inliers.is_some();
+    let Some(out) = out else {
+        if changed {
+            bail!(
+                "gucr map ransac changes nothing in place: pass --out NEW.gmap for the copy with the \
+                 new options"
+            );
+        }
+        println!("{}", serde_json::to_string_pretty(&options)?);
+        return Ok(Outcome::Success);
+    };
+    if !changed {
+        bail!("nothing to change: pass --threshold-deg, --max-iterations or --min-inliers");
+    }
+    super::refuse_to_overwrite(out, overwrite)?;
+    if let Some(t) = change.threshold_deg {
+        options.threshold_deg = t;
+    }
+    if let Some(n) = change.max_iterations {
+        options.max_iterations = n;
+    }
+    if let Some(n) = change.min_inliers {
+        options.min_inliers = n;
+    }
+    let note = serde_json::json!({ "set_by": "gucr map ransac", "at": provenance_now() });
+    let new = map
+        .with_ransac(&options, note)
+        .with_context(|| format!("changing the RANSAC options of {}", map_path.display()))?;
+    new.write(out)?;
+    println!(
+        "wrote {}: {} with RANSAC threshold {} deg, at most {} iterations, at least {} inliers",
+        out.display(),
+        map_path.display(),
+        options.threshold_deg,
+        options.max_iterations,
+        options.min_inliers
+    );
+    Ok(Outcome::Success)
 }
 
 /// `gucr map build DATASET --out FILE [--cuboids] [--no-points]`.

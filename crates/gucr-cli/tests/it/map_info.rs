@@ -129,3 +129,64 @@ fn damaged_or_missing_maps_fail_with_a_clear_message() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("/no/such/map.gmap"), "{err}");
 }
+
+#[test]
+fn map_ransac_prints_and_rewrites_the_defaults_localise_starts_from() {
+    let map = write_map("ransac.gmap");
+    let shown = gucr(&["map", "ransac", map.to_str().unwrap()]);
+    assert!(shown.status.success());
+    let options: Value = serde_json::from_slice(&shown.stdout).expect("JSON options");
+    assert_eq!(options["threshold_deg"], json!(0.22));
+
+    let out = map.with_file_name("ransac-6deg.gmap");
+    let _ = std::fs::remove_file(&out);
+    let args = [
+        "map",
+        "ransac",
+        map.to_str().unwrap(),
+        "--threshold-deg",
+        "6",
+        "--min-inliers",
+        "20",
+        "--out",
+        out.to_str().unwrap(),
+    ];
+    let wrote = gucr(&args);
+    assert!(
+        wrote.status.success(),
+        "{}",
+        String::from_utf8_lossy(&wrote.stderr)
+    );
+    let back = GMap::open(&out).expect("the new map opens");
+    let options = back.ransac_options().unwrap();
+    assert!((options.threshold_deg - 6.0).abs() < 1e-12);
+    assert_eq!(options.min_inliers, 20);
+    assert_eq!(options.max_iterations, 1000);
+    assert_eq!(back.point_count(), GMap::open(&map).unwrap().point_count());
+
+    // Again without --overwrite: refused, the file stays.
+    let again = gucr(&args);
+    assert!(!again.status.success());
+    assert!(String::from_utf8_lossy(&again.stderr).contains("--overwrite"));
+    // A change with nowhere to go, and an out-of-range value.
+    let nowhere = gucr(&[
+        "map",
+        "ransac",
+        map.to_str().unwrap(),
+        "--threshold-deg",
+        "6",
+    ]);
+    assert!(String::from_utf8_lossy(&nowhere.stderr).contains("--out"));
+    let bad_out = map.with_file_name("ransac-bad.gmap");
+    let bad = gucr(&[
+        "map",
+        "ransac",
+        map.to_str().unwrap(),
+        "--threshold-deg=120",
+        "--out",
+        bad_out.to_str().unwrap(),
+    ]);
+    assert!(!bad.status.success());
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("threshold_deg"));
+    assert!(!bad_out.exists());
+}

@@ -1,5 +1,6 @@
-//! Putting a trained network and its contract into an existing map, keeping
-//! everything else (statistics, cuboids, points, unknown sections).
+//! Putting a trained network and its contract, or new RANSAC defaults, into
+//! an existing map, keeping everything else (statistics, cuboids, points,
+//! unknown sections).
 //!
 //! `gucr map add-network` and the Python bindings' `Map.add_network` share
 //! this; the caller loads the network once with ONNX Runtime first, which
@@ -10,6 +11,7 @@ use serde_json::Value;
 use super::error::MapError;
 use super::gmap::{GMap, section};
 use crate::model::NetworkContract;
+use crate::pose::RansacOptions;
 
 impl GMap {
     /// A copy of this map with `onnx` and `contract` as its network (a
@@ -45,6 +47,61 @@ impl GMap {
             provenance = Value::Object(serde_json::Map::new());
         }
         provenance["network"] = network_note;
+        self.rebuilt(self.ransac().clone(), provenance, Some((onnx, contract)))
+    }
+
+    /// A copy of this map whose RANSAC defaults (the `ransac` section, which
+    /// `gucr localise` and `gucr.Localiser` start from) are `options`, with
+    /// `provenance["ransac"] = note`; everything else travels unchanged.
+    ///
+    /// Fails with [`MapError::InvalidContent`] when the options are out of
+    /// range.
+    pub fn with_ransac(&self, options: &RansacOptions, note: Value) -> Result<GMap, MapError> {
+        options
+            .validate()
+            .map_err(|e| MapError::content("ransac", e.to_string()))?;
+        let value = serde_json::to_value(options)
+            .map_err(|e| MapError::content("ransac", e.to_string()))?;
+        let mut provenance = self.provenance().clone();
+        if !provenance.is_object() {
+            provenance = Value::Object(serde_json::Map::new());
+        }
+        provenance["ransac"] = note;
+        let network = self.network_onnx().zip(self.network_contract().cloned());
+        self.rebuilt(value, provenance, network)
+    }
+
+    /// The map's RANSAC defaults as options: the `ransac` section over
+    /// [`RansacOptions::default`] (fields it lacks keep their defaults).
+    ///
+    /// Fails with [`MapError::InvalidContent`] naming the map when the section
+    /// has fields of the wrong type or out-of-range values.
+    pub fn ransac_options(&self) -> Result<RansacOptions, MapError> {
+        let fix = |reason: String| {
+            MapError::content(
+                "ransac",
+                format!(
+                    "{reason} in {}: rewrite it with `gucr map ransac {} --out NEW` and valid \
+                     values",
+                    self.source().display(),
+                    self.source().display()
+                ),
+            )
+        };
+        let options: RansacOptions =
+            serde_json::from_value(self.ransac().clone()).map_err(|e| fix(e.to_string()))?;
+        options.validate().map_err(|e| fix(e.to_string()))?;
+        Ok(options)
+    }
+
+    /// This map's content with another `ransac` section, provenance and
+    /// network (unknown sections included).
+    fn rebuilt(
+        &self,
+        ransac: Value,
+        provenance: Value,
+        network: Option<(&[u8], NetworkContract)>,
+    ) -> Result<GMap, MapError> {
         let cloud = self.point_cloud();
         // Sections this version does not interpret travel along unchanged.
         let extras: Vec<_> = self
@@ -54,9 +111,11 @@ impl GMap {
             .filter_map(|s| self.section(&s.name))
             .collect();
         let mut builder = GMap::builder(self.labels(), *self.camera(), self.instances())
-            .ransac(self.ransac().clone())
-            .provenance(provenance)
-            .network(onnx, contract);
+            .ransac(ransac)
+            .provenance(provenance);
+        if let Some((onnx, contract)) = network {
+            builder = builder.network(onnx, contract);
+        }
         if let Some(cuboids) = self.cuboids() {
             builder = builder.cuboids(cuboids);
         }

@@ -704,3 +704,59 @@ fn a_network_without_a_fitting_contract_is_refused_at_open() {
     );
     expect_invalid(GMap::from_bytes(&bad), section::NETWORK_CONTRACT);
 }
+
+#[test]
+fn new_ransac_defaults_replace_only_the_ransac_section() {
+    let p = parts();
+    let map = full_map(&p);
+    let path = temp_path("ransac-src.gmap");
+    map.write(&path).unwrap();
+    let map = GMap::open(&path).unwrap();
+    let mut options = map.ransac_options().unwrap();
+    // Fields the section lacks keep their defaults.
+    assert_eq!(options, gucr_core::pose::RansacOptions::default());
+    options.threshold_deg = 7.5;
+    options.min_inliers = 12;
+    let new = map
+        .with_ransac(&options, json!({"set_by": "test"}))
+        .unwrap();
+    let back_path = temp_path("ransac-new.gmap");
+    new.write(&back_path).unwrap();
+    let back = GMap::open(&back_path).unwrap();
+    assert_eq!(back.ransac_options().unwrap(), options);
+    assert_eq!(back.provenance()["ransac"]["set_by"], json!("test"));
+    assert_eq!(back.provenance()["config"]["epochs"], json!(3));
+    assert_eq!(back.labels(), map.labels());
+    assert_eq!(back.instances(), map.instances());
+    assert_eq!(back.cuboids(), map.cuboids());
+    assert_eq!(back.point_cloud(), map.point_cloud());
+    assert_eq!(back.network_onnx(), map.network_onnx());
+    assert_eq!(back.network_contract(), map.network_contract());
+
+    options.threshold_deg = f64::NAN;
+    let err = map.with_ransac(&options, json!({})).unwrap_err();
+    assert!(err.to_string().contains("threshold_deg"), "{err}");
+}
+
+#[test]
+fn a_ransac_section_of_the_wrong_type_or_range_is_named() {
+    let p = parts();
+    for (name, ransac) in [
+        ("type", json!({"threshold_deg": "wide"})),
+        ("range", json!({"threshold_deg": 0.22, "max_iterations": 0})),
+    ] {
+        let map = GMap::builder(&p.labels, camera(), &p.stats)
+            .ransac(ransac)
+            .build()
+            .unwrap();
+        let path = temp_path(&format!("ransac-bad-{name}.gmap"));
+        map.write(&path).unwrap();
+        let err = GMap::open(&path).unwrap().ransac_options().unwrap_err();
+        let msg = err.to_string();
+        assert!(
+            msg.contains("ransac") && msg.contains("gucr map ransac"),
+            "{msg}"
+        );
+        assert!(msg.contains(&path.display().to_string()), "{msg}");
+    }
+}

@@ -199,6 +199,15 @@ class Map:
         overwrite: bool = False,
     ) -> None:
         """Writes ``map_path`` with the network to ``out_path`` (like ``gucr map add-network``)."""
+    @staticmethod
+    def set_ransac(
+        map_path: _PathLike,
+        out_path: _PathLike,
+        options: dict[str, Any],
+        overwrite: bool = False,
+        note: Optional[dict[str, Any]] = None,
+    ) -> None:
+        """Writes ``map_path`` to ``out_path`` with some RANSAC defaults changed (like ``gucr map ransac``)."""
     @property
     def path(self) -> Path: ...
     @property
