@@ -18,8 +18,13 @@ The cache (``.npz``) holds, for ``N`` frames at input ``W x H`` and output
 * the map's ``instance_labels``, ``instance_mean``, ``instance_unwhitening``,
   ``instance_whitening`` and ``num_labels``, ``is_instance``.
 
-"The truth under each output pixel's centre" follows gucr's evaluation
-(``truth_at_output`` in the CLI): source pixel ``((2 i + 1) * n_src) // (2 n_out)``.
+"The truth under each output pixel's centre": the label and the depth (the
+distance along the ray) of source pixel ``((2 i + 1) * n_src) // (2 n_out)``,
+and the scene coordinate at that distance along the bearing of the output
+pixel's own centre, ``S = C + d R^T b``. (Taking the source pixel's scene
+coordinate instead would put every target half a source pixel off the
+output pixel's centre when the stride is even -- 0.35 degrees at 512x256, a
+bias the network learns and the pose inherits.)
 """
 
 from __future__ import annotations
@@ -29,6 +34,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
+#: Version of the cache layout (2: targets on the output pixel centres' bearings).
+CACHE_VERSION = 2
 
 
 class DataError(ValueError):
@@ -186,6 +194,7 @@ class _BindingsDataset:
         self.ds = ds
         self.names = list(ds.names)
         self.width, self.height = int(ds.camera.width), int(ds.camera.height)
+        self.camera_kind = ds.camera.kind
         self.label_names = list(ds.labels.names)
         self.is_instance = np.asarray(ds.labels.is_instance, dtype=bool)
 
@@ -200,6 +209,9 @@ class _BindingsDataset:
 
     def load_scene_coordinates(self, i):
         return np.asarray(self.ds.load_scene_coordinates(i), dtype=np.float32)
+
+    def load_depth(self, i):
+        return np.asarray(self.ds.load_depth(i), dtype=np.float32)
 
     def camera_from_world(self, i):
         p = self.ds.camera_from_world(i)
@@ -220,6 +232,17 @@ def local_coordinates(labels: np.ndarray, scene: np.ndarray, stats: MapStats) ->
     kk = k[ok]
     d = scene[ok].astype(np.float64) - stats.instance_mean[kk]
     out[ok] = np.einsum("nij,nj->ni", stats.instance_whitening[kk], d).astype(np.float32)
+    return out
+
+
+def scene_at_output(depth: np.ndarray, rotation: np.ndarray, translation: np.ndarray, bearings: np.ndarray) -> np.ndarray:
+    """World points ``S = C + d R^T b`` at distances ``depth (h, w)`` along ``bearings (h, w, 3)``; NaN where no depth."""
+    centre = -rotation.T @ translation
+    d = depth.astype(np.float64)
+    ok = np.isfinite(d) & (d > 0)
+    rays = np.einsum("ji,hwj->hwi", rotation, bearings.astype(np.float64))
+    out = np.full(bearings.shape, np.nan, np.float32)
+    out[ok] = (centre + d[ok, None] * rays[ok]).astype(np.float32)
     return out
 
 
@@ -250,6 +273,12 @@ def build_cache(
     rot = np.zeros((n, 3, 3), np.float64)
     trans = np.zeros((n, 3), np.float64)
     rows, cols = centre_indices(ds.height, h), centre_indices(ds.width, w)
+    bearings = equirect_bearings(w, h)
+    if getattr(ds, "camera_kind", "equirectangular") != "equirectangular":
+        raise DataError(
+            f"the dataset {dataset_root} has a {ds.camera_kind} camera: the trainer learns from 360-degree "
+            "equirectangular panoramas (gucr localise handles pinhole queries)"
+        )
     it = range(n)
     if progress:
         from tqdm import tqdm  # noqa: PLC0415
@@ -262,8 +291,8 @@ def build_cache(
         if lab.max(initial=0) >= stats.num_labels:
             raise DataError(f"{dataset_root} frame {ds.names[i]}: label {lab.max()} outside the map's {stats.num_labels} labels")
         labels[i] = lab[np.ix_(rows, cols)]
-        scene[i] = ds.load_scene_coordinates(i)[np.ix_(rows, cols)]
         rot[i], trans[i] = ds.camera_from_world(i)
+        scene[i] = scene_at_output(ds.load_depth(i)[np.ix_(rows, cols)], rot[i], trans[i], bearings)
     local = local_coordinates(labels, scene, stats)
     out_path = Path(out_path)
     out_path.parent.mkdir(parents=True, exist_ok=True)
@@ -276,7 +305,8 @@ def build_cache(
         local=local,
         rotation=rot,
         translation=trans,
-        bearings=equirect_bearings(w, h),
+        bearings=bearings,
+        version=np.int64(CACHE_VERSION),
         names=np.array(ds.names),
         num_labels=np.int64(stats.num_labels),
         is_instance=stats.is_instance,
@@ -299,6 +329,11 @@ def load_cache(path: str | Path, input_width: int, input_height: int, output_str
             cache = {k: z[k] for k in z.files}
     except (OSError, ValueError) as e:
         raise DataError(f"cannot read the training cache {path} ({e}): delete it to rebuild") from e
+    if int(cache.get("version", 1)) != CACHE_VERSION:
+        raise DataError(
+            f"the cache {path} has layout version {int(cache.get('version', 1))}, this trainer writes "
+            f"{CACHE_VERSION}: delete it to rebuild"
+        )
     want = [input_width, input_height, output_stride]
     if list(cache["geometry"]) != want:
         raise DataError(

@@ -96,7 +96,37 @@ def test_cache_local_coordinates_unwhiten_to_the_scene_coordinates(tiny_cache):
     cam = np.einsum("ij,hwj->hwi", z["rotation"][0], np.nan_to_num(scene[0])) + z["translation"][0]
     fin = np.isfinite(scene[0]).all(-1)
     unit = cam[fin] / np.linalg.norm(cam[fin], axis=-1, keepdims=True)
-    assert np.abs(unit - z["bearings"][fin]).max() < 0.05  # truth pixel is half a source pixel off the centre
+    # Exactly on the output pixel centre's bearing (not half a source pixel off it).
+    assert np.abs(unit - z["bearings"][fin]).max() < 1e-5
+
+
+def test_cache_targets_keep_the_source_pixels_distance_along_the_centre_bearing(tiny_city, tiny_cache):
+    import gucr
+
+    z = load_cache(tiny_cache, 64, 32, 4)
+    ds = gucr.Dataset(str(tiny_city / "database"))
+    i = 5
+    rows, cols = centre_indices(ds.camera.height, 8), centre_indices(ds.camera.width, 16)
+    depth = ds.load_depth(i)[np.ix_(rows, cols)]
+    old = ds.load_scene_coordinates(i)[np.ix_(rows, cols)]
+    scene = z["scene"][i]
+    fin = np.isfinite(scene).all(-1)
+    assert (fin == (depth > 0)).all() and fin.mean() > 0.2
+    pose = ds.camera_from_world(i)
+    centre = np.asarray(pose.centre)
+    np.testing.assert_allclose(np.linalg.norm(scene[fin] - centre, axis=-1), depth[fin], rtol=1e-5)
+    # The source pixel's own point is within its footprint of the target: half a source pixel of angle.
+    half_pixel = math.pi / ds.camera.height
+    assert (np.linalg.norm(old[fin] - scene[fin], axis=-1) <= depth[fin] * half_pixel * 1.01 + 1e-3).all()
+
+
+def test_a_cache_of_an_older_layout_is_refused(tiny_cache, tmp_path):
+    with np.load(tiny_cache) as z:
+        old = {k: z[k] for k in z.files if k != "version"}
+    path = tmp_path / "old.npz"
+    np.savez(path, **old)
+    with pytest.raises(DataError, match="layout version 1.*delete it"):
+        load_cache(path, 64, 32, 4)
 
 
 def test_a_cache_for_another_geometry_is_refused(tiny_cache):

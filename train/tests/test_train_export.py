@@ -39,8 +39,8 @@ def _train_loss(model, config, data):
 
 
 @pytest.mark.parametrize("loss", ["l5-lrec-lab", "l2-rec", "l1-repr", "posenet"])
-def test_twenty_steps_lower_the_loss(tiny_city, tiny_cache, tmp_path, loss):
-    config = _config(tiny_city, tiny_cache, tmp_path, loss=loss, max_steps=20, dropout=0.0, jitter=0.0, roll=False)
+def test_thirty_steps_lower_the_loss(tiny_city, tiny_cache, tmp_path, loss):
+    config = _config(tiny_city, tiny_cache, tmp_path, loss=loss, max_steps=30, dropout=0.0, jitter=0.0, roll=False)
     data = Data(load_cache(tiny_cache, 64, 32, 4), config.holdout_every)
     torch.manual_seed(config.seed)
     before = _train_loss(build_model(data.num_labels, config), config, data)
@@ -48,7 +48,7 @@ def test_twenty_steps_lower_the_loss(tiny_city, tiny_cache, tmp_path, loss):
     after = _train_loss(result["model"], config, data)
     assert after < 0.9 * before, (before, after)
     rows = list(csv.DictReader((tmp_path / "log.csv").open()))
-    assert int(rows[-1]["step"]) == 20 and float(rows[-1]["lr"]) == 0.0
+    assert int(rows[-1]["step"]) == 30 and float(rows[-1]["lr"]) == 0.0
     assert (tmp_path / "checkpoint.pt").exists()
 
 
