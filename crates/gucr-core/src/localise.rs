@@ -72,6 +72,38 @@ pub fn localise(
         });
     }
     let scene_points = unwhiten_image(labels, whitened_xyz, keep, table)?;
+    // `unwhiten_image` indexes `labels`, whose length was checked.
+    localise_checked(bearings, scene_points, options)
+}
+
+/// Localises one query from scene points already in the world (a network
+/// that predicts world coordinates, or [`unwhiten_image`]'s output): pairs
+/// each point with the bearing of its pixel in `bearings`' image,
+/// subsamples, and estimates the pose. Points whose
+/// [`pixel_index`](ScenePoint::pixel_index) is outside the image are refused
+/// with [`GeometryError::WrongShape`].
+pub fn localise_scene_points(
+    bearings: &BearingTable,
+    scene_points: Vec<ScenePoint>,
+    options: &LocaliseOptions,
+) -> Result<Localised, GeometryError> {
+    let pixels = bearings.width() as usize * bearings.height() as usize;
+    if let Some(p) = scene_points.iter().find(|p| p.pixel_index >= pixels) {
+        return Err(GeometryError::WrongShape {
+            what: "scene point pixel index",
+            expected: format!("below {pixels} (the image's pixels)"),
+            actual: p.pixel_index.to_string(),
+        });
+    }
+    localise_checked(bearings, scene_points, options)
+}
+
+/// [`localise_scene_points`] for points known to lie in the image.
+fn localise_checked(
+    bearings: &BearingTable,
+    scene_points: Vec<ScenePoint>,
+    options: &LocaliseOptions,
+) -> Result<Localised, GeometryError> {
     let used = spread_subset(scene_points.len(), options.max_correspondences);
     let width = bearings.width() as usize;
     let (rays, points): (Vec<Vector3<f64>>, Vec<Vector3<f64>>) = used

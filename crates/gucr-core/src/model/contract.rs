@@ -41,25 +41,109 @@ pub enum ResizeFilter {
     Bilinear,
 }
 
-/// The layout of the single output tensor.
+/// The layout of the single output tensor, and so how gucr turns it into a
+/// pose. `L` is the contract's [`num_labels`](NetworkContract::num_labels),
+/// `h, w` the output grid (`input / stride`).
+///
+/// | layout | output | correspondences | pose |
+/// |---|---|---|---|
+/// | `labels_then_xyz_nchw` (L5) | `[N, L + 3, h, w]` | argmax label is an instance with statistics; `S = W_l C + M_l` | RANSAC |
+/// | `labels_then_xyz_world_nchw` (L4) | `[N, L + 3, h, w]` | argmax label is an instance with statistics; `S` as predicted | RANSAC |
+/// | `xyz_world_nchw` (L1-L3) | `[N, 3, h, w]` | every pixel | RANSAC |
+/// | `pose_nc` (PoseNet) | `[N, 7]` | none | the output itself |
+///
+/// Non-finite coordinates are skipped in every coordinate layout.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum OutputLayout {
     /// NCHW with `C = L + 3`: channels `0..L` are the panoptic label logits
     /// (label id = channel index), channels `L, L+1, L+2` the whitened
-    /// instance coordinates `x, y, z` (the paper's `C_p`).
+    /// instance coordinates `x, y, z` (the paper's `C_p`, L5-LRec-Lab).
     #[default]
     LabelsThenXyzNchw,
+    /// NCHW with `C = L + 3`: the label logits, then world scene coordinates
+    /// `x, y, z` in metres (L4-Rec-Lab). Pixels whose argmax label is an
+    /// instance of the map (the rule of `labels_then_xyz_nchw`) are
+    /// correspondences, without unwhitening.
+    LabelsThenXyzWorldNchw,
+    /// NCHW with `C = 3`: world scene coordinates `x, y, z` in metres, no
+    /// label head (L1-Repr, L2-Rec, L3-Rec-Repr). Every output pixel with
+    /// finite coordinates is a correspondence.
+    XyzWorldNchw,
+    /// `[N, 7]`: the camera centre in the world (`x, y, z`, metres), then the
+    /// `camera_from_world` rotation as a quaternion `w, x, y, z` (normalised
+    /// by gucr): a direct pose (PoseNet). No RANSAC; no per-pixel output.
+    PoseNc,
 }
+
+impl OutputLayout {
+    /// Every layout, in declaration order.
+    pub const ALL: [Self; 4] = [
+        Self::LabelsThenXyzNchw,
+        Self::LabelsThenXyzWorldNchw,
+        Self::XyzWorldNchw,
+        Self::PoseNc,
+    ];
+
+    /// The name used in the contract's JSON (`labels_then_xyz_nchw`, ...).
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::LabelsThenXyzNchw => "labels_then_xyz_nchw",
+            Self::LabelsThenXyzWorldNchw => "labels_then_xyz_world_nchw",
+            Self::XyzWorldNchw => "xyz_world_nchw",
+            Self::PoseNc => "pose_nc",
+        }
+    }
+
+    /// Whether the output starts with `L` label logit channels.
+    pub fn has_labels(self) -> bool {
+        matches!(self, Self::LabelsThenXyzNchw | Self::LabelsThenXyzWorldNchw)
+    }
+
+    /// Whether the output is a per-pixel NCHW grid (every layout but
+    /// [`PoseNc`](Self::PoseNc)).
+    pub fn is_dense(self) -> bool {
+        !matches!(self, Self::PoseNc)
+    }
+
+    /// Whether the coordinates are world metres (no unwhitening).
+    pub fn is_world(self) -> bool {
+        matches!(self, Self::LabelsThenXyzWorldNchw | Self::XyzWorldNchw)
+    }
+
+    /// What the output holds, in words (for messages and `gucr map info`).
+    pub fn describe(self, num_labels: u32) -> String {
+        match self {
+            Self::LabelsThenXyzNchw => {
+                format!("{num_labels} labels + 3 whitened coordinates")
+            }
+            Self::LabelsThenXyzWorldNchw => {
+                format!("{num_labels} labels + 3 world coordinates")
+            }
+            Self::XyzWorldNchw => "3 world coordinates".to_owned(),
+            Self::PoseNc => "a pose: centre x y z + quaternion w x y z".to_owned(),
+        }
+    }
+}
+
+impl std::fmt::Display for OutputLayout {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// Values per image of a [`PoseNc`](OutputLayout::PoseNc) output.
+pub const POSE_OUTPUTS: usize = 7;
 
 /// What an exported network takes and gives (stored in the `.gmap` map).
 ///
 /// Input: one `f32` tensor `[N, 3, input_height, input_width]` of
 /// `(v / 255 - mean[c]) / std[c]` for 8-bit colour values `v`, planes in
-/// [`channel_order`](Self::channel_order). Output: one `f32` tensor
-/// `[N, num_labels + 3, input_height / s, input_width / s]` for stride `s`,
-/// whose pixel `(col, row)` covers input pixels `s*col .. s*(col+1)` by
-/// `s*row .. s*(row+1)` (so its centre is input position `s*(col + 0.5)`).
+/// [`channel_order`](Self::channel_order). Output: one `f32` tensor as
+/// [`output_layout`](Self::output_layout) says; for the per-pixel layouts
+/// `[N, C, input_height / s, input_width / s]` for stride `s`, whose pixel
+/// `(col, row)` covers input pixels `s*col .. s*(col+1)` by `s*row ..
+/// s*(row+1)` (so its centre is input position `s*(col + 0.5)`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct NetworkContract {
@@ -79,7 +163,9 @@ pub struct NetworkContract {
     #[serde(default)]
     pub resize: ResizeFilter,
     /// `L`: number of panoptic labels (classes first, then building
-    /// instances); label ids are `0..L`.
+    /// instances); label ids are `0..L`. Always the length of the map's
+    /// label table (the map checks it); only the layouts with a label head
+    /// ([`OutputLayout::has_labels`]) output `L` logit channels.
     pub num_labels: u32,
     /// Layout of the output tensor.
     #[serde(default)]
@@ -169,9 +255,27 @@ impl NetworkContract {
         self.input_height / self.output_stride.max(1)
     }
 
-    /// Output channels, `num_labels + 3`.
+    /// Output channels: `num_labels + 3` with a label head, 3 for
+    /// [`XyzWorldNchw`](OutputLayout::XyzWorldNchw), 7 (the second of two
+    /// dimensions) for [`PoseNc`](OutputLayout::PoseNc).
     pub fn output_channels(&self) -> usize {
-        self.num_labels as usize + 3
+        match self.output_layout {
+            OutputLayout::LabelsThenXyzNchw | OutputLayout::LabelsThenXyzWorldNchw => {
+                self.num_labels as usize + 3
+            }
+            OutputLayout::XyzWorldNchw => 3,
+            OutputLayout::PoseNc => POSE_OUTPUTS,
+        }
+    }
+
+    /// Output values per image: channels × output height × width, or 7 for
+    /// [`PoseNc`](OutputLayout::PoseNc).
+    pub fn output_len(&self) -> usize {
+        if self.output_layout.is_dense() {
+            self.output_channels() * self.output_width() as usize * self.output_height() as usize
+        } else {
+            POSE_OUTPUTS
+        }
     }
 
     /// The camera of the output grid, given the camera of the query image.
@@ -215,6 +319,32 @@ fn dims_text(dims: &[Option<usize>]) -> String {
     format!("[{}]", parts.join(", "))
 }
 
+/// The layouts whose output rank and (static) channel count fit `output`,
+/// as a hint after a mismatch (`""` when none or only the contract's).
+fn layout_hint(contract: &NetworkContract, output: &TensorInfo) -> String {
+    let fits: Vec<&str> = OutputLayout::ALL
+        .into_iter()
+        .filter(|&layout| layout != contract.output_layout)
+        .filter(|&layout| {
+            let c = NetworkContract {
+                output_layout: layout,
+                ..contract.clone()
+            };
+            let rank = if layout.is_dense() { 4 } else { 2 };
+            output.dims.len() == rank && output.dims[1].is_none_or(|d| d == c.output_channels())
+        })
+        .map(OutputLayout::name)
+        .collect();
+    if fits.is_empty() {
+        String::new()
+    } else {
+        format!(
+            " (the model's output fits output_layout {}: is the contract's layout wrong?)",
+            fits.join(" or ")
+        )
+    }
+}
+
 fn find<'a>(
     kind: &'static str,
     name: &str,
@@ -255,7 +385,15 @@ pub fn check_model(
             model: format!("also needs {}", extra_inputs.join(", ")),
         });
     }
-    for (kind, t) in [("input", input), ("output", output)] {
+    let output_rank = if contract.output_layout.is_dense() {
+        (4, "4 (NCHW)")
+    } else {
+        (2, "2 ([N, 7])")
+    };
+    for (kind, t, (rank, rank_text)) in [
+        ("input", input, (4, "4 (NCHW)")),
+        ("output", output, output_rank),
+    ] {
         if t.element_type.as_deref() != Some("f32") {
             return Err(ModelError::ContractMismatch {
                 what: format!("element type of {kind} `{}`", t.name),
@@ -266,11 +404,20 @@ pub fn check_model(
                     .unwrap_or_else(|| "not a tensor".into()),
             });
         }
-        if t.dims.len() != 4 {
+        if t.dims.len() != rank {
             return Err(ModelError::ContractMismatch {
                 what: format!("rank of {kind} `{}`", t.name),
-                contract: "4 (NCHW)".into(),
-                model: format!("{} {}", t.dims.len(), dims_text(&t.dims)),
+                contract: format!("{rank_text} for layout {}", contract.output_layout),
+                model: format!(
+                    "{} {}{}",
+                    t.dims.len(),
+                    dims_text(&t.dims),
+                    if kind == "output" {
+                        layout_hint(contract, t)
+                    } else {
+                        String::new()
+                    }
+                ),
             });
         }
     }
@@ -279,7 +426,11 @@ pub fn check_model(
             Some(have) if have != want => Err(ModelError::ContractMismatch {
                 what: format!("{what} of {kind} `{}` {}", t.name, dims_text(&t.dims)),
                 contract: format!("{want}{why}"),
-                model: have.to_string(),
+                model: if kind == "output" && axis == 1 {
+                    format!("{have}{}", layout_hint(contract, t))
+                } else {
+                    have.to_string()
+                },
             }),
             _ => Ok(()),
         }
@@ -305,27 +456,37 @@ pub fn check_model(
         "output",
         output,
         1,
-        "channels",
+        if contract.output_layout.is_dense() {
+            "channels"
+        } else {
+            "values"
+        },
         contract.output_channels(),
-        format!(" ({} labels + 3 coordinates)", contract.num_labels),
+        format!(
+            " ({}, layout {})",
+            contract.output_layout.describe(contract.num_labels),
+            contract.output_layout
+        ),
     )?;
-    let stride = format!(" (input / stride {})", contract.output_stride);
-    expect(
-        "output",
-        output,
-        2,
-        "height",
-        contract.output_height() as usize,
-        stride.clone(),
-    )?;
-    expect(
-        "output",
-        output,
-        3,
-        "width",
-        contract.output_width() as usize,
-        stride,
-    )?;
+    if contract.output_layout.is_dense() {
+        let stride = format!(" (input / stride {})", contract.output_stride);
+        expect(
+            "output",
+            output,
+            2,
+            "height",
+            contract.output_height() as usize,
+            stride.clone(),
+        )?;
+        expect(
+            "output",
+            output,
+            3,
+            "width",
+            contract.output_width() as usize,
+            stride,
+        )?;
+    }
     let static_batch = match (input.dims[0], output.dims[0]) {
         (Some(a), Some(b)) if a != b => {
             return Err(ModelError::ContractMismatch {
@@ -353,25 +514,36 @@ pub(crate) fn check_output_shape(
     n: usize,
     shape: &[i64],
 ) -> Result<(), ModelError> {
-    let want = [
-        n as i64,
-        contract.output_channels() as i64,
-        i64::from(contract.output_height()),
-        i64::from(contract.output_width()),
-    ];
-    if shape == want {
+    let layout = contract.output_layout;
+    let channels = contract.output_channels() as i64;
+    let want: Vec<i64> = if layout.is_dense() {
+        vec![
+            n as i64,
+            channels,
+            i64::from(contract.output_height()),
+            i64::from(contract.output_width()),
+        ]
+    } else {
+        vec![n as i64, channels]
+    };
+    if shape == want.as_slice() {
         return Ok(());
     }
-    let what = if shape.len() == 4 && shape[1] != want[1] {
+    let what = if shape.len() == want.len() && shape[1] != want[1] {
         "output channels"
     } else {
         "output shape"
     };
+    let geometry = if layout.is_dense() {
+        format!(", input / stride {}", contract.output_stride)
+    } else {
+        String::new()
+    };
     Err(ModelError::ContractMismatch {
         what: format!("{what} of `{}` after a run", contract.output_name),
         contract: format!(
-            "{want:?} ({} labels + 3 coordinates, input / stride {})",
-            contract.num_labels, contract.output_stride
+            "{want:?} ({}{geometry}, layout {layout})",
+            layout.describe(contract.num_labels)
         ),
         model: format!("{shape:?}"),
     })
@@ -528,6 +700,66 @@ mod tests {
         )
         .unwrap_err();
         assert!(err.to_string().contains("rank"), "{err}");
+    }
+
+    #[test]
+    fn layouts_fix_the_output_shape() {
+        let with = |layout| NetworkContract {
+            output_layout: layout,
+            ..contract()
+        };
+        for layout in OutputLayout::ALL {
+            let json = serde_json::to_string(&layout).unwrap();
+            assert_eq!(json, format!("\"{}\"", layout.name()));
+            assert_eq!(layout.to_string(), layout.name());
+            assert!(with(layout).validate().is_ok());
+        }
+        assert_eq!(
+            (
+                with(OutputLayout::LabelsThenXyzWorldNchw).output_channels(),
+                with(OutputLayout::XyzWorldNchw).output_channels(),
+                with(OutputLayout::PoseNc).output_channels(),
+            ),
+            (8, 3, 7)
+        );
+        assert_eq!(contract().output_len(), 8 * 8 * 16);
+        assert_eq!(with(OutputLayout::XyzWorldNchw).output_len(), 3 * 8 * 16);
+        assert_eq!(with(OutputLayout::PoseNc).output_len(), 7);
+        let input = [info("image", &[None, Some(3), Some(32), Some(64)])];
+        let pose = with(OutputLayout::PoseNc);
+        assert!(check_model(&pose, &input, &[info("head", &[None, Some(7)])]).is_ok());
+        let err = check_model(&pose, &input, &[info("head", &[None, Some(6)])]).unwrap_err();
+        assert!(err.to_string().contains("values"), "{err}");
+        let err = check_model(&contract(), &input, &[info("head", &[None, Some(7)])]).unwrap_err();
+        assert!(
+            err.to_string().contains("fits output_layout pose_nc"),
+            "{err}"
+        );
+        let world = with(OutputLayout::XyzWorldNchw);
+        assert!(
+            check_model(
+                &world,
+                &input,
+                &[info("head", &[None, Some(3), Some(8), Some(16)])]
+            )
+            .is_ok()
+        );
+        let err = check_model(
+            &world,
+            &input,
+            &[info("head", &[None, Some(8), Some(8), Some(16)])],
+        )
+        .unwrap_err();
+        let text = err.to_string();
+        assert!(
+            text.contains("labels_then_xyz_nchw or labels_then_xyz_world_nchw"),
+            "{text}"
+        );
+        assert!(check_output_shape(&pose, 2, &[2, 7]).is_ok());
+        let err = check_output_shape(&pose, 2, &[2, 7, 1, 1]).unwrap_err();
+        assert!(err.to_string().contains("layout pose_nc"), "{err}");
+        assert!(check_output_shape(&world, 1, &[1, 3, 8, 16]).is_ok());
+        assert!(check_output_shape(&world, 1, &[1, 8, 8, 16]).is_err());
     }
 
     #[test]

@@ -1,8 +1,9 @@
 //! Running the network: ONNX inference with ONNX Runtime (`ort`).
 //!
 //! The network predicts, per output pixel, `L` panoptic label logits and the
-//! 3 whitened instance coordinates (the paper's `3 + L` channels). This
-//! module
+//! 3 whitened instance coordinates (the paper's `3 + L` channels), or one of
+//! the other [`OutputLayout`]s (world coordinates with or without labels, a
+//! direct pose) that the trainer's other losses export. This module
 //! * finds and loads ONNX Runtime ([`ortlib`]),
 //! * describes and checks what a network takes and gives ([`contract`]),
 //! * turns images into network input ([`preprocess`]) and network output into
@@ -47,12 +48,13 @@ use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
 pub use contract::{
-    ChannelOrder, ModelShape, NetworkContract, OutputLayout, ResizeFilter, TensorInfo, check_model,
+    ChannelOrder, ModelShape, NetworkContract, OutputLayout, POSE_OUTPUTS, ResizeFilter,
+    TensorInfo, check_model,
 };
 #[cfg(feature = "onnx")]
 pub use ortlib::runtime;
 pub use ortlib::{FoundLibrary, LibraryError, LibrarySource};
-pub use postprocess::{Prediction, postprocess};
+pub use postprocess::{Prediction, postprocess, postprocess_layout};
 pub use preprocess::{Edges, InputBatch, decode_image, preprocess_into, read_image};
 
 /// Re-export of the image type that pre-processing takes.
@@ -283,6 +285,11 @@ impl Network {
         &self.contract
     }
 
+    /// The contract's output layout.
+    pub fn layout(&self) -> OutputLayout {
+        self.contract.output_layout
+    }
+
     /// The batch size the model fixes, `None` when it takes any.
     pub fn static_batch(&self) -> Option<usize> {
         self.shape.static_batch
@@ -293,17 +300,19 @@ impl Network {
         InputBatch::new(&self.contract)
     }
 
-    /// Runs the network and gives its raw output, NCHW for all images
-    /// (`[N, num_labels + 3, H / s, W / s]`).
+    /// Runs the network and gives its raw output for all images, in the
+    /// contract's layout (`[N, num_labels + 3, H / s, W / s]` for
+    /// `labels_then_xyz_nchw`, `[N, 7]` for `pose_nc`, ...).
     pub fn infer(&mut self, batch: &InputBatch) -> Result<Vec<f32>, ModelError> {
         let mut out = Vec::new();
         self.run_with(batch, |_, planes| out.extend_from_slice(planes))?;
         Ok(out)
     }
 
-    /// Runs the network on one or several images: per image, the label map
-    /// and its probabilities at output resolution, and the whitened
-    /// coordinates.
+    /// Runs the network on one or several images: per image, what the
+    /// contract's layout gives (the label map and its probabilities at output
+    /// resolution and the coordinates, or the raw pose); see
+    /// [`postprocess_layout`].
     pub fn run(&mut self, batch: &InputBatch) -> Result<Vec<Prediction>, ModelError> {
         self.run_timed(batch).map(|(p, _)| p)
     }
@@ -314,14 +323,15 @@ impl Network {
         &mut self,
         batch: &InputBatch,
     ) -> Result<(Vec<Prediction>, RunTimings), ModelError> {
-        let (l, w, h) = (
+        let (layout, l, w, h) = (
+            self.contract.output_layout,
             self.contract.num_labels as usize,
             self.contract.output_width(),
             self.contract.output_height(),
         );
         let mut predictions = Vec::with_capacity(batch.len());
         let timings = self.run_with(batch, |_, planes| {
-            predictions.push(postprocess(planes, l, w, h));
+            predictions.push(postprocess_layout(layout, planes, l, w, h));
         })?;
         Ok((predictions, timings))
     }
@@ -347,9 +357,7 @@ impl Network {
         let n = batch.len();
         let per_image = batch.image_len();
         let chunk = self.shape.static_batch.unwrap_or(n.max(1));
-        let out_per_image = contract.output_channels()
-            * contract.output_width() as usize
-            * contract.output_height() as usize;
+        let out_per_image = contract.output_len();
         let dims = |k: usize| {
             [
                 k,

@@ -1,18 +1,146 @@
 //! The whole per-image chain: image → pre-processing → network → labels,
-//! probabilities and whitened coordinates → confidence filter →
-//! [`localise`].
+//! probabilities and coordinates → confidence filter → [`localise`]; for a
+//! [`PoseNc`](OutputLayout::PoseNc) network, image → network → its pose
+//! ([`direct_pose`]).
+//!
+//! Per [`OutputLayout`], the correspondences handed to RANSAC
+//! ([`scene_points`]):
+//! * `labels_then_xyz_nchw`: pixels whose argmax label is an instance with
+//!   statistics in the map, unwhitened (`S = W_l C + M_l`);
+//! * `labels_then_xyz_world_nchw`: the same pixels, their world coordinates
+//!   as predicted;
+//! * `xyz_world_nchw`: every pixel, labelled [`UNLABELLED`].
+//!
+//! In all three, non-finite coordinates are skipped and the confidence
+//! filter (when the layout has labels) drops pixels first.
 
 use std::path::Path;
 use std::time::Instant;
 
+use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 
+use super::contract::OutputLayout;
 use super::preprocess::{Edges, InputBatch, decode_image, read_image};
-use super::{ModelError, Network, NetworkContract, Prediction, RgbImage};
+use super::{ModelError, Network, NetworkContract, POSE_OUTPUTS, Prediction, RgbImage};
 use crate::camera::Camera;
 use crate::error::GeometryError;
-use crate::localise::{LocaliseOptions, Localised, localise};
-use crate::unwhiten::InstanceTable;
+use crate::labels::LabelId;
+use crate::localise::{LocaliseOptions, Localised, localise, localise_scene_points};
+use crate::pose::{AbsolutePoseResult, Quality};
+use crate::rigid::Pose;
+use crate::unwhiten::{InstanceTable, ScenePoint, unwhiten_image};
+
+/// The label given to the scene points of a network without a label head
+/// ([`XyzWorldNchw`](OutputLayout::XyzWorldNchw)): label id 0, the first
+/// class of the map's table, standing for "not predicted".
+pub const UNLABELLED: LabelId = 0;
+
+/// The scene points (world, metres) of a dense prediction, as the layout's
+/// rule picks them (see the [module docs](self)); `keep` (one flag per
+/// pixel) drops pixels first. Empty for a [`PoseNc`](OutputLayout::PoseNc)
+/// prediction.
+pub fn scene_points(
+    prediction: &Prediction,
+    keep: Option<&[bool]>,
+    table: &InstanceTable,
+) -> Result<Vec<ScenePoint>, GeometryError> {
+    let pixels = prediction.pixels();
+    if let Some(keep) = keep {
+        crate::error::check_same_len("prediction pixels", pixels, "keep mask", keep.len())?;
+    }
+    let finite = |c: &[f32]| c[0].is_finite() && c[1].is_finite() && c[2].is_finite();
+    let point = |i: usize, label: LabelId, c: &[f32]| ScenePoint {
+        pixel_index: i,
+        label,
+        point_in_world: Vector3::new(f64::from(c[0]), f64::from(c[1]), f64::from(c[2])),
+    };
+    let kept = |i: usize| keep.is_none_or(|k| k[i]);
+    match prediction.layout {
+        OutputLayout::LabelsThenXyzNchw => {
+            unwhiten_image(&prediction.labels, &prediction.whitened_xyz, keep, table)
+        }
+        OutputLayout::LabelsThenXyzWorldNchw => {
+            check_world_len(prediction, pixels)?;
+            crate::error::check_same_len(
+                "labels",
+                prediction.labels.len(),
+                "prediction pixels",
+                pixels,
+            )?;
+            Ok(prediction
+                .labels
+                .iter()
+                .zip(prediction.world_xyz.chunks_exact(3))
+                .enumerate()
+                .filter(|&(i, (&label, c))| kept(i) && table.get(label).is_some() && finite(c))
+                .map(|(i, (&label, c))| point(i, label, c))
+                .collect())
+        }
+        OutputLayout::XyzWorldNchw => {
+            check_world_len(prediction, pixels)?;
+            Ok(prediction
+                .world_xyz
+                .chunks_exact(3)
+                .enumerate()
+                .filter(|&(i, c)| kept(i) && finite(c))
+                .map(|(i, c)| point(i, UNLABELLED, c))
+                .collect())
+        }
+        OutputLayout::PoseNc => Ok(Vec::new()),
+    }
+}
+
+fn check_world_len(prediction: &Prediction, pixels: usize) -> Result<(), GeometryError> {
+    if prediction.world_xyz.len() == 3 * pixels {
+        Ok(())
+    } else {
+        Err(GeometryError::WrongShape {
+            what: "world coordinates",
+            expected: format!("{} floats (3 per pixel)", 3 * pixels),
+            actual: format!("{} floats", prediction.world_xyz.len()),
+        })
+    }
+}
+
+/// The pose of a [`PoseNc`](OutputLayout::PoseNc) network's output: camera
+/// centre `c` (world, metres) then the `camera_from_world` quaternion
+/// `w, x, y, z`, normalised here; the pose is `x_cam = R (x_world - c)`.
+///
+/// There is no RANSAC: the result has no inliers, 0 iterations, and
+/// [`Quality`] figures that do not apply (inlier ratio 0, the others NaN).
+/// Fails with [`GeometryError::NonFinite`] when a value is NaN or infinite
+/// and [`GeometryError::Degenerate`] when the quaternion is (nearly) zero.
+pub fn direct_pose(raw: &[f32; POSE_OUTPUTS]) -> Result<AbsolutePoseResult, GeometryError> {
+    if let Some(index) = raw.iter().position(|v| !v.is_finite()) {
+        return Err(GeometryError::NonFinite {
+            what: "the network's pose output (centre x, y, z, quaternion w, x, y, z)",
+            index,
+        });
+    }
+    let v = raw.map(f64::from);
+    let q = Quaternion::new(v[3], v[4], v[5], v[6]);
+    if q.norm() < 1e-6 {
+        return Err(GeometryError::Degenerate {
+            reason: "the network's pose quaternion has (nearly) zero length",
+        });
+    }
+    let rotation = UnitQuaternion::from_quaternion(q).to_rotation_matrix();
+    let pose = Pose::from_centre(rotation, Vector3::new(v[0], v[1], v[2]));
+    Ok(AbsolutePoseResult {
+        pose,
+        inliers: Vec::new(),
+        num_inliers: 0,
+        iterations: 0,
+        refine_iterations: 0,
+        quality: Quality {
+            inlier_ratio: 0.0,
+            mean_inlier_error_deg: f64::NAN,
+            position_sigma_m: f64::NAN,
+            rotation_sigma_deg: f64::NAN,
+        },
+    })
+}
 
 /// Where the query image comes from.
 #[derive(Debug, Clone, Copy)]
@@ -37,7 +165,9 @@ pub struct ImageLocaliseOptions {
     /// Pose estimation and subsampling.
     pub localise: LocaliseOptions,
     /// Keep only pixels whose label probability is at least this (`None`:
-    /// keep all).
+    /// keep all). Layouts without a label head have no probabilities: the
+    /// filter does not apply to them (callers that take it from a user
+    /// should refuse it there).
     pub min_probability: Option<f32>,
 }
 
@@ -53,7 +183,8 @@ pub struct StageTimings {
     /// Argmax, softmax, coordinate interleaving, the confidence filter and
     /// the output camera's bearings.
     pub postprocess_secs: f64,
-    /// Unwhitening, RANSAC and refinement.
+    /// Unwhitening (or picking the world points), RANSAC and refinement;
+    /// turning the output into a pose for a direct-pose network.
     pub localise_secs: f64,
 }
 
@@ -71,6 +202,11 @@ impl StageTimings {
 /// What [`localise_image`] found.
 #[derive(Debug, Clone)]
 pub struct ImageLocalisation {
+    /// The contract's output layout: with
+    /// [`PoseNc`](OutputLayout::PoseNc) the pose is the network's own
+    /// ([`direct_pose`]: no correspondences, no RANSAC, quality figures not
+    /// applicable).
+    pub layout: OutputLayout,
     /// The network's answer at output resolution.
     pub prediction: Prediction,
     /// The camera of the output grid, whose bearings were used.
@@ -78,10 +214,12 @@ pub struct ImageLocalisation {
     /// The query image's size, pixels.
     pub image_size: (u32, u32),
     /// Output pixels that passed the confidence filter (all when there is
-    /// none).
+    /// none; 0 for a direct pose).
     pub kept_pixels: usize,
     /// The pose, or why the query could not be localised (too few instance
-    /// pixels, no consensus): a result to report, not a failure of the run.
+    /// pixels, no consensus, a non-finite direct pose): a result to report,
+    /// not a failure of the run. For a direct pose, `scene_points` and
+    /// `used` are empty.
     pub localised: Result<Localised, GeometryError>,
     /// Seconds per stage.
     pub timings: StageTimings,
@@ -208,26 +346,54 @@ pub fn localise_inferred(
         image_size,
         mut timings,
     } = inferred;
+    let layout = prediction.layout;
+    let output_camera = contract.output_camera(&query_camera);
+    if let Some(raw) = &prediction.pose {
+        let localise_started = Instant::now();
+        let localised = direct_pose(raw).map(|result| Localised {
+            result,
+            scene_points: Vec::new(),
+            used: Vec::new(),
+        });
+        timings.localise_secs = localise_started.elapsed().as_secs_f64();
+        return ImageLocalisation {
+            layout,
+            prediction,
+            output_camera,
+            image_size,
+            kept_pixels: 0,
+            localised,
+            timings,
+        };
+    }
     let post_started = Instant::now();
-    let keep = options.min_probability.map(|p| prediction.confident(p));
+    let keep = options
+        .min_probability
+        .filter(|_| layout.has_labels())
+        .map(|p| prediction.confident(p));
     let kept_pixels = keep
         .as_ref()
         .map_or(prediction.pixels(), |k| k.iter().filter(|&&b| b).count());
-    let output_camera = contract.output_camera(&query_camera);
     let bearings = output_camera.bearing_table();
     timings.postprocess_secs += post_started.elapsed().as_secs_f64();
 
     let localise_started = Instant::now();
-    let localised = localise(
-        &bearings,
-        &prediction.labels,
-        &prediction.whitened_xyz,
-        keep.as_deref(),
-        table,
-        &options.localise,
-    );
+    let localised = if layout == OutputLayout::LabelsThenXyzNchw {
+        localise(
+            &bearings,
+            &prediction.labels,
+            &prediction.whitened_xyz,
+            keep.as_deref(),
+            table,
+            &options.localise,
+        )
+    } else {
+        scene_points(&prediction, keep.as_deref(), table)
+            .and_then(|points| localise_scene_points(&bearings, points, &options.localise))
+    };
     timings.localise_secs = localise_started.elapsed().as_secs_f64();
     ImageLocalisation {
+        layout,
         prediction,
         output_camera,
         image_size,
@@ -238,7 +404,8 @@ pub fn localise_inferred(
 }
 
 /// Localises one query image with a network: [`prepare_image`],
-/// [`infer_image`] and [`localise_inferred`] in turn.
+/// [`infer_image`] and [`localise_inferred`] in turn, whatever the
+/// contract's [`OutputLayout`].
 ///
 /// `camera` is the query's camera at the image's own size; `None` means an
 /// equirectangular panorama (of whatever size the image has). The image is
@@ -261,4 +428,84 @@ pub fn localise_image(
         table,
         options,
     ))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::Matrix3;
+
+    #[test]
+    fn direct_pose_normalises_and_refuses_bad_values() {
+        // 90 degrees about z, unnormalised (length 2).
+        let h = std::f32::consts::FRAC_1_SQRT_2 * 2.0;
+        let result = direct_pose(&[1.0, 2.0, 3.0, h, 0.0, 0.0, h]).unwrap();
+        let c = result.pose.centre_in_world();
+        assert!((c - Vector3::new(1.0, 2.0, 3.0)).norm() < 1e-12);
+        let r = result.pose.rotation.matrix();
+        let want = Matrix3::new(0.0, -1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0);
+        assert!((r - want).norm() < 1e-6, "{r}");
+        assert_eq!((result.num_inliers, result.iterations), (0, 0));
+        assert!(result.quality.mean_inlier_error_deg.is_nan());
+        let nan = direct_pose(&[0.0, f32::NAN, 0.0, 1.0, 0.0, 0.0, 0.0]).unwrap_err();
+        assert!(
+            matches!(nan, GeometryError::NonFinite { index: 1, .. }),
+            "{nan}"
+        );
+        assert!(nan.to_string().contains("pose output"), "{nan}");
+        let zero = direct_pose(&[0.0; 7]).unwrap_err();
+        assert!(matches!(zero, GeometryError::Degenerate { .. }), "{zero}");
+    }
+
+    fn table() -> InstanceTable {
+        InstanceTable::new(&[crate::unwhiten::InstanceStats {
+            label: 1,
+            mean: Vector3::zeros(),
+            unwhitening: Matrix3::identity(),
+            whitening: Matrix3::identity(),
+        }])
+    }
+
+    fn dense(layout: OutputLayout, labels: Vec<LabelId>, world_xyz: Vec<f32>) -> Prediction {
+        let probability = vec![1.0; labels.len()];
+        Prediction {
+            layout,
+            width: 3,
+            height: 1,
+            labels,
+            probability,
+            whitened_xyz: Vec::new(),
+            world_xyz,
+            pose: None,
+        }
+    }
+
+    #[test]
+    fn world_layouts_pick_their_pixels() {
+        let xyz = vec![1.0, 2.0, 3.0, f32::NAN, 0.0, 0.0, 7.0, 8.0, 9.0];
+        let all = scene_points(
+            &dense(OutputLayout::XyzWorldNchw, Vec::new(), xyz.clone()),
+            None,
+            &table(),
+        )
+        .unwrap();
+        assert_eq!(
+            all.iter().map(|p| p.pixel_index).collect::<Vec<_>>(),
+            vec![0, 2]
+        );
+        assert_eq!(all[1].point_in_world, Vector3::new(7.0, 8.0, 9.0));
+        assert!(all.iter().all(|p| p.label == UNLABELLED));
+        // With labels: only label 1 (an instance with statistics) counts.
+        let labelled = dense(OutputLayout::LabelsThenXyzWorldNchw, vec![1, 1, 0], xyz);
+        let points = scene_points(&labelled, None, &table()).unwrap();
+        assert_eq!(points.len(), 1);
+        assert_eq!(points[0].point_in_world, Vector3::new(1.0, 2.0, 3.0));
+        let none = scene_points(&labelled, Some(&[false, true, true]), &table()).unwrap();
+        assert!(none.is_empty());
+        let short = dense(OutputLayout::XyzWorldNchw, Vec::new(), vec![0.0; 6]);
+        assert!(matches!(
+            scene_points(&short, None, &table()),
+            Err(GeometryError::WrongShape { .. })
+        ));
+    }
 }

@@ -1,8 +1,11 @@
 //! Post-processing: the network's output planes to labels, probabilities and
-//! interleaved whitened coordinates.
+//! interleaved coordinates (whitened or world, by the contract's
+//! [`OutputLayout`]), or to the raw pose of a
+//! [`PoseNc`](OutputLayout::PoseNc) network.
 
 use rayon::prelude::*;
 
+use super::contract::{OutputLayout, POSE_OUTPUTS};
 use crate::labels::LabelId;
 
 /// `e^x` for `x <= 0`, branch-free so that the softmax loop vectorises
@@ -38,26 +41,42 @@ fn exp_nonpositive(x: f32) -> f32 {
 }
 
 /// The network's answer for one image, at output resolution.
+///
+/// Which fields are filled depends on the [`layout`](Self::layout): the
+/// others are empty (no allocation).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Prediction {
-    /// Output width (`input_width / stride`).
+    /// The contract's output layout this came from.
+    pub layout: OutputLayout,
+    /// Output width (`input_width / stride`); 0 for
+    /// [`PoseNc`](OutputLayout::PoseNc) (no per-pixel output).
     pub width: u32,
-    /// Output height.
+    /// Output height; 0 for [`PoseNc`](OutputLayout::PoseNc).
     pub height: u32,
-    /// Per pixel (row-major), the label with the largest logit.
+    /// Per pixel (row-major), the label with the largest logit; empty when
+    /// the layout has no label head.
     pub labels: Vec<LabelId>,
     /// Per pixel, the softmax probability of that label; NaN where the
-    /// logits are not all finite.
+    /// logits are not all finite. Empty when the layout has no label head.
     pub probability: Vec<f32>,
     /// Per pixel, the whitened instance coordinates `x, y, z`, interleaved
-    /// (what [`unwhiten_image`](crate::unwhiten::unwhiten_image) takes).
+    /// (what [`unwhiten_image`](crate::unwhiten::unwhiten_image) takes):
+    /// [`LabelsThenXyzNchw`](OutputLayout::LabelsThenXyzNchw) only.
     pub whitened_xyz: Vec<f32>,
+    /// Per pixel, world scene coordinates `x, y, z` in metres, interleaved:
+    /// [`LabelsThenXyzWorldNchw`](OutputLayout::LabelsThenXyzWorldNchw) and
+    /// [`XyzWorldNchw`](OutputLayout::XyzWorldNchw) only.
+    pub world_xyz: Vec<f32>,
+    /// The raw output of a [`PoseNc`](OutputLayout::PoseNc) network: camera
+    /// centre `x, y, z` (world, metres), then the `camera_from_world`
+    /// quaternion `w, x, y, z` as predicted (not yet normalised).
+    pub pose: Option<[f32; POSE_OUTPUTS]>,
 }
 
 impl Prediction {
-    /// Number of output pixels.
+    /// Number of output pixels (0 for a direct pose).
     pub fn pixels(&self) -> usize {
-        self.labels.len()
+        self.width as usize * self.height as usize
     }
 
     /// A mask of pixels whose label probability is at least `min_probability`
@@ -70,8 +89,83 @@ impl Prediction {
     }
 }
 
-/// Post-processes one image's output planes (`(num_labels + 3) * height *
-/// width` floats, NCHW of one image). The caller checked the length.
+/// Post-processes one image's output as `layout` says: `planes` is the
+/// image's share of the output tensor (see
+/// [`NetworkContract::output_len`](super::NetworkContract::output_len)),
+/// whose length the caller checked.
+///
+/// [`LabelsThenXyzNchw`](OutputLayout::LabelsThenXyzNchw) is exactly
+/// [`postprocess`]; [`LabelsThenXyzWorldNchw`](OutputLayout::LabelsThenXyzWorldNchw)
+/// the same with the coordinates moved (not copied) into
+/// [`world_xyz`](Prediction::world_xyz); [`XyzWorldNchw`](OutputLayout::XyzWorldNchw)
+/// interleaves its 3 planes; [`PoseNc`](OutputLayout::PoseNc) keeps the 7
+/// values.
+pub fn postprocess_layout(
+    layout: OutputLayout,
+    planes: &[f32],
+    num_labels: usize,
+    width: u32,
+    height: u32,
+) -> Prediction {
+    match layout {
+        OutputLayout::LabelsThenXyzNchw => postprocess(planes, num_labels, width, height),
+        OutputLayout::LabelsThenXyzWorldNchw => {
+            let mut p = postprocess(planes, num_labels, width, height);
+            p.layout = layout;
+            p.world_xyz = std::mem::take(&mut p.whitened_xyz);
+            p
+        }
+        OutputLayout::XyzWorldNchw => {
+            let (w, h) = (width as usize, height as usize);
+            let hw = w * h;
+            debug_assert_eq!(planes.len(), 3 * hw);
+            let mut world_xyz = vec![0f32; 3 * hw];
+            world_xyz
+                .par_chunks_mut(3 * w.max(1))
+                .enumerate()
+                .for_each(|(row, xyz)| {
+                    for k in 0..3 {
+                        let plane = &planes[k * hw + row * w..k * hw + (row + 1) * w];
+                        for (dst, &v) in xyz.chunks_exact_mut(3).zip(plane) {
+                            dst[k] = v;
+                        }
+                    }
+                });
+            Prediction {
+                layout,
+                width,
+                height,
+                labels: Vec::new(),
+                probability: Vec::new(),
+                whitened_xyz: Vec::new(),
+                world_xyz,
+                pose: None,
+            }
+        }
+        OutputLayout::PoseNc => {
+            debug_assert_eq!(planes.len(), POSE_OUTPUTS);
+            let mut pose = [f32::NAN; POSE_OUTPUTS];
+            for (dst, &v) in pose.iter_mut().zip(planes) {
+                *dst = v;
+            }
+            Prediction {
+                layout,
+                width: 0,
+                height: 0,
+                labels: Vec::new(),
+                probability: Vec::new(),
+                whitened_xyz: Vec::new(),
+                world_xyz: Vec::new(),
+                pose: Some(pose),
+            }
+        }
+    }
+}
+
+/// Post-processes one image's output planes of a
+/// [`LabelsThenXyzNchw`](OutputLayout::LabelsThenXyzNchw) network
+/// (`(num_labels + 3) * height * width` floats, NCHW of one image). The
+/// caller checked the length.
 pub fn postprocess(planes: &[f32], num_labels: usize, width: u32, height: u32) -> Prediction {
     let (w, h) = (width as usize, height as usize);
     let hw = w * h;
@@ -132,11 +226,14 @@ pub fn postprocess(planes: &[f32], num_labels: usize, width: u32, height: u32) -
             },
         );
     Prediction {
+        layout: OutputLayout::LabelsThenXyzNchw,
         width,
         height,
         labels,
         probability,
         whitened_xyz,
+        world_xyz: Vec::new(),
+        pose: None,
     }
 }
 
@@ -174,6 +271,32 @@ mod tests {
         for (k, prob) in keep.iter().zip(&p.probability) {
             assert_eq!(*k, *prob >= 0.5);
         }
+    }
+
+    #[test]
+    fn world_layouts_interleave_and_pose_keeps_its_values() {
+        let (l, w, h) = (2usize, 3u32, 2u32);
+        let hw = 6;
+        let planes: Vec<f32> = (0..(l + 3) * hw).map(|v| v as f32).collect();
+        let whitened = postprocess(&planes, l, w, h);
+        let world = postprocess_layout(OutputLayout::LabelsThenXyzWorldNchw, &planes, l, w, h);
+        assert_eq!(world.layout, OutputLayout::LabelsThenXyzWorldNchw);
+        assert_eq!(world.labels, whitened.labels);
+        assert_eq!(world.world_xyz, whitened.whitened_xyz);
+        assert!(world.whitened_xyz.is_empty());
+        assert_eq!(
+            postprocess_layout(OutputLayout::LabelsThenXyzNchw, &planes, l, w, h),
+            whitened
+        );
+        let xyz = &planes[l * hw..];
+        let only = postprocess_layout(OutputLayout::XyzWorldNchw, xyz, 0, w, h);
+        assert_eq!(only.world_xyz, whitened.whitened_xyz);
+        assert!(only.labels.is_empty() && only.probability.is_empty());
+        assert_eq!(only.pixels(), hw);
+        assert!(only.confident(0.5).is_empty());
+        let pose = postprocess_layout(OutputLayout::PoseNc, &planes[..7], 0, 0, 0);
+        assert_eq!(pose.pose, Some([0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0]));
+        assert_eq!(pose.pixels(), 0);
     }
 
     #[test]

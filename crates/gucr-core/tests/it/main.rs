@@ -16,6 +16,7 @@ mod map_build_api;
 mod map_cuboid;
 mod map_gmap;
 mod map_whitening;
+mod model_layouts;
 mod model_network;
 mod model_ortlib;
 mod model_pipeline;

@@ -11,13 +11,16 @@ use gucr_core::nalgebra::{Matrix3, Vector3};
 use gucr_core::unwhiten::InstanceStats;
 use serde_json::Value;
 
-const MODELS: [&str; 6] = [
+const MODELS: [&str; 9] = [
     "conv1x1",
     "conv1x1_wrong_channels",
     "stride2",
     "dynamic",
     "dynamic_wrong_channels",
     "scene",
+    "labels_world",
+    "world",
+    "pose",
 ];
 
 /// The Python of the nearest `.venv` above this crate, if any.
