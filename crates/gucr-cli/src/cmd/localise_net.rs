@@ -3,6 +3,12 @@
 //! one thread per session, unwhitening, RANSAC and scoring on another pool,
 //! with bounded queues between the stages (see [`run_pipeline`]). A single
 //! image goes through [`localise_image`] and its pose is printed.
+//!
+//! Every output layout of the network contract runs: the coordinate layouts
+//! give correspondences to RANSAC as L5 does (world coordinates without
+//! unwhitening); a `pose_nc` network's pose is written as it is, with no
+//! correspondences, no inliers, no iterations and no `quality` (there is
+//! no RANSAC to judge it), and no scene-coordinate counts.
 
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
@@ -16,7 +22,7 @@ use gucr_core::model::pipeline::{
     ImageInput, ImageLocalisation, ImageLocaliseOptions, InferredImage, PreparedImage, infer_image,
     localise_image, localise_inferred, prepare_image,
 };
-use gucr_core::model::{Network, NetworkOptions, read_image};
+use gucr_core::model::{Network, NetworkContract, NetworkOptions, OutputLayout, read_image};
 use gucr_core::oracle::score_scene_points;
 use gucr_core::{Camera, InstanceTable};
 use rayon::prelude::*;
@@ -152,6 +158,11 @@ fn finish_query(
     };
     let gt = truth.map(|(d, i)| d.frames()[i].camera_from_world);
     record.localised(loc, gt.as_ref());
+    if out.layout == OutputLayout::PoseNc {
+        direct_pose_record(&mut record);
+        record.timing_ms.output = Some(ms(started));
+        return (record, QueryPoints::default());
+    }
     let mut truth_xyz = None;
     if let Some((d, i)) = truth
         && d.depth_path(i).exists()
@@ -177,11 +188,20 @@ fn finish_query(
     (record, points)
 }
 
+/// A direct pose (`pose_nc`) has no RANSAC behind it: no correspondences,
+/// inliers or iterations, and no quality figures.
+fn direct_pose_record(record: &mut QueryRecord) {
+    record.num_correspondences = 0;
+    record.num_inliers = 0;
+    record.inlier_ratio = 0.0;
+    record.iterations = 0;
+    record.quality = None;
+}
+
 /// The map's network and contract, or an error saying how to add one.
-fn map_network(
-    args: &LocaliseArgs,
-    map: &GMap,
-) -> Result<(Vec<u8>, gucr_core::model::NetworkContract)> {
+/// `--min-probability` is refused for a layout without labels (it would
+/// have nothing to filter).
+fn map_network(args: &LocaliseArgs, map: &GMap) -> Result<(Vec<u8>, NetworkContract)> {
     let (Some(onnx), Some(contract)) = (map.network_onnx(), map.network_contract()) else {
         bail!(
             "{} holds no network; add the trained one with `gucr map add-network {} --onnx model.onnx \
@@ -191,6 +211,17 @@ fn map_network(
             args.map.display()
         );
     };
+    let layout = contract.output_layout;
+    if let Some(p) = args.min_probability
+        && !layout.has_labels()
+    {
+        bail!(
+            "--min-probability {p}: the network of {} has output layout {layout} ({}), which has no \
+             label probabilities to filter; leave the option out for this map",
+            args.map.display(),
+            layout.describe(contract.num_labels)
+        );
+    }
     Ok((onnx.to_vec(), contract.clone()))
 }
 
@@ -303,7 +334,7 @@ fn run_pipeline(
 fn prepare(
     index: usize,
     query: &Query,
-    contract: &gucr_core::model::NetworkContract,
+    contract: &NetworkContract,
     cx: &Shared<'_>,
 ) -> InFlight<PreparedImage> {
     let started = Instant::now();
@@ -392,6 +423,7 @@ pub(super) fn run(args: &LocaliseArgs) -> Result<Outcome> {
         serde_json::json!({
             "min_probability": args.min_probability,
             "gt": args.gt.as_ref().map(|g| g.display().to_string()),
+            "output_layout": contract.output_layout,
         }),
     )?;
     let infos: Vec<QueryInfo> = queries
@@ -489,8 +521,14 @@ pub(super) fn run_single(args: &LocaliseArgs) -> Result<Outcome> {
         ..Timing::default()
     };
     let mut record = QueryRecord::new(0, name, record_timing);
+    let direct = out.layout == OutputLayout::PoseNc;
     match &out.localised {
-        Ok(loc) => record.localised(loc, None),
+        Ok(loc) => {
+            record.localised(loc, None);
+            if direct {
+                direct_pose_record(&mut record);
+            }
+        }
         Err(e) => record.fail(e.to_string()),
     }
     if args.json {
@@ -503,13 +541,17 @@ pub(super) fn run_single(args: &LocaliseArgs) -> Result<Outcome> {
             "  world_from_camera quaternion (w x y z): {:.6} {:.6} {:.6} {:.6}",
             q.w, q.i, q.j, q.k
         );
-        println!(
-            "  inliers {} of {} ({:.1}%), {} iterations",
-            record.num_inliers,
-            record.num_correspondences,
-            100.0 * record.inlier_ratio,
-            record.iterations
-        );
+        if direct {
+            println!("  the network's own pose (output layout pose_nc: no RANSAC, no inliers)");
+        } else {
+            println!(
+                "  inliers {} of {} ({:.1}%), {} iterations",
+                record.num_inliers,
+                record.num_correspondences,
+                100.0 * record.inlier_ratio,
+                record.iterations
+            );
+        }
     } else {
         println!(
             "{}: failed ({})",

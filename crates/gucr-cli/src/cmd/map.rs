@@ -167,7 +167,7 @@ fn render(info: &MapInfo) -> String {
     let _ = writeln!(out, "cuboids     {}", optional(info.cuboids));
     let network = match (info.network_bytes, &info.network_contract) {
         (Some(n), Some(c)) => format!(
-            "ONNX, {}; input `{}` {}x{} ({:?}, {:?} resize), output `{}` {} labels + xyz at stride {}",
+            "ONNX, {}; input `{}` {}x{} ({:?}, {:?} resize), output `{}` layout {}: {}{}",
             human_bytes(n as u64),
             c.input_name,
             c.input_width,
@@ -175,8 +175,13 @@ fn render(info: &MapInfo) -> String {
             c.channel_order,
             c.resize,
             c.output_name,
-            c.num_labels,
-            c.output_stride
+            c.output_layout,
+            c.output_layout.describe(c.num_labels),
+            if c.output_layout.is_dense() {
+                format!(" at stride {}", c.output_stride)
+            } else {
+                String::new()
+            }
         ),
         _ => "absent".to_owned(),
     };

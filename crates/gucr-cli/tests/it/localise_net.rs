@@ -17,14 +17,14 @@ use gucr_core::unwhiten::InstanceStats;
 use gucr_core::{Camera, Label, LabelTable, Pose};
 use serde_json::Value;
 
-fn gucr(args: &[&str]) -> Output {
+pub(crate) fn gucr(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_gucr"))
         .args(args)
         .output()
         .expect("the gucr binary runs")
 }
 
-fn stderr(out: &Output) -> String {
+pub(crate) fn stderr(out: &Output) -> String {
     String::from_utf8_lossy(&out.stderr).into_owned()
 }
 
@@ -32,7 +32,7 @@ fn fixtures() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../gucr-core/tests/fixtures")
 }
 
-fn sidecar() -> Value {
+pub(crate) fn sidecar() -> Value {
     let text = std::fs::read_to_string(fixtures().join("models.json"))
         .expect("models.json (crates/gucr-core/tests/fixtures/make_test_models.py writes it)");
     serde_json::from_str(&text).expect("models.json")
@@ -49,7 +49,7 @@ fn vector(v: &Value) -> Vector3<f64> {
 }
 
 /// The pose the scene model's output encodes.
-fn truth(sc: &Value) -> Pose {
+pub(crate) fn truth(sc: &Value) -> Pose {
     let r = matrix(&sc["scene"]["camera_from_world_rows"]);
     Pose {
         rotation: Rotation3::from_matrix_unchecked(r),
@@ -105,14 +105,20 @@ fn rgb(width: u32, height: u32, seed: u32) -> Plane<[u8; 3]> {
 
 /// A map without a network (`map.gmap`), the scene contract
 /// (`contract.json`) and the map with the network (`net.gmap`).
-struct Maps {
-    dir: PathBuf,
+pub(crate) struct Maps {
+    pub(crate) dir: PathBuf,
     plain: PathBuf,
     contract: PathBuf,
-    net: PathBuf,
+    pub(crate) net: PathBuf,
 }
 
 fn maps(tag: &str) -> Maps {
+    maps_with(tag, "scene")
+}
+
+/// [`maps`] with another fixture model of the same box room (`world`,
+/// `labels_world`, `pose`: the other output layouts).
+pub(crate) fn maps_with(tag: &str, model: &str) -> Maps {
     let sc = sidecar();
     let dir = temp_dir(tag);
     let labels = labels();
@@ -126,11 +132,11 @@ fn maps(tag: &str) -> Maps {
     let contract = dir.join("contract.json");
     std::fs::write(
         &contract,
-        serde_json::to_vec_pretty(&sc["contracts"]["scene"]).expect("JSON"),
+        serde_json::to_vec_pretty(&sc["contracts"][model]).expect("JSON"),
     )
     .expect("written");
     let net = dir.join("net.gmap");
-    let onnx = fixtures().join("scene.onnx");
+    let onnx = fixtures().join(format!("{model}.onnx"));
     let out = gucr(&[
         "map",
         "add-network",
@@ -151,7 +157,7 @@ fn maps(tag: &str) -> Maps {
     }
 }
 
-fn lines(path: &Path) -> Vec<Value> {
+pub(crate) fn lines(path: &Path) -> Vec<Value> {
     std::fs::read_to_string(path)
         .expect("poses.jsonl")
         .lines()
@@ -159,7 +165,7 @@ fn lines(path: &Path) -> Vec<Value> {
         .collect()
 }
 
-fn pose_of(record: &Value) -> Pose {
+pub(crate) fn pose_of(record: &Value) -> Pose {
     serde_json::from_value(record["camera_from_world"].clone()).expect("a pose")
 }
 
@@ -183,7 +189,10 @@ fn a_folder_of_images_localises_with_the_maps_network() {
     let info = gucr(&["map", "info", m.net.to_str().expect("a UTF-8 path")]);
     let text = String::from_utf8_lossy(&info.stdout);
     assert!(
-        text.contains("input `image` 64x32") && text.contains("3 labels + xyz at stride 2"),
+        text.contains("input `image` 64x32")
+            && text.contains(
+                "layout labels_then_xyz_nchw: 3 labels + 3 whitened coordinates at stride 2"
+            ),
         "{text}"
     );
     assert!(text.contains("network.contract"), "{text}");
