@@ -1,15 +1,17 @@
 //! `gucr.Localiser`: a map's network run on query images, then unwhitening,
-//! RANSAC and refinement (`gucr localise --map` for one image at a time).
+//! RANSAC and refinement (`gucr localise --map` for one image at a time),
+//! for every output layout of the network contract (a `pose_nc` network's
+//! pose is taken as it is).
 
 use std::path::PathBuf;
 use std::sync::Mutex;
 
 use gucr_core::localise::LocaliseOptions;
 use gucr_core::map::GMap;
-use gucr_core::model::pipeline::{ImageInput, ImageLocaliseOptions, localise_image};
-use gucr_core::model::{Network, NetworkOptions, RgbImage};
+use gucr_core::model::pipeline::{ImageInput, ImageLocaliseOptions, localise_image, scene_points};
+use gucr_core::model::{Network, NetworkOptions, OutputLayout, RgbImage};
 use gucr_core::pose::{AbsolutePoseOptions, RansacOptions};
-use gucr_core::unwhiten::{InstanceTable, unwhiten_image};
+use gucr_core::unwhiten::InstanceTable;
 use pyo3::prelude::*;
 use pyo3::types::{PyBytes, PyDict};
 
@@ -25,6 +27,7 @@ pub struct Localiser {
     table: InstanceTable,
     options: ImageLocaliseOptions,
     map_camera: gucr_core::Camera,
+    layout: OutputLayout,
     path: PathBuf,
 }
 
@@ -35,14 +38,23 @@ pub struct LocaliseResult {
     pub status: &'static str,
     /// Why it failed (`None` when it did not).
     pub reason: Option<String>,
-    /// The pose and its support, `None` when it failed.
+    /// The pose and its support, `None` when it failed. For a `pose_nc`
+    /// network: the network's own pose, no inliers, 0 iterations, quality
+    /// figures that do not apply (inlier ratio 0, the others NaN).
     pub result: Option<Py<PoseResult>>,
-    /// Predicted label per output pixel, `(h, w)` uint16.
-    pub labels: Py<PyAny>,
-    /// Softmax probability of that label, `(h, w)` float32.
-    pub probability: Py<PyAny>,
-    /// Predicted scene coordinates (`S = W_l C + M_l` of each pixel's label
-    /// and whitened output), `(h, w, 3)` float32, NaN off instances.
+    /// The network contract's output layout (`"labels_then_xyz_nchw"`,
+    /// `"labels_then_xyz_world_nchw"`, `"xyz_world_nchw"`, `"pose_nc"`).
+    pub layout: &'static str,
+    /// Predicted label per output pixel, `(h, w)` uint16; `None` when the
+    /// layout has no label head.
+    pub labels: Option<Py<PyAny>>,
+    /// Softmax probability of that label, `(h, w)` float32; `None` when the
+    /// layout has no label head.
+    pub probability: Option<Py<PyAny>>,
+    /// Predicted scene coordinates, `(h, w, 3)` float32: `S = W_l C + M_l`
+    /// of each pixel's label and whitened output, or the world coordinates
+    /// of a world layout; NaN where the layout's rule gives no point (off
+    /// instances). `(0, 0, 3)` for a `pose_nc` network.
     pub scene_coordinates: Py<PyAny>,
     /// Output pixels that passed the confidence filter.
     pub kept_pixels: usize,
@@ -80,6 +92,7 @@ impl Localiser {
     /// label probability is at least this. `max_correspondences`: RANSAC on
     /// at most this many pixels (`None`: all). `seed`, `adaptive`: RANSAC
     /// sampling and early stopping (default: the map's RANSAC options).
+    /// Every output layout runs; `min_probability` needs one with labels.
     #[new]
     #[pyo3(signature = (map_path, *, intra_threads = None, min_probability = None, max_correspondences = Some(20_000), seed = None, adaptive = None))]
     fn new(
@@ -108,7 +121,23 @@ impl Localiser {
                     intra_threads: intra_threads.unwrap_or(0),
                 },
             )
-            .map_err(|e| errors::model(&e))?;
+            .map_err(|e| {
+                errors::ModelError::new_err(format!(
+                    "loading the network of {}: {e}",
+                    map_path.display()
+                ))
+            })?;
+            let layout = contract.output_layout;
+            if let Some(p) = min_probability
+                && !layout.has_labels()
+            {
+                return Err(errors::value(format!(
+                    "min_probability={p}: the network of {} has output layout {layout} ({}), \
+                     which has no label probabilities to filter; leave it None",
+                    map_path.display(),
+                    layout.describe(contract.num_labels)
+                )));
+            }
             let mut ransac: RansacOptions =
                 serde_json::from_value(map.ransac().clone()).unwrap_or_default();
             if let Some(seed) = seed {
@@ -133,6 +162,7 @@ impl Localiser {
                 table: map.instance_table(),
                 options,
                 map_camera: *map.camera(),
+                layout,
                 path: map_path,
             })
         })
@@ -144,6 +174,13 @@ impl Localiser {
         Camera {
             inner: self.map_camera,
         }
+    }
+
+    /// The network contract's output layout (`"labels_then_xyz_nchw"`, ...,
+    /// `"pose_nc"`).
+    #[getter]
+    fn layout(&self) -> &'static str {
+        self.layout.name()
     }
 
     /// Localises one image: a path (str or os.PathLike), encoded PNG/JPEG
@@ -208,11 +245,10 @@ impl Localiser {
             })?;
         let p = &out.prediction;
         let (w, h) = (p.width as usize, p.height as usize);
-        // Scene coordinates of every predicted instance pixel, whether or
-        // not the pose was found.
+        // Scene coordinates of every pixel the layout's rule picks, whether
+        // or not the pose was found.
         let mut coords = vec![f32::NAN; w * h * 3];
-        let points = unwhiten_image(&p.labels, &p.whitened_xyz, None, &self.table)
-            .map_err(|e| errors::geometry(&e))?;
+        let points = scene_points(p, None, &self.table).map_err(|e| errors::geometry(&e))?;
         for s in &points {
             let o = &mut coords[3 * s.pixel_index..3 * s.pixel_index + 3];
             o[0] = s.point_in_world.x as f32;
@@ -233,12 +269,22 @@ impl Localiser {
         timings.set_item("postprocess_secs", out.timings.postprocess_secs)?;
         timings.set_item("localise_secs", out.timings.localise_secs)?;
         timings.set_item("total_secs", out.timings.total_secs())?;
+        let has_labels = out.layout.has_labels();
         Ok(LocaliseResult {
             status,
             reason,
             result,
-            labels: arrays::to_numpy(py, out.prediction.labels, &[h, w])?.unbind(),
-            probability: arrays::to_numpy(py, out.prediction.probability, &[h, w])?.unbind(),
+            layout: out.layout.name(),
+            labels: if has_labels {
+                Some(arrays::to_numpy(py, out.prediction.labels, &[h, w])?.unbind())
+            } else {
+                None
+            },
+            probability: if has_labels {
+                Some(arrays::to_numpy(py, out.prediction.probability, &[h, w])?.unbind())
+            } else {
+                None
+            },
             scene_coordinates: arrays::to_numpy(py, coords, &[h, w, 3])?.unbind(),
             kept_pixels: out.kept_pixels,
             output_camera: Camera {

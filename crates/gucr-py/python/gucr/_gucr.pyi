@@ -260,15 +260,20 @@ class LocaliseResult:
     @property
     def result(self) -> Optional[PoseResult]: ...
     @property
-    def pose(self) -> Optional[Pose]: ...
+    def pose(self) -> Optional[Pose]:
+        """``camera_from_world``; for a ``pose_nc`` network its own (normalised) pose."""
     @property
-    def labels(self) -> npt.NDArray[np.uint16]:
-        """``(h, w)`` at the network's output resolution."""
+    def layout(self) -> Literal["labels_then_xyz_nchw", "labels_then_xyz_world_nchw", "xyz_world_nchw", "pose_nc"]:
+        """The network contract's output layout."""
     @property
-    def probability(self) -> npt.NDArray[np.float32]: ...
+    def labels(self) -> Optional[npt.NDArray[np.uint16]]:
+        """``(h, w)`` at the network's output resolution; ``None`` without a label head."""
+    @property
+    def probability(self) -> Optional[npt.NDArray[np.float32]]:
+        """``(h, w)``; ``None`` without a label head."""
     @property
     def scene_coordinates(self) -> npt.NDArray[np.float32]:
-        """``(h, w, 3)``, NaN off instances."""
+        """``(h, w, 3)`` world metres, NaN where the layout gives no point; ``(0, 0, 3)`` for ``pose_nc``."""
     @property
     def kept_pixels(self) -> int: ...
     @property
@@ -291,6 +296,9 @@ class Localiser:
     ) -> None: ...
     @property
     def map_camera(self) -> Camera: ...
+    @property
+    def layout(self) -> Literal["labels_then_xyz_nchw", "labels_then_xyz_world_nchw", "xyz_world_nchw", "pose_nc"]:
+        """The network contract's output layout (every layout runs)."""
     def localise(
         self, image: Union[_PathLike, bytes, npt.NDArray[np.uint8]], camera: Optional[Camera] = None
     ) -> LocaliseResult: ...
