@@ -22,7 +22,10 @@ def main(argv: list[str] | None = None) -> int:
         out = Path(config.export_map)
         onnx_path = Path(config.out) / "model.onnx"
         try:
-            diff = export_onnx(result["model"], result["config"], result["data"].num_labels, onnx_path)
+            diff = export_onnx(
+                result["model"], result["config"], result["data"].num_labels, onnx_path,
+                normalisation=result["data"].normalisation(),
+            )
             pack_map(config.map, onnx_path, contract_for(result["config"], result["data"].num_labels), out)
         except ExportError as e:
             print(f"gucr_train: error: {e}", file=sys.stderr)

@@ -1,6 +1,23 @@
 """Export: ONNX (opset 17, TorchScript exporter), checked against PyTorch with
 onnxruntime, then packed with the map into a ``.gmap`` that ``gucr localise`` runs.
 
+Every loss exports, each to the network-contract output layout of what it
+predicts (``docs/network.md``; :data:`LAYOUTS`):
+
+* L5-LRec-Lab: ``labels_then_xyz_nchw``, the network as trained (logits +
+  local whitened coordinates, unwhitened by gucr with the map's statistics);
+* L4-Rec-Lab: ``labels_then_xyz_world_nchw``, logits + world coordinates;
+* L1-Repr, L2-Rec, L3-Rec-Repr: ``xyz_world_nchw``, world coordinates only
+  (their logit channels are not trained and are dropped);
+* PoseNet: ``pose_nc``, ``[N, 7]``: camera centre then the camera_from_world
+  quaternion ``w, x, y, z`` (``x_cam = R (X - c)``, the convention of
+  ``losses.posenet_geometric``).
+
+The world coordinates and the PoseNet centre are regressed in normalised units
+(``train.Data.normalisation``): the exported graph bakes the affine map back
+to metres in (``coord_mean + coord_scale * channels``, ``centre_mean +
+centre_scale * position``), so the ONNX output is what the contract says.
+
 The network contract (``docs/network.md``) carries no free-form fields, so the
 training configuration travels in the ONNX model's metadata
 (``metadata_props``: ``gucr_train_config``, JSON) inside the map.
@@ -27,8 +44,24 @@ from .train import MEAN, STD
 
 INPUT_NAME = "image"
 OUTPUT_NAME = "labels_xyz"
-#: Losses whose network has gucr's ``labels_then_xyz_nchw`` output (logits + local whitened coordinates).
-EXPORTABLE = ("l5-lrec-lab",)
+#: The contract's output layout of each loss's exported network.
+LAYOUTS = {
+    "l1-repr": "xyz_world_nchw",
+    "l2-rec": "xyz_world_nchw",
+    "l3-rec-repr": "xyz_world_nchw",
+    "l4-rec-lab": "labels_then_xyz_world_nchw",
+    "l5-lrec-lab": "labels_then_xyz_nchw",
+    "posenet": "pose_nc",
+}
+#: The ONNX output tensor's name per layout.
+OUTPUT_NAMES = {
+    "labels_then_xyz_nchw": OUTPUT_NAME,
+    "labels_then_xyz_world_nchw": "labels_xyz_world",
+    "xyz_world_nchw": "xyz_world",
+    "pose_nc": "pose",
+}
+#: Losses that export (all of them).
+EXPORTABLE = tuple(LAYOUTS)
 
 
 class ExportError(RuntimeError):
@@ -36,7 +69,12 @@ class ExportError(RuntimeError):
 
 
 def contract_for(config: TrainConfig, num_labels: int) -> dict:
-    """The network contract (``gucr_core::model::NetworkContract``) of a trained network."""
+    """The network contract (``gucr_core::model::NetworkContract``) of a trained network.
+
+    ``num_labels`` is the map's label count for every layout (the map checks
+    it); only the layouts with labels output that many logit channels.
+    """
+    layout = LAYOUTS[config.loss]
     return {
         "input_width": config.input_width,
         "input_height": config.input_height,
@@ -45,30 +83,91 @@ def contract_for(config: TrainConfig, num_labels: int) -> dict:
         "std": list(STD),
         "resize": "area",
         "num_labels": num_labels,
-        "output_layout": "labels_then_xyz_nchw",
+        "output_layout": layout,
         "output_stride": config.output_stride,
         "input_name": INPUT_NAME,
-        "output_name": OUTPUT_NAME,
+        "output_name": OUTPUT_NAMES[layout],
     }
 
 
-def export_onnx(model: torch.nn.Module, config: TrainConfig, num_labels: int, path: str | Path, check: bool = True) -> float:
+class WorldCoordinates(torch.nn.Module):
+    """An L1-L4 network with world coordinates in metres: ``mean + scale * channels``.
+
+    ``keep_logits``: L4's output keeps the ``num_labels`` logits in front
+    (``labels_then_xyz_world_nchw``); L1-L3 give the 3 coordinates alone
+    (``xyz_world_nchw``).
+    """
+
+    def __init__(self, model: torch.nn.Module, num_labels: int, coord_mean, coord_scale, keep_logits: bool):
+        super().__init__()
+        self.model, self.num_labels, self.keep_logits = model, num_labels, keep_logits
+        self.register_buffer("mean_13hw", torch.as_tensor(coord_mean, dtype=torch.float32).reshape(1, 3, 1, 1).clone())
+        self.register_buffer("scale_13hw", torch.as_tensor(coord_scale, dtype=torch.float32).reshape(1, 3, 1, 1).clone())
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        out = self.model(x)
+        xyz = self.mean_13hw + self.scale_13hw * out[:, self.num_labels : self.num_labels + 3]
+        if self.keep_logits:
+            return torch.cat([out[:, : self.num_labels], xyz], dim=1)
+        return xyz
+
+
+class DirectPose(torch.nn.Module):
+    """PoseNet as ``[N, 7]``: camera centre in metres (``centre_mean + centre_scale * position``), then the quaternion."""
+
+    def __init__(self, model: torch.nn.Module, centre_mean, centre_scale):
+        super().__init__()
+        self.model = model
+        self.register_buffer("mean_13", torch.as_tensor(centre_mean, dtype=torch.float32).reshape(1, 3).clone())
+        self.register_buffer("scale_13", torch.as_tensor(centre_scale, dtype=torch.float32).reshape(1, 3).clone())
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        position, quaternion = self.model(x)
+        return torch.cat([self.mean_13 + self.scale_13 * position, quaternion], dim=1)
+
+
+def exported_module(model: torch.nn.Module, config: TrainConfig, num_labels: int, normalisation: dict | None) -> torch.nn.Module:
+    """``model`` wrapped so that its output is in the layout of :func:`contract_for` (L5: itself)."""
+    layout = LAYOUTS[config.loss]
+    if layout == "labels_then_xyz_nchw":
+        return model
+    keys = ("centre_mean", "centre_scale") if layout == "pose_nc" else ("coord_mean", "coord_scale")
+    missing = [k for k in keys if normalisation is None or k not in normalisation]
+    if missing:
+        raise ExportError(
+            f"--loss {config.loss} regresses normalised {'camera centres' if layout == 'pose_nc' else 'world coordinates'}: "
+            f"exporting needs the training data's normalisation ({', '.join(missing)} missing); export from a checkpoint "
+            "(it holds them) or pass normalisation=Data.normalisation()"
+        )
+    if layout == "pose_nc":
+        return DirectPose(model, normalisation["centre_mean"], normalisation["centre_scale"])
+    return WorldCoordinates(model, num_labels, normalisation["coord_mean"], normalisation["coord_scale"], keep_logits=layout == "labels_then_xyz_world_nchw")
+
+
+def export_onnx(
+    model: torch.nn.Module,
+    config: TrainConfig,
+    num_labels: int,
+    path: str | Path,
+    check: bool = True,
+    normalisation: dict | None = None,
+) -> float:
     """Writes the ONNX model (batch dimension dynamic); returns the largest |ONNX - PyTorch| difference.
 
-    With ``check``, runs both on a seeded random batch of 2 and raises
-    :class:`ExportError` when they differ by more than 1e-3.
+    The output is in the layout of :func:`contract_for` (see the module
+    docs); L1-L4 and PoseNet need ``normalisation`` (``Data.normalisation()``,
+    or a checkpoint's ``"normalisation"``). With ``check``, runs both on a
+    seeded random batch of 2 and raises :class:`ExportError` when they differ
+    by more than 1e-3.
     """
-    if config.loss not in EXPORTABLE:
-        raise ExportError(
-            f"--loss {config.loss} predicts {'a pose' if config.loss == 'posenet' else 'world scene coordinates'}, "
-            "but gucr's network contract has one output layout (labels_then_xyz_nchw: label logits + local "
-            "whitened coordinates); train with --loss l5-lrec-lab to make a map gucr can run"
-        )
+    if config.loss not in LAYOUTS:
+        raise ExportError(f"--loss {config.loss}: no export for it (known: {', '.join(LAYOUTS)})")
     import onnx  # noqa: PLC0415
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    model = model.eval().cpu()
+    model = exported_module(model.eval().cpu(), config, num_labels, normalisation).eval()
+    output_name = OUTPUT_NAMES[LAYOUTS[config.loss]]
     x = torch.randn(2, 3, config.input_height, config.input_width, generator=torch.Generator().manual_seed(0))
     torch.onnx.export(
         model,
@@ -77,8 +176,8 @@ def export_onnx(model: torch.nn.Module, config: TrainConfig, num_labels: int, pa
         dynamo=False,
         opset_version=17,
         input_names=[INPUT_NAME],
-        output_names=[OUTPUT_NAME],
-        dynamic_axes={INPUT_NAME: {0: "batch"}, OUTPUT_NAME: {0: "batch"}},
+        output_names=[output_name],
+        dynamic_axes={INPUT_NAME: {0: "batch"}, output_name: {0: "batch"}},
     )
     proto = onnx.load(str(path))
     onnx.helper.set_model_props(
@@ -92,7 +191,7 @@ def export_onnx(model: torch.nn.Module, config: TrainConfig, num_labels: int, pa
     import onnxruntime as ort  # noqa: PLC0415
 
     session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
-    got = session.run([OUTPUT_NAME], {INPUT_NAME: x.numpy()})[0]
+    got = session.run([output_name], {INPUT_NAME: x.numpy()})[0]
     with torch.no_grad():
         want = model(x).numpy()
     if got.shape != want.shape:
@@ -149,10 +248,10 @@ def export_checkpoint(checkpoint: str | Path, map_path: str | Path, out_path: st
     model.load_state_dict(state["model"])
     out_path = Path(out_path)
     onnx_path = out_path.with_suffix(".onnx")
-    diff = export_onnx(model, config, num_labels, onnx_path)
+    diff = export_onnx(model, config, num_labels, onnx_path, normalisation=state.get("normalisation"))
     contract = contract_for(config, num_labels)
     pack_map(map_path, onnx_path, contract, out_path, gucr_bin)
-    return {"onnx": str(onnx_path), "map": str(out_path), "max_abs_diff": diff, "contract": contract}
+    return {"onnx": str(onnx_path), "map": str(out_path), "max_abs_diff": diff, "contract": contract, "layout": contract["output_layout"]}
 
 
 def replace_pretrained(config: TrainConfig) -> TrainConfig:

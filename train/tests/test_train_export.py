@@ -12,7 +12,7 @@ import pytest
 import torch
 
 from gucr_train.config import TrainConfig
-from gucr_train.export import ExportError, contract_for, export_checkpoint, export_onnx
+from gucr_train.export import contract_for, export_checkpoint
 from gucr_train.model import build_model
 from gucr_train.plot import plot
 from gucr_train.train import Data, compute_loss, normalise, train
@@ -88,12 +88,6 @@ def test_export_matches_pytorch_and_the_map_localises(tiny_city, tiny_cache, tmp
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["mode"] == "network" and metrics["n_queries"] == 12
     assert metrics["n_failed"] == sum(r["status"] != "ok" for r in records)
-
-
-def test_losses_without_the_contracts_layout_are_not_exported(tiny_city, tiny_cache, tmp_path):
-    config = _config(tiny_city, tiny_cache, tmp_path, loss="l2-rec")
-    with pytest.raises(ExportError, match="l5-lrec-lab"):
-        export_onnx(build_model(17, config), config, 17, tmp_path / "x.onnx")
 
 
 def test_plot_draws_the_log(tiny_city, tiny_cache, tmp_path):
