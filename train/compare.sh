@@ -36,7 +36,7 @@ for loss in l5-lrec-lab l2-rec posenet; do
   "$py" -m gucr_train.export "$out/$loss/checkpoint.pt" --map "$map" --out "$out/$loss/net.gmap" \
     --gucr "$gucr" >"$out/$loss/export.json"
   "$gucr" localise --map "$out/$loss/net.gmap" "$queries" --out "$out/$loss/loc" --gt "$queries" \
-    --quiet || [ $? -eq 2 ]
+    --quiet >"$out/$loss/localise.log" || [ $? -eq 2 ]
   "$py" -c 'import json,sys
 m = json.load(open(sys.argv[2] + "/metrics.json")); run = json.load(open(sys.argv[2] + "/run.json"))
 keys = ("n_queries", "n_failed", "median_position_error_m", "median_rotation_error_deg", "pct_within_0_5m")
