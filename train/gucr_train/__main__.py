@@ -22,13 +22,17 @@ def main(argv: list[str] | None = None) -> int:
         out = Path(config.export_map)
         onnx_path = Path(config.out) / "model.onnx"
         try:
-            diff = export_onnx(result["model"], result["config"], result["data"].num_labels, onnx_path)
+            diff = export_onnx(
+                result["model"], result["config"], result["data"].num_labels, onnx_path,
+                normalisation=result["data"].normalisation(),
+            )
             pack_map(config.map, onnx_path, contract_for(result["config"], result["data"].num_labels), out)
         except ExportError as e:
             print(f"gucr_train: error: {e}", file=sys.stderr)
             return 1
         report = {"map": str(out), "onnx": str(onnx_path), "onnx_max_abs_diff": diff}
-        if config.calibrate_percentile > 0:
+        # A direct pose (PoseNet) runs no RANSAC: nothing to calibrate.
+        if config.calibrate_percentile > 0 and config.loss != "posenet":
             from .calibrate import calibrate  # noqa: PLC0415
 
             report["calibration"] = calibrate(out, config.data, None, config.holdout_every, config.calibrate_percentile)

@@ -85,6 +85,8 @@ def calibrate(
     m = gucr.Map.open(str(map_path))
     if not m.has_network:
         raise DataError(f"{map_path} has no network to calibrate: add one with gucr map add-network first")
+    if (m.network_contract or {}).get("output_layout") == "pose_nc":
+        raise DataError(f"the network of {map_path} predicts the pose directly (pose_nc): it runs no RANSAC to calibrate")
     n = len(gucr.Dataset(str(dataset)))
     frames = holdout_frames(n, holdout_every)
     errors = angular_errors(map_path, dataset, frames)
