@@ -35,6 +35,8 @@ for loss in l5-lrec-lab l2-rec posenet; do
     --cache "$out/cache-queries.npz" | "$py" -c 'import json,sys; print(json.dumps(json.load(sys.stdin)))'
   "$py" -m gucr_train.export "$out/$loss/checkpoint.pt" --map "$map" --out "$out/$loss/net.gmap" \
     --gucr "$gucr" >"$out/$loss/export.json"
+  # The RANSAC threshold calibrated to each network, as --export-map does (PoseNet runs no RANSAC).
+  [ "$loss" = posenet ] || "$py" -m gucr_train.calibrate "$out/$loss/net.gmap" --data "$db" >"$out/$loss/calibration.json"
   "$gucr" localise --map "$out/$loss/net.gmap" "$queries" --out "$out/$loss/loc" --gt "$queries" \
     --quiet >"$out/$loss/localise.log" || [ $? -eq 2 ]
   "$py" -c 'import json,sys

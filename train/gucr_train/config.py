@@ -62,6 +62,14 @@ class TrainConfig:
         default=2.0,
         metadata={"help": "L5: weight of the local-coordinate L2 against cross entropy (the paper: 0.5)"},
     )
+    posenet_warmup: float = field(
+        default=0.3,
+        metadata={
+            "help": "PoseNet: fraction of the training spent on the direct loss (position in the data's normalised "
+            "units + rotation-matrix distance) before the geometric reprojection loss, which does not converge from "
+            "random weights (Kendall & Cipolla 2017); 0: geometric from the start"
+        },
+    )
     class_balance: float = field(
         default=0.5,
         metadata={
@@ -127,6 +135,8 @@ class TrainConfig:
             raise ValueError(f"--dropout {self.dropout}: must be in [0, 1)")
         if self.lr <= 0:
             raise ValueError(f"--lr {self.lr}: must be positive")
+        if not 0.0 <= self.posenet_warmup < 1.0:
+            raise ValueError(f"--posenet-warmup {self.posenet_warmup}: must be in [0, 1)")
         if not 0.0 <= self.calibrate_percentile <= 100.0:
             raise ValueError(f"--calibrate-percentile {self.calibrate_percentile}: must be in [0, 100] (0: no calibration)")
         if self.epochs < 1 and self.max_steps < 1:

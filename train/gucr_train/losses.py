@@ -126,6 +126,18 @@ def posenet_geometric(centre_pred, quat_pred, scene_gt, bearings) -> torch.Tenso
     return ang[ok].mean() if ok.any() else centre_pred.sum() * 0.0
 
 
+def posenet_direct(centre_pred, quat_pred, centre_gt, rotation_gt, centre_scale) -> torch.Tensor:
+    """PoseNet's direct loss: position error in units of the data's spread plus the rotation matrices' distance.
+
+    ``||(c - c*) / scale|| + ||R(q) - R*||_F`` per image, averaged. The
+    matrix distance has no quaternion sign ambiguity; both terms are about 1
+    for a wrong guess, so no weighting is needed.
+    """
+    pos = ((centre_pred - centre_gt) / centre_scale).norm(dim=-1)
+    rot = (quaternion_to_matrix(quat_pred) - rotation_gt).flatten(1).norm(dim=-1)
+    return (pos + rot).mean()
+
+
 def unwhiten(labels: torch.Tensor, local: torch.Tensor, label_to_instance: torch.Tensor, mean: torch.Tensor, unwhitening: torch.Tensor):
     """``S = W_l C + M_l`` per pixel for instance labels; returns ``(S, is_instance)``."""
     k = label_to_instance[labels]

@@ -118,8 +118,12 @@ def normalise(image: torch.Tensor) -> torch.Tensor:
     return (image - mean) / std
 
 
-def compute_loss(config: TrainConfig, output, batch: dict[str, torch.Tensor], data: Data, bearings: torch.Tensor):
-    """The configured loss of one batch (tensors already on the device)."""
+def compute_loss(config: TrainConfig, output, batch: dict[str, torch.Tensor], data: Data, bearings: torch.Tensor, progress: float = 1.0):
+    """The configured loss of one batch (tensors already on the device).
+
+    ``progress`` (0..1 through the training) picks PoseNet's direct loss during
+    its warm-up; evaluation uses the final loss (``progress = 1``).
+    """
     nl = data.num_labels
     weights = L.balanced_class_weights(data.label_counts, config.class_balance)
     if weights is not None and not isinstance(output, tuple):
@@ -127,7 +131,11 @@ def compute_loss(config: TrainConfig, output, batch: dict[str, torch.Tensor], da
     labels = batch["labels"]
     if config.loss == "posenet":
         pos, quat = output
-        centre = data.centre_mean.to(pos.device) + data.centre_scale.to(pos.device) * pos
+        scale = data.centre_scale.to(pos.device)
+        centre = data.centre_mean.to(pos.device) + scale * pos
+        if progress < config.posenet_warmup:
+            gt_centre = -torch.einsum("nji,nj->ni", batch["rotation"], batch["translation"])
+            return L.posenet_direct(centre, quat, gt_centre, batch["rotation"], scale)
         return L.posenet_geometric(centre, quat, batch["scene"], bearings)
     if config.loss == "l5-lrec-lab":
         return L.l5_lrec_lab(output, labels, batch["local"], nl, config.l5_weight, weights)
@@ -304,7 +312,10 @@ def train(config: TrainConfig, stop_after_epoch: int | None = None) -> dict:
             batch["image"] = colour_jitter(batch["image"], config.jitter, gen)
             batch = {k: v.to(device, non_blocking=True) for k, v in batch.items()}
             output = wrapped(normalise(batch["image"]))
-            loss = compute_loss(config, output, batch, data, bearings)
+            progress = step / max_steps
+            if config.time_budget_s > 0:
+                progress = max(progress, (elapsed0 + time.time() - started) / config.time_budget_s)
+            loss = compute_loss(config, output, batch, data, bearings, progress)
             if not torch.isfinite(loss.detach()):
                 raise FloatingPointError(f"the loss is {float(loss)} at step {step}: lower --lr or check the data")
             optimiser.zero_grad(set_to_none=True)

@@ -98,3 +98,16 @@ def test_unwhiten_and_within_count_like_gucr():
     truth = torch.tensor([[12.3, 0, 0], [math.nan] * 3, [0.0, 0, 0]])
     # Pixel 0 within 0.5 m, pixel 1 kept without truth (a miss), pixel 2 not kept.
     assert L.within(s, truth, inst, 0.5) == (1, 2)
+
+
+def test_posenet_direct_loss_is_zero_at_the_truth_and_blind_to_the_quaternion_sign():
+    from gucr_train.losses import posenet_direct, quaternion_to_matrix
+
+    q = torch.nn.functional.normalize(torch.tensor([[0.9, 0.1, -0.3, 0.2]]), dim=1)
+    r = quaternion_to_matrix(q)
+    c = torch.tensor([[10.0, -4.0, 2.0]])
+    scale = torch.tensor([100.0, 100.0, 1.0])
+    assert float(posenet_direct(c, q, c, r, scale)) < 1e-6
+    assert float(posenet_direct(c, -q, c, r, scale)) < 1e-6
+    # 50 m off in x at a 100 m spread: 0.5.
+    assert float(posenet_direct(c + torch.tensor([[50.0, 0, 0]]), q, c, r, scale)) == pytest.approx(0.5, abs=1e-5)

@@ -23,7 +23,7 @@ def _config(tiny_city, tiny_cache, out, **kw):
     base = dict(
         data=str(tiny_city / "database"), map=str(tiny_city / "city.gmap"), cache=str(tiny_cache), out=str(out),
         input_width=64, input_height=32, output_stride=4, tiny_width=8, head_channels=16, batch_size=4,
-        holdout_every=10, lr=3e-3, quiet=True, threads=1,
+        holdout_every=10, lr=3e-3, quiet=True, threads=1, posenet_warmup=0.0,
     )
     base.update(kw)
     return TrainConfig(**base)
@@ -50,6 +50,27 @@ def test_thirty_steps_lower_the_loss(tiny_city, tiny_cache, tmp_path, loss):
     rows = list(csv.DictReader((tmp_path / "log.csv").open()))
     assert int(rows[-1]["step"]) == 30 and float(rows[-1]["lr"]) == 0.0
     assert (tmp_path / "checkpoint.pt").exists()
+
+
+def test_posenet_warm_up_lowers_the_direct_loss(tiny_city, tiny_cache, tmp_path):
+    from gucr_train import losses as L
+
+    config = _config(tiny_city, tiny_cache, tmp_path, loss="posenet", max_steps=30, posenet_warmup=0.99, jitter=0.0, roll=False)
+    data = Data(load_cache(tiny_cache, 64, 32, 4), config.holdout_every)
+
+    def direct(model):
+        model.train()
+        with torch.no_grad():
+            b = data.batch(torch.from_numpy(data.train_idx))
+            pos, quat = model(normalise(b["image"]))
+            centre = data.centre_mean + data.centre_scale * pos
+            gt = -torch.einsum("nji,nj->ni", b["rotation"], b["translation"])
+            return float(L.posenet_direct(centre, quat, gt, b["rotation"], data.centre_scale))
+
+    torch.manual_seed(config.seed)
+    before = direct(build_model(data.num_labels, config))
+    after = direct(train(config)["model"])
+    assert after < 0.8 * before, (before, after)
 
 
 def test_resume_continues_the_run_exactly(tiny_city, tiny_cache, tmp_path):
