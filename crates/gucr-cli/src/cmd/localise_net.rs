@@ -15,7 +15,7 @@ use std::sync::Mutex;
 use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
-use gucr_core::dataset::{Dataset, SceneCoordinateImage};
+use gucr_core::dataset::{Dataset, DatasetError, scene_coordinates_at};
 use gucr_core::map::GMap;
 use gucr_core::metrics::SceneCoordAccumulator;
 use gucr_core::model::pipeline::{
@@ -115,22 +115,6 @@ fn open_queries(dir: &Path, gt: Option<&Path>) -> Result<Queries> {
     Ok(Queries { queries, truth })
 }
 
-/// The truth at the output grid: the truth pixel under each output pixel's
-/// centre (the output sees the image's field of view at `input / stride`).
-fn truth_at_output(truth: &SceneCoordinateImage, width: u32, height: u32) -> Vec<[f32; 3]> {
-    let (tw, th) = (u64::from(truth.width), u64::from(truth.height));
-    let (w, h) = (u64::from(width), u64::from(height));
-    let mut out = Vec::with_capacity((w * h) as usize);
-    for row in 0..h {
-        let r = ((2 * row + 1) * th / (2 * h)).min(th - 1);
-        for col in 0..w {
-            let c = ((2 * col + 1) * tw / (2 * w)).min(tw - 1);
-            out.push(truth.data[(r * tw + c) as usize]);
-        }
-    }
-    out
-}
-
 /// What one query needs besides itself.
 struct Shared<'a> {
     map_camera: &'a Camera,
@@ -167,10 +151,16 @@ fn finish_query(
     if let Some((d, i)) = truth
         && d.depth_path(i).exists()
     {
-        match d.load_scene_coordinates(i) {
-            Ok(xyz) => {
-                let (w, h) = (out.output_camera.width(), out.output_camera.height());
-                let at_output = truth_at_output(&xyz, w, h);
+        let at_output = d.load_depth(i).and_then(|depth| {
+            scene_coordinates_at(&depth, &out.output_camera, &d.frames()[i].camera_from_world)
+                .map_err(|e| DatasetError::Invalid {
+                    path: d.depth_path(i),
+                    reason: e.to_string(),
+                })
+        });
+        match at_output {
+            Ok(at_output) => {
+                let at_output = at_output.data;
                 let mut acc = SceneCoordAccumulator::default();
                 score_scene_points(&loc.scene_points, &at_output, &mut acc);
                 record.scene_coordinates = Some(acc.counts());

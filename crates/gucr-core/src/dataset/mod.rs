@@ -811,6 +811,55 @@ pub fn scene_coordinates(
     Ok(out)
 }
 
+/// Scene coordinates on a coarser grid (a network's output): for each pixel
+/// of `grid` (the image's camera resized, e.g. `camera.resized(w / s, h / s)`),
+/// the depth of the full-resolution pixel under its centre, placed along the
+/// grid pixel's own bearing: `X = C + d * R^T b_grid`.
+///
+/// Taking the full-resolution pixel's scene coordinate instead would put the
+/// truth half a source pixel off the grid pixel's centre whenever the scale
+/// is even (0.35 degrees at 512x256), which biases anything scored or
+/// trained against it. The trainer's targets follow the same rule. Grid
+/// pixels over no depth get NaN.
+pub fn scene_coordinates_at(
+    depth: &DepthImage,
+    grid: &Camera,
+    camera_from_world: &Pose,
+) -> Result<SceneCoordinateImage, GeometryError> {
+    if !camera_from_world.is_finite() {
+        return Err(GeometryError::NonFinite {
+            what: "camera_from_world",
+            index: 0,
+        });
+    }
+    let (tw, th) = (u64::from(depth.width), u64::from(depth.height));
+    let (w, h) = (u64::from(grid.width()), u64::from(grid.height()));
+    if tw == 0 || th == 0 {
+        return Err(GeometryError::WrongShape {
+            what: "depth image",
+            expected: "at least 1x1".into(),
+            actual: format!("{tw}x{th}"),
+        });
+    }
+    let table = grid.bearing_table();
+    let world_from_camera = camera_from_world.inverse();
+    let (centre, r) = (world_from_camera.translation, world_from_camera.rotation);
+    let mut out = Plane::filled(grid.width(), grid.height(), [f32::NAN; 3]);
+    for row in 0..h {
+        let sr = ((2 * row + 1) * th / (2 * h)).min(th - 1);
+        for col in 0..w {
+            let sc = ((2 * col + 1) * tw / (2 * w)).min(tw - 1);
+            let d = depth.data[(sr * tw + sc) as usize];
+            if d > 0.0 && d.is_finite() {
+                let b = table.get(col as u32, row as u32);
+                let p: Vector3<f64> = centre + r * (b * f64::from(d));
+                out.data[(row * w + col) as usize] = [p.x as f32, p.y as f32, p.z as f32];
+            }
+        }
+    }
+    Ok(out)
+}
+
 fn encode_png(bytes: &[u8], w: u32, h: u32, color: ExtendedColorType) -> Vec<u8> {
     let mut out = Vec::new();
     // Encoding into memory cannot fail for a buffer of the right size.

@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use gucr_core::Camera;
 use gucr_core::dataset::{
     Dataset, DatasetError, DatasetSpec, DatasetWriter, DepthEncoding, Frame, ImageFormat, Plane,
-    scene_coordinates,
+    scene_coordinates, scene_coordinates_at,
 };
 use gucr_core::labels::{Label, LabelTable};
 use gucr_core::nalgebra::Vector3;
@@ -183,6 +183,49 @@ fn scene_coordinates_checks_shapes_and_follows_the_pose() {
         }
     }
     assert!(scene_coordinates(&Plane::filled(4, 4, 1.0), &camera, &pose).is_err());
+}
+
+#[test]
+fn scene_coordinates_at_a_coarser_grid_lie_on_the_grid_bearings_at_the_source_depth() {
+    let camera = Camera::equirectangular(16, 8);
+    let grid = camera.resized(4, 2);
+    let pose = Pose::from_axis_angle(Vector3::new(0.1, -0.2, 0.3), Vector3::new(1.0, 2.0, 3.0));
+    // Each source pixel's depth is its own: the sampled one is recognisable.
+    let mut depth = Plane::filled(16, 8, 0.0f32);
+    for (i, d) in depth.data.iter_mut().enumerate() {
+        *d = 1.0 + i as f32;
+    }
+    depth.data[2 * 16 + 2] = 0.0; // no depth under grid pixel (0, 0)
+    let coords = scene_coordinates_at(&depth, &grid, &pose).unwrap();
+    assert_eq!((coords.width, coords.height), (4, 2));
+    for row in 0..2 {
+        for col in 0..4 {
+            let x = coords.get(col, row);
+            // Source pixel (4 col + 2, 4 row + 2): under the grid pixel's centre.
+            let want = depth.data[((4 * row + 2) * 16 + 4 * col + 2) as usize];
+            if want == 0.0 {
+                assert!(x.iter().all(|v| v.is_nan()));
+                continue;
+            }
+            let x = Vector3::new(f64::from(x[0]), f64::from(x[1]), f64::from(x[2]));
+            let in_camera = pose.transform_point(&x);
+            assert!((in_camera.norm() - f64::from(want)).abs() < 1e-4);
+            // On the grid pixel's bearing, not on the source pixel's.
+            assert!(
+                (in_camera.normalize() - grid.bearing_from_pixel_index(col, row)).norm() < 1e-6
+            );
+        }
+    }
+    // The same grid gives scene_coordinates exactly.
+    let full = scene_coordinates(&depth, &camera, &pose).unwrap();
+    let same = scene_coordinates_at(&depth, &camera, &pose).unwrap();
+    for (a, b) in full.data.iter().zip(&same.data) {
+        assert!(
+            a.iter()
+                .zip(b)
+                .all(|(p, q)| (p.is_nan() && q.is_nan()) || p == q)
+        );
+    }
 }
 
 fn fresh(name: &str) -> (PathBuf, Rendered) {
