@@ -4,9 +4,9 @@ Prints JSON: the % of kept pixels within 0.5 / 1 m of the truth (kept: the
 pixels gucr would use, see ``train.predicted_scene``; L1-L3 use the true
 instance mask, as the paper's "GT mask"), the label accuracy, and for PoseNet
 the median / 95th-percentile position and rotation errors of its direct pose.
-This is how losses whose output gucr's network contract cannot carry (L1-L4,
-PoseNet) are compared with the exported L5 map, whose poses come from
-``gucr localise``.
+It scores the checkpoint in PyTorch on the trainer's cache; every loss also
+exports to a map (``gucr_train.export``) whose poses ``gucr localise``
+measures, as ``train/compare.sh`` does for L5, L2 and PoseNet.
 """
 
 from __future__ import annotations
