@@ -20,7 +20,7 @@ help:
 	@echo "make demo       build, make a synthetic city and its map, localise its queries, print the metrics"
 	@echo "make demo-pose  the pose engine alone on generated problems"
 	@echo "make test       every test: fmt, clippy, layering, cargo tests, pytest"
-	@echo "make test-web   the web viewer (wasm32) served by gucr view --serve, checked in headless Chromium"
+	@echo "make test-web   the web viewer (wasm32) served by gucr view --serve with a tiny city's trail, ground truth and panoramas, checked in headless Chromium"
 	@echo "make bench      criterion benchmarks of the pose engine"
 	@echo "make train-default  retrain maps/default.gmap on the demo city (CPU, ~40 min)"
 	@echo "make bench-pnp  gucr against OpenCV, PoseLib and pycolmap on the same problems (--quick: make bench-pnp-quick)"

@@ -6,6 +6,8 @@
 
 use egui::{Color32, RichText, Sense, Vec2};
 use egui_wgpu::CallbackTrait;
+use gucr_core::Camera;
+use gucr_core::dataset::RgbImage;
 use gucr_core::nalgebra::Vector3;
 
 use crate::error::ViewError;
@@ -197,6 +199,10 @@ pub struct ViewerApp {
     play_clock: f64,
     panorama: Option<(usize, bool, egui::TextureHandle)>,
     panorama_error: Option<String>,
+    /// A fetched panorama (web): its URL and image, or why it failed.
+    fetched: Option<(String, Result<RgbImage, String>)>,
+    /// The URL of the selected query's panorama while it is not fetched.
+    wanted: Option<String>,
     overlay_labels: bool,
     moving_budget: usize,
     top_down: bool,
@@ -249,6 +255,8 @@ impl ViewerApp {
             play_clock: 0.0,
             panorama: None,
             panorama_error: None,
+            fetched: None,
+            wanted: None,
             overlay_labels: true,
             moving_budget: MOVING_POINT_BUDGET,
             top_down: false,
@@ -297,6 +305,29 @@ impl ViewerApp {
         self.replace_scene(scene);
     }
 
+    /// The URL of the selected query's panorama when the scene has panorama
+    /// URLs (the web build) and it is not fetched yet: the page fetches it
+    /// and hands it to [`ViewerApp::provide_panorama`].
+    pub fn wanted_panorama(&self) -> Option<&str> {
+        self.wanted.as_deref()
+    }
+
+    /// Whether the details panel shows a panorama.
+    pub fn panorama_shown(&self) -> bool {
+        self.panorama.is_some()
+    }
+
+    /// A fetched panorama: the bytes of `url` (PNG or JPEG), or why the
+    /// fetch failed (shown in the details panel).
+    pub fn provide_panorama(&mut self, url: &str, bytes: Result<&[u8], String>) {
+        let image = bytes.and_then(|b| decode_panorama(url, b));
+        self.fetched = Some((url.to_owned(), image));
+        if self.wanted.as_deref() == Some(url) {
+            self.wanted = None;
+        }
+        self.panorama = None;
+    }
+
     fn reload(&mut self) {
         let loaded = Scene::load(&self.options).map_err(|e| e.to_string());
         self.replace_scene(loaded);
@@ -315,6 +346,8 @@ impl ViewerApp {
             }
         }
         self.panorama = None;
+        self.fetched = None;
+        self.wanted = None;
         self.settings.selected = None;
         self.settings.last_query = None;
         self.needs_upload = true;
@@ -618,7 +651,30 @@ impl ViewerApp {
         {
             self.panorama = None;
             self.panorama_error = None;
-            match panorama_image(scene, i, self.overlay_labels) {
+            self.wanted = None;
+            let image = if scene.query_dataset.is_some() {
+                panorama_image(scene, i, self.overlay_labels).map_err(|e| e.to_string())
+            } else if let (Some(url), Some(camera)) =
+                (scene.panorama_urls.get(&q.name), &scene.query_camera)
+            {
+                match &self.fetched {
+                    Some((u, Ok(rgb))) if u == url => Ok(Some(overlay_panorama(
+                        scene,
+                        i,
+                        camera,
+                        rgb,
+                        self.overlay_labels,
+                    ))),
+                    Some((u, Err(e))) if u == url => Err(e.clone()),
+                    _ => {
+                        self.wanted = Some(url.clone());
+                        Ok(None)
+                    }
+                }
+            } else {
+                Ok(None)
+            };
+            match image {
                 Ok(Some(image)) => {
                     let tex = ui.ctx().load_texture(
                         format!("panorama {i}"),
@@ -628,7 +684,7 @@ impl ViewerApp {
                     self.panorama = Some((i, self.overlay_labels, tex));
                 }
                 Ok(None) => {}
-                Err(e) => self.panorama_error = Some(e.to_string()),
+                Err(e) => self.panorama_error = Some(e),
             }
         }
         if let Some((_, _, tex)) = &self.panorama {
@@ -640,6 +696,8 @@ impl ViewerApp {
             )));
         } else if let Some(e) = &self.panorama_error {
             ui.colored_label(Color32::from_rgb(235, 80, 80), e);
+        } else if let Some(url) = &self.wanted {
+            ui.label(format!("fetching the panorama {url} ..."));
         } else {
             ui.label("no panorama: pass the query dataset with --gt D");
         }
@@ -789,20 +847,62 @@ pub fn panorama_image(
             path: dataset.rgb_path(frame),
             source,
         })?;
+    Ok(Some(overlay_panorama(
+        scene,
+        index,
+        dataset.camera(),
+        &rgb,
+        overlay,
+    )))
+}
+
+/// Decodes a fetched panorama (PNG or JPEG bytes of `url`, for messages).
+pub fn decode_panorama(url: &str, bytes: &[u8]) -> Result<RgbImage, String> {
+    let img = image::load_from_memory(bytes)
+        .map_err(|e| format!("the panorama {url} is not a PNG or JPEG image: {e}"))?
+        .to_rgb8();
+    let (width, height) = img.dimensions();
+    if width == 0 || height == 0 {
+        return Err(format!("the panorama {url} is empty"));
+    }
+    Ok(RgbImage {
+        width,
+        height,
+        data: img
+            .as_raw()
+            .chunks_exact(3)
+            .map(|c| [c[0], c[1], c[2]])
+            .collect(),
+    })
+}
+
+/// Query `index`'s panorama `rgb` (of `camera`, or a scaled-down copy of
+/// it), with its predicted points projected through the estimate when
+/// `overlay`, coloured by label.
+pub fn overlay_panorama(
+    scene: &Scene,
+    index: usize,
+    camera: &Camera,
+    rgb: &RgbImage,
+    overlay: bool,
+) -> egui::ColorImage {
     let (w, h) = (rgb.width as usize, rgb.height as usize);
     let mut bytes: Vec<u8> = rgb.data.iter().flatten().copied().collect();
     if overlay
-        && let (Some(p), Some(pose)) = (&scene.predicted, &q.estimate)
+        && let (Some(p), Some(q)) = (&scene.predicted, scene.queries.get(index))
+        && let Some(pose) = &q.estimate
         && index + 1 < p.offsets.len()
     {
-        let camera = dataset.camera();
+        // The image may be a thumbnail of the camera's size.
+        let sx = w as f64 / f64::from(camera.width().max(1));
+        let sy = h as f64 / f64::from(camera.height().max(1));
         for k in p.offsets[index]..p.offsets[index + 1] {
             let x = Vector3::from(p.positions[k].map(f64::from));
             let Some(px) = camera.pixel_from_bearing(pose.transform_point(&x)) else {
                 continue;
             };
-            let (c, r) = (px.x.floor(), px.y.floor());
-            if c < 0.0 || r < 0.0 || c as usize >= w || r as usize >= h {
+            let (c, r) = ((px.x * sx).floor(), (px.y * sy).floor());
+            if !(c >= 0.0 && r >= 0.0) || c as usize >= w || r as usize >= h {
                 continue;
             }
             let o = (r as usize * w + c as usize) * 3;
@@ -812,7 +912,7 @@ pub fn panorama_image(
             }
         }
     }
-    Ok(Some(egui::ColorImage::from_rgb([w, h], &bytes)))
+    egui::ColorImage::from_rgb([w, h], &bytes)
 }
 
 /// Opens the desktop window (needs a display).

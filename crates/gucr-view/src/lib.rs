@@ -10,10 +10,12 @@
 //!   callback, query list, panorama, sequence slider, layers, legend).
 //! - [`screenshot`]: `gucr view --screenshot`, no display needed.
 //! - `web` (wasm32 only): the same app in a browser through WebGL2, loading
-//!   a map and results by URL or file picker; `web/index.html` is its page
-//!   and `scripts/build-web.sh` builds it into `target/web/`.
-//! - [`serve`]: `gucr view --serve`, a small HTTP server of the web build
-//!   and the data on 127.0.0.1.
+//!   a map, results and the scene JSON (database trail, ground truth,
+//!   panorama URLs) by URL, or a map and results by file picker;
+//!   `web/index.html` is its page and `scripts/build-web.sh` builds it into
+//!   `target/web/`.
+//! - [`serve`]: `gucr view --serve`, a small HTTP server of the web build,
+//!   the data and the scene JSON derived from the datasets on 127.0.0.1.
 #![warn(missing_docs)]
 
 pub mod app;

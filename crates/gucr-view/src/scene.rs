@@ -10,6 +10,11 @@
 //! - Ground truth: the query dataset (`--gt D`, else `metrics.json`'s
 //!   `ground_truth`), matched to results by frame name; its panoramas are shown
 //!   for the selected query.
+//!
+//! The dataset folders are read by one function, [`gather_datasets`], into a
+//! [`SceneData`] that the desktop loader ([`Scene::load`]) applies directly
+//! and `gucr view --serve` serves as `/data/scene.json` to the web build
+//! ([`Scene::from_bytes`] applies it the same way).
 
 use std::path::{Path, PathBuf};
 
@@ -17,7 +22,8 @@ use gucr_core::dataset::Dataset;
 use gucr_core::map::gmap::section;
 use gucr_core::map::{Cuboid, GMap};
 use gucr_core::nalgebra::Vector3;
-use gucr_core::{LabelId, LabelTable, Pose};
+use gucr_core::{Camera, LabelId, LabelTable, Pose};
+use serde::{Deserialize, Serialize};
 use serde_json::Value;
 
 use crate::error::ViewError;
@@ -186,8 +192,12 @@ pub struct Scene {
     pub queries: Vec<QueryView>,
     /// The cumulative predicted cloud, when the results have one.
     pub predicted: Option<PredictedPoints>,
-    /// The query dataset, for panoramas.
+    /// The query dataset, for panoramas (desktop).
     pub query_dataset: Option<Dataset>,
+    /// The query dataset's camera (for the label overlay of panoramas).
+    pub query_camera: Option<Camera>,
+    /// Panorama URLs by frame name (web: fetched when a query is selected).
+    pub panorama_urls: std::collections::HashMap<String, String>,
     /// Non-fatal problems met while loading (shown to the user).
     pub warnings: Vec<String>,
     /// Bounds of the map (points, cuboids, database trail).
@@ -199,33 +209,40 @@ impl Scene {
     /// (no database found, no `points.ply`) become [`Scene::warnings`].
     pub fn load(options: &LoadOptions) -> Result<Self, ViewError> {
         let map = GMap::open(&options.map)?;
+        let datasets = gather_datasets(&map, options)?;
         let mut scene = Self::from_map(&map, options.map.clone());
-        scene.load_database(&map, options)?;
-        scene.compute_bounds();
+        scene.apply_database(&datasets.data);
         if let Some(results) = &options.results {
-            scene.load_results(&map, results, options.gt.as_deref())?;
-        } else if let Some(gt) = &options.gt {
-            scene.query_dataset = Some(open_dataset(gt)?);
+            scene.load_results(&map, results, &datasets.data)?;
+        } else {
+            scene.apply_camera(&datasets.data);
         }
+        scene.query_dataset = datasets.query;
         Ok(scene)
     }
 
     /// A scene from files already in memory (the web build): the map's bytes
-    /// (`map_name` is its URL or file name, for messages) and optionally a
-    /// results folder's files. There is no database trail and no ground
-    /// truth: those live in dataset folders, which a browser cannot read.
+    /// (`map_name` is its URL or file name, for messages), optionally a
+    /// results folder's files, and optionally what the dataset folders add
+    /// (the database trail, ground truth, panoramas: the [`SceneData`] that
+    /// `gucr view --serve` serves as `/data/scene.json`, since a browser
+    /// cannot read dataset folders).
     pub fn from_bytes(
         map_name: &str,
         map_bytes: &[u8],
         results: Option<&ResultFiles>,
+        data: Option<&SceneData>,
     ) -> Result<Self, ViewError> {
         let map = GMap::from_bytes(map_bytes)?;
+        let empty = SceneData::default();
+        let data = data.unwrap_or(&empty);
         let mut scene = Self::from_map(&map, PathBuf::from(map_name));
-        scene.compute_bounds();
+        scene.apply_database(data);
         if let Some(r) = results {
             let dir = Path::new(&r.source);
             let poses_path = dir.join("poses.jsonl");
             scene.parse_poses(&r.poses_jsonl, &poses_path)?;
+            scene.apply_ground_truth(data, &poses_path);
             scene.check_poses_in_map(&poses_path, &scene.map_path)?;
             let ply = dir.join("points.ply");
             match &r.points_ply {
@@ -235,8 +252,64 @@ impl Scene {
                     ply.display()
                 )),
             }
+        } else {
+            scene.apply_camera(data);
         }
         Ok(scene)
+    }
+
+    /// The database trail (and bounds) and the warnings of `data`.
+    fn apply_database(&mut self, data: &SceneData) {
+        self.database = data
+            .database
+            .iter()
+            .map(|c| to_f32(&c.camera_from_world.centre_in_world()))
+            .collect();
+        self.warnings.extend(data.warnings.iter().cloned());
+        self.compute_bounds();
+    }
+
+    /// The query camera and panorama URLs of `data`.
+    fn apply_camera(&mut self, data: &SceneData) {
+        self.query_camera = data.camera;
+        self.panorama_urls = data
+            .panoramas
+            .iter()
+            .map(|p| (p.name.clone(), p.url.clone()))
+            .collect();
+    }
+
+    /// Matches the ground-truth poses of `data` to the queries by frame
+    /// name, filling in errors the results lack.
+    fn apply_ground_truth(&mut self, data: &SceneData, poses_path: &Path) {
+        self.apply_camera(data);
+        let Some(gt_source) = &data.ground_truth_source else {
+            return;
+        };
+        let truths: std::collections::HashMap<&str, &Pose> = data
+            .ground_truth
+            .iter()
+            .map(|c| (c.name.as_str(), &c.camera_from_world))
+            .collect();
+        let mut matched = 0;
+        for q in &mut self.queries {
+            if let Some(&&truth) = truths.get(q.name.as_str()) {
+                if q.position_error_m.is_none()
+                    && let Some(e) = &q.estimate
+                {
+                    q.position_error_m = Some(e.position_error(&truth));
+                    q.rotation_error_deg = Some(e.rotation_error_deg(&truth));
+                }
+                q.truth = Some(truth);
+                matched += 1;
+            }
+        }
+        if matched == 0 {
+            self.warnings.push(format!(
+                "no query of {} is a frame of the ground truth {gt_source}: pass the query folder as --gt",
+                poses_path.display(),
+            ));
+        }
     }
 
     /// The map's labels, points and cuboids.
@@ -261,36 +334,6 @@ impl Scene {
         scene
     }
 
-    fn load_database(&mut self, map: &GMap, options: &LoadOptions) -> Result<(), ViewError> {
-        let dir = if let Some(d) = &options.database {
-            Some(d.clone())
-        } else {
-            let recorded = map.provenance().get("dataset").and_then(Value::as_str);
-            match recorded {
-                Some(p) => {
-                    let found = resolve_recorded(p, &options.map);
-                    if found.is_none() {
-                        self.warnings.push(format!(
-                            "the map was built from the database {p}, which is not found: \
-                             pass --database D to show the database trail"
-                        ));
-                    }
-                    found
-                }
-                None => None,
-            }
-        };
-        if let Some(dir) = dir {
-            let dataset = open_dataset(&dir)?;
-            self.database = dataset
-                .frames()
-                .iter()
-                .map(|f| to_f32(&f.camera_from_world.centre_in_world()))
-                .collect();
-        }
-        Ok(())
-    }
-
     fn compute_bounds(&mut self) {
         let mut b = Bounds::empty();
         for &p in &self.map_points.positions {
@@ -311,7 +354,7 @@ impl Scene {
         &mut self,
         map: &GMap,
         results: &Path,
-        gt: Option<&Path>,
+        data: &SceneData,
     ) -> Result<(), ViewError> {
         let poses_path = results.join("poses.jsonl");
         let text = std::fs::read_to_string(&poses_path).map_err(|source| ViewError::Io {
@@ -319,10 +362,7 @@ impl Scene {
             source,
         })?;
         let metrics_path = results.join("metrics.json");
-        let metrics: Option<Value> = std::fs::read_to_string(&metrics_path)
-            .ok()
-            .and_then(|t| serde_json::from_str(&t).ok());
-        if let Some(recorded) = metrics
+        if let Some(recorded) = read_metrics(results)
             .as_ref()
             .and_then(|m| m.get("map"))
             .and_then(Value::as_str)
@@ -330,39 +370,7 @@ impl Scene {
             check_same_map(map, &options_map(map), recorded, &metrics_path)?;
         }
         self.parse_poses(&text, &poses_path)?;
-        // Ground truth: the flag, else what the results recorded.
-        let gt_dir = gt.map(Path::to_path_buf).or_else(|| {
-            metrics
-                .as_ref()
-                .and_then(|m| m.get("ground_truth"))
-                .and_then(Value::as_str)
-                .and_then(|p| resolve_recorded(p, results))
-        });
-        if let Some(dir) = gt_dir {
-            let dataset = open_dataset(&dir)?;
-            let mut matched = 0;
-            for q in &mut self.queries {
-                if let Some(i) = dataset.index_of(&q.name) {
-                    let truth = dataset.frames()[i].camera_from_world;
-                    if q.position_error_m.is_none()
-                        && let Some(e) = &q.estimate
-                    {
-                        q.position_error_m = Some(e.position_error(&truth));
-                        q.rotation_error_deg = Some(e.rotation_error_deg(&truth));
-                    }
-                    q.truth = Some(truth);
-                    matched += 1;
-                }
-            }
-            if matched == 0 {
-                self.warnings.push(format!(
-                    "no query of {} is a frame of the ground truth {}: pass the query folder as --gt",
-                    poses_path.display(),
-                    dir.display()
-                ));
-            }
-            self.query_dataset = Some(dataset);
-        }
+        self.apply_ground_truth(data, &poses_path);
         self.check_poses_in_map(&poses_path, map.source())?;
         let ply = results.join("points.ply");
         if ply.exists() {
@@ -495,6 +503,139 @@ impl Scene {
             offsets,
         })
     }
+}
+
+/// A camera of a dataset: its frame name and pose.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct NamedPose {
+    /// Frame name.
+    pub name: String,
+    /// The pose, world to camera.
+    pub camera_from_world: Pose,
+}
+
+/// Where a query's panorama can be fetched.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct PanoramaRef {
+    /// Frame name.
+    pub name: String,
+    /// URL (relative to the page), e.g. `data/query/000003.png`.
+    pub url: String,
+}
+
+/// What the dataset folders add to a map and results: the database trail,
+/// the ground-truth query poses and the query panoramas. Read from disk by
+/// [`gather_datasets`] (the desktop loader), and served as JSON
+/// (`/data/scene.json` of `gucr view --serve`) to the web build, which
+/// cannot list folders.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct SceneData {
+    /// The database cameras in order (the yellow trail).
+    #[serde(default)]
+    pub database: Vec<NamedPose>,
+    /// The ground-truth dataset's name (for messages), when there is one.
+    #[serde(default)]
+    pub ground_truth_source: Option<String>,
+    /// The ground-truth query cameras (matched to results by name).
+    #[serde(default)]
+    pub ground_truth: Vec<NamedPose>,
+    /// The query dataset's camera (the label overlay projects through it).
+    #[serde(default)]
+    pub camera: Option<Camera>,
+    /// Query panoramas (filled in by the server; empty on the desktop, which
+    /// reads them from the dataset).
+    #[serde(default)]
+    pub panoramas: Vec<PanoramaRef>,
+    /// Non-fatal problems (a database that is not found).
+    #[serde(default)]
+    pub warnings: Vec<String>,
+}
+
+impl SceneData {
+    /// Parses the JSON of [`SceneData::to_json`].
+    pub fn from_json(text: &str) -> Result<Self, ViewError> {
+        serde_json::from_str(text).map_err(|e| ViewError::BadResults {
+            path: PathBuf::from("scene.json"),
+            message: format!("not the scene JSON of `gucr view --serve` ({e})"),
+        })
+    }
+
+    /// The JSON served as `/data/scene.json`.
+    pub fn to_json(&self) -> String {
+        // Poses, names and numbers always serialise.
+        serde_json::to_string(self).unwrap_or_default()
+    }
+}
+
+/// [`SceneData`] read from the dataset folders, and the datasets themselves.
+#[derive(Debug)]
+pub struct Datasets {
+    /// What the scene takes from them.
+    pub data: SceneData,
+    /// The query (ground-truth) dataset, when there is one.
+    pub query: Option<Dataset>,
+}
+
+/// Reads the dataset folders a scene needs: the database (`--database`,
+/// else the map's `provenance.dataset`, resolved against the working
+/// directory and the map's folders; not found is a warning) and the query
+/// dataset with ground truth (`--gt`, else the results' `metrics.json`
+/// `ground_truth`). The one dataset reader of the desktop viewer and of
+/// `/data/scene.json`.
+pub fn gather_datasets(map: &GMap, options: &LoadOptions) -> Result<Datasets, ViewError> {
+    let mut data = SceneData::default();
+    let database_dir = if let Some(d) = &options.database {
+        Some(d.clone())
+    } else {
+        let recorded = map.provenance().get("dataset").and_then(Value::as_str);
+        match recorded {
+            Some(p) => {
+                let found = resolve_recorded(p, &options.map);
+                if found.is_none() {
+                    data.warnings.push(format!(
+                        "the map was built from the database {p}, which is not found: \
+                         pass --database D to show the database trail"
+                    ));
+                }
+                found
+            }
+            None => None,
+        }
+    };
+    if let Some(dir) = database_dir {
+        data.database = named_poses(&open_dataset(&dir)?);
+    }
+    let gt_dir = options.gt.clone().or_else(|| {
+        let results = options.results.as_deref()?;
+        read_metrics(results)?
+            .get("ground_truth")
+            .and_then(Value::as_str)
+            .and_then(|p| resolve_recorded(p, results))
+    });
+    let query = gt_dir.as_deref().map(open_dataset).transpose()?;
+    if let (Some(dir), Some(q)) = (&gt_dir, &query) {
+        data.ground_truth_source = Some(dir.display().to_string());
+        data.ground_truth = named_poses(q);
+        data.camera = Some(*q.camera());
+    }
+    Ok(Datasets { data, query })
+}
+
+fn named_poses(dataset: &Dataset) -> Vec<NamedPose> {
+    dataset
+        .frames()
+        .iter()
+        .map(|f| NamedPose {
+            name: f.name.clone(),
+            camera_from_world: f.camera_from_world,
+        })
+        .collect()
+}
+
+fn read_metrics(results: &Path) -> Option<Value> {
+    std::fs::read_to_string(results.join("metrics.json"))
+        .ok()
+        .and_then(|t| serde_json::from_str(&t).ok())
 }
 
 fn options_map(map: &GMap) -> PathBuf {

@@ -3,16 +3,26 @@
 //! `std::net` and a thread per connection: GET and HEAD only, no keep-alive.
 //!
 //! Routes: `/` is the page; `/<file>` a file of the web build; `/data/map.gmap`
-//! the map; `/data/results/<file>` a file of the results folder. Nothing else
-//! is readable (no `..`, no sub-folders).
+//! the map; `/data/results/<file>` a file of the results folder;
+//! `/data/scene.json` the [`SceneData`] derived from the dataset folders
+//! (database trail, ground truth, panorama URLs; built once, at bind, by
+//! [`gather_datasets`], the desktop viewer's dataset reader);
+//! `/data/query/<name>.<ext>` the panorama of the query frame `<name>` of the
+//! ground-truth dataset. Nothing else is readable (no `..`, no sub-folders:
+//! query panoramas are looked up in a table of the dataset's frames, never
+//! joined from the request).
 
+use std::collections::HashMap;
 use std::io::{BufRead, BufReader, Write};
 use std::net::{Ipv4Addr, SocketAddr, TcpListener, TcpStream};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::Duration;
 
+use gucr_core::map::GMap;
+
 use crate::error::ViewError;
+use crate::scene::{LoadOptions, PanoramaRef, SceneData, gather_datasets};
 
 /// The page of the web build.
 pub const INDEX: &str = "index.html";
@@ -22,6 +32,10 @@ pub const WASM: &str = "gucr_view_bg.wasm";
 pub const MAP_ROUTE: &str = "data/map.gmap";
 /// Where the page fetches the results folder from.
 pub const RESULTS_ROUTE: &str = "data/results";
+/// Where the page fetches the [`SceneData`] from.
+pub const SCENE_ROUTE: &str = "data/scene.json";
+/// The folder of query panoramas.
+pub const QUERY_ROUTE: &str = "data/query";
 
 /// What to serve.
 #[derive(Debug, Clone)]
@@ -32,8 +46,90 @@ pub struct ServeOptions {
     pub map: PathBuf,
     /// A results folder of `gucr localise --out`.
     pub results: Option<PathBuf>,
+    /// The query dataset with ground truth and panoramas (default: the
+    /// results' `metrics.json` `ground_truth`).
+    pub gt: Option<PathBuf>,
+    /// The database dataset (default: the map's provenance).
+    pub database: Option<PathBuf>,
     /// The port; 0 picks a free one.
     pub port: u16,
+}
+
+/// What is served: the options and what was derived from the datasets.
+#[derive(Debug, Clone)]
+pub struct Site {
+    /// The options it was made from.
+    pub options: ServeOptions,
+    /// `/data/scene.json`.
+    pub scene: SceneData,
+    scene_json: Arc<Vec<u8>>,
+    /// Query panorama routes (`data/query/<name>.<ext>`) to their files.
+    panoramas: HashMap<String, PathBuf>,
+}
+
+impl Site {
+    /// Reads the map and the dataset folders (as the desktop viewer does)
+    /// into the [`SceneData`], with a panorama URL per ground-truth frame.
+    pub fn new(options: ServeOptions) -> Result<Self, ViewError> {
+        let map = GMap::open(&options.map)?;
+        let datasets = gather_datasets(
+            &map,
+            &LoadOptions {
+                map: options.map.clone(),
+                results: options.results.clone(),
+                gt: options.gt.clone(),
+                database: options.database.clone(),
+            },
+        )?;
+        let mut scene = datasets.data;
+        let mut panoramas = HashMap::new();
+        if let Some(dataset) = &datasets.query {
+            for (i, frame) in dataset.frames().iter().enumerate() {
+                let file = dataset.rgb_path(i);
+                let ext = file.extension().and_then(|e| e.to_str()).unwrap_or("png");
+                let url = format!(
+                    "{QUERY_ROUTE}/{}.{}",
+                    url_component(&frame.name),
+                    url_component(ext)
+                );
+                panoramas.insert(url.clone(), file);
+                scene.panoramas.push(PanoramaRef {
+                    name: frame.name.clone(),
+                    url,
+                });
+            }
+        }
+        let scene_json = Arc::new(scene.to_json().into_bytes());
+        Ok(Self {
+            options,
+            scene,
+            scene_json,
+            panoramas,
+        })
+    }
+}
+
+/// `s` with every byte but ASCII letters, digits, `-`, `_` and `.`
+/// percent-encoded (a URL path component).
+pub fn url_component(s: &str) -> String {
+    let mut out = String::with_capacity(s.len());
+    for b in s.bytes() {
+        if b.is_ascii_alphanumeric() || matches!(b, b'-' | b'_' | b'.') {
+            out.push(char::from(b));
+        } else {
+            out.push_str(&format!("%{b:02X}"));
+        }
+    }
+    out
+}
+
+/// What a request path is answered with.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Routed {
+    /// A file.
+    File(PathBuf),
+    /// `/data/scene.json`.
+    SceneJson,
 }
 
 /// The web build folder: `explicit` if given, else `$GUCR_WEB_DIR`, else
@@ -78,11 +174,12 @@ fn missing_build(looked: &[PathBuf]) -> ViewError {
 #[derive(Debug)]
 pub struct Server {
     listener: TcpListener,
-    options: Arc<ServeOptions>,
+    site: Arc<Site>,
 }
 
 impl Server {
-    /// Checks the web build, the map and the results, and binds 127.0.0.1.
+    /// Checks the web build, the map and the results, reads the datasets
+    /// ([`Site::new`]) and binds 127.0.0.1.
     pub fn bind(options: ServeOptions) -> Result<Self, ViewError> {
         for name in [INDEX, WASM] {
             if !options.web_dir.join(name).is_file() {
@@ -103,7 +200,8 @@ impl Server {
                 r.display()
             )));
         }
-        let addr = SocketAddr::from((Ipv4Addr::LOCALHOST, options.port));
+        let site = Site::new(options)?;
+        let addr = SocketAddr::from((Ipv4Addr::LOCALHOST, site.options.port));
         let listener = TcpListener::bind(addr).map_err(|e| {
             ViewError::Argument(format!(
                 "cannot listen on {addr}: {e}; pick another --port (0: any free one)"
@@ -111,8 +209,13 @@ impl Server {
         })?;
         Ok(Self {
             listener,
-            options: Arc::new(options),
+            site: Arc::new(site),
         })
+    }
+
+    /// What it serves.
+    pub fn site(&self) -> &Site {
+        &self.site
     }
 
     /// The port it listens on.
@@ -120,13 +223,15 @@ impl Server {
         self.listener.local_addr().map_or(0, |a| a.port())
     }
 
-    /// The page's URL, with the map and results in its query.
+    /// The page's URL, with the map, results and scene JSON in its query.
     pub fn url(&self) -> String {
         let mut url = format!("http://127.0.0.1:{}/?map={MAP_ROUTE}", self.port());
-        if self.options.results.is_some() {
+        if self.site.options.results.is_some() {
             url.push_str("&results=");
             url.push_str(RESULTS_ROUTE);
         }
+        url.push_str("&scene=");
+        url.push_str(SCENE_ROUTE);
         url
     }
 
@@ -134,17 +239,18 @@ impl Server {
     pub fn run(&self) {
         for stream in self.listener.incoming() {
             let Ok(stream) = stream else { continue };
-            let options = Arc::clone(&self.options);
+            let site = Arc::clone(&self.site);
             std::thread::spawn(move || {
                 // A client that goes away mid-answer is no error of ours.
-                let _ = handle(stream, &options);
+                let _ = handle(stream, &site);
             });
         }
     }
 }
 
-/// The file a request path maps to, if any.
-pub fn route(options: &ServeOptions, path: &str) -> Option<PathBuf> {
+/// What a request path maps to, if anything.
+pub fn route(site: &Site, path: &str) -> Option<Routed> {
+    let options = &site.options;
     let path = path.split(['?', '#']).next().unwrap_or("");
     let path = path.strip_prefix('/')?;
     let plain = |name: &str| {
@@ -154,10 +260,16 @@ pub fn route(options: &ServeOptions, path: &str) -> Option<PathBuf> {
             && name != ".."
     };
     if path.is_empty() {
-        return Some(options.web_dir.join(INDEX));
+        return Some(Routed::File(options.web_dir.join(INDEX)));
     }
     if path == MAP_ROUTE {
-        return Some(options.map.clone());
+        return Some(Routed::File(options.map.clone()));
+    }
+    if path == SCENE_ROUTE {
+        return Some(Routed::SceneJson);
+    }
+    if path.starts_with(QUERY_ROUTE) {
+        return site.panoramas.get(path).cloned().map(Routed::File);
     }
     if let Some(name) = path
         .strip_prefix(RESULTS_ROUTE)
@@ -167,9 +279,9 @@ pub fn route(options: &ServeOptions, path: &str) -> Option<PathBuf> {
             .results
             .as_ref()
             .filter(|_| plain(name))
-            .map(|r| r.join(name));
+            .map(|r| Routed::File(r.join(name)));
     }
-    plain(path).then(|| options.web_dir.join(path))
+    plain(path).then(|| Routed::File(options.web_dir.join(path)))
 }
 
 fn content_type(path: &Path) -> &'static str {
@@ -180,11 +292,12 @@ fn content_type(path: &Path) -> &'static str {
         Some("json") => "application/json",
         Some("jsonl" | "tum" | "txt") => "text/plain; charset=utf-8",
         Some("png") => "image/png",
+        Some("jpg" | "jpeg") => "image/jpeg",
         _ => "application/octet-stream",
     }
 }
 
-fn handle(stream: TcpStream, options: &ServeOptions) -> std::io::Result<()> {
+fn handle(stream: TcpStream, site: &Site) -> std::io::Result<()> {
     stream.set_read_timeout(Some(Duration::from_secs(10)))?;
     let mut reader = BufReader::new(stream);
     let mut request_line = String::new();
@@ -208,23 +321,26 @@ fn handle(stream: TcpStream, options: &ServeOptions) -> std::io::Result<()> {
             true,
         );
     }
-    let file = route(options, path).filter(|f| f.is_file());
-    match file.map(|f| (std::fs::read(&f), f)) {
-        Some((Ok(bytes), f)) => respond(
+    let with_body = method == "GET";
+    match route(site, path) {
+        Some(Routed::SceneJson) => respond(
             &mut stream,
             "200 OK",
-            content_type(&f),
-            &bytes,
-            method == "GET",
+            "application/json",
+            &site.scene_json,
+            with_body,
         ),
-        Some((Err(e), _)) => respond(
-            &mut stream,
-            "500 Internal Server Error",
-            "text/plain",
-            format!("{e}\n").as_bytes(),
-            true,
-        ),
-        None => respond(
+        Some(Routed::File(f)) if f.is_file() => match std::fs::read(&f) {
+            Ok(bytes) => respond(&mut stream, "200 OK", content_type(&f), &bytes, with_body),
+            Err(e) => respond(
+                &mut stream,
+                "500 Internal Server Error",
+                "text/plain",
+                format!("{e}\n").as_bytes(),
+                true,
+            ),
+        },
+        _ => respond(
             &mut stream,
             "404 Not Found",
             "text/plain",

@@ -1,11 +1,15 @@
 //! The web build (wasm32 + WebGL2): the desktop [`ViewerApp`] run by
 //! eframe's web runner on a canvas of `web/index.html`.
 //!
-//! The page fetches the files (`?map=URL&results=URL` of a results folder) or
-//! reads them from file pickers, and hands their bytes to
-//! [`WebHandle::load`], which parses them into a [`Scene`] with
-//! [`Scene::from_bytes`]. A browser cannot read dataset folders, so the web
-//! view has no database trail, ground truth or panoramas.
+//! The page fetches the files (`?map=URL&results=URL` of a results folder
+//! `&scene=URL` of a [`SceneData`] JSON) or reads them from file pickers, and
+//! hands their bytes to [`WebHandle::load`], which parses them into a
+//! [`Scene`] with [`Scene::from_bytes`]. A browser cannot read dataset
+//! folders, so the database trail, ground truth and panorama URLs come from
+//! the scene JSON that `gucr view --serve` derives from them
+//! (`/data/scene.json`); the page fetches the selected query's panorama
+//! when [`WebHandle::wanted_panorama`] names one and hands it back with
+//! [`WebHandle::provide_panorama`].
 
 use std::cell::RefCell;
 use std::rc::Rc;
@@ -13,12 +17,22 @@ use std::rc::Rc;
 use wasm_bindgen::prelude::*;
 
 use crate::app::ViewerApp;
-use crate::scene::{LoadOptions, ResultFiles, Scene};
+use crate::scene::{LoadOptions, ResultFiles, Scene, SceneData};
 
 /// A scene waiting for the next frame, and the context to wake it.
 #[derive(Default)]
 struct Inbox {
     scene: Option<Result<Scene, String>>,
+    /// Fetched panoramas: URL and bytes (or the fetch error).
+    panoramas: Vec<(String, Result<Vec<u8>, String>)>,
+    /// The panorama the app waits for (copied out after each frame).
+    wanted: Option<String>,
+    /// A query to select once the scene is shown (`?select=N`).
+    select: Option<usize>,
+    /// The top-down view once the scene is shown (`?view=top`).
+    top_down: bool,
+    /// Whether the app shows a panorama (copied out after each frame).
+    shown: bool,
     ctx: Option<egui::Context>,
 }
 
@@ -30,11 +44,36 @@ struct WebApp {
 
 impl eframe::App for WebApp {
     fn ui(&mut self, ui: &mut egui::Ui, frame: &mut eframe::Frame) {
-        let incoming = self.inbox.borrow_mut().scene.take();
+        let (incoming, panoramas, select, top_down) = {
+            let mut inbox = self.inbox.borrow_mut();
+            (
+                inbox.scene.take(),
+                std::mem::take(&mut inbox.panoramas),
+                inbox.select,
+                inbox.top_down,
+            )
+        };
         if let Some(scene) = incoming {
             self.inner.set_scene(scene);
+            if let Some(i) = select
+                && self.inner.scene().is_some_and(|s| i < s.queries.len())
+            {
+                self.inner.select(i);
+            }
+            if top_down {
+                let rect = ui.ctx().content_rect();
+                self.inner
+                    .set_top_down(true, rect.width() / rect.height().max(1.0));
+            }
+        }
+        for (url, bytes) in panoramas {
+            self.inner
+                .provide_panorama(&url, bytes.as_deref().map_err(Clone::clone));
         }
         self.inner.ui(ui, frame);
+        let mut inbox = self.inbox.borrow_mut();
+        inbox.wanted = self.inner.wanted_panorama().map(str::to_owned);
+        inbox.shown = self.inner.panorama_shown();
     }
 }
 
@@ -94,6 +133,8 @@ impl WebHandle {
     /// folder name; `poses_jsonl`: `poses.jsonl`; `points_ply`: `points.ply`,
     /// if any), and shows them. Returns a one-line summary, or throws the
     /// error message (which the app shows too).
+    /// `scene_json`: a [`SceneData`] (`/data/scene.json` of `gucr view
+    /// --serve`: database trail, ground truth, panorama URLs), if any.
     pub fn load(
         &self,
         map_name: &str,
@@ -101,20 +142,60 @@ impl WebHandle {
         results_name: Option<String>,
         poses_jsonl: Option<String>,
         points_ply: Option<Vec<u8>>,
+        scene_json: Option<String>,
     ) -> Result<String, JsValue> {
         let results = poses_jsonl.map(|poses_jsonl| ResultFiles {
             source: results_name.unwrap_or_else(|| "results".to_owned()),
             poses_jsonl,
             points_ply,
         });
-        let loaded =
-            Scene::from_bytes(map_name, map_bytes, results.as_ref()).map_err(|e| e.to_string());
+        let loaded = scene_json
+            .as_deref()
+            .map(SceneData::from_json)
+            .transpose()
+            .and_then(|data| {
+                Scene::from_bytes(map_name, map_bytes, results.as_ref(), data.as_ref())
+            })
+            .map_err(|e| e.to_string());
         let answer = match &loaded {
             Ok(scene) => Ok(summary(scene)),
             Err(e) => Err(JsValue::from_str(e)),
         };
         self.deliver(loaded);
         answer
+    }
+
+    /// Selects query `index` (and shows its panorama) once a scene is
+    /// loaded, and whether to start in the top-down view (the page's
+    /// `?select=N` and `?view=top`). Call before [`WebHandle::load`].
+    pub fn set_initial_view(&self, select: Option<usize>, top_down: bool) {
+        let mut inbox = self.inbox.borrow_mut();
+        inbox.select = select;
+        inbox.top_down = top_down;
+    }
+
+    /// The URL of the panorama the app waits for (the selected query's),
+    /// if any: fetch it and pass it to [`WebHandle::provide_panorama`].
+    pub fn wanted_panorama(&self) -> Option<String> {
+        self.inbox.borrow().wanted.clone()
+    }
+
+    /// The fetched panorama of `url` (PNG or JPEG bytes), or, with `bytes`
+    /// absent, the reason the fetch failed (`error`).
+    pub fn provide_panorama(&self, url: &str, bytes: Option<Vec<u8>>, error: Option<String>) {
+        let mut inbox = self.inbox.borrow_mut();
+        let entry = bytes.ok_or_else(|| error.unwrap_or_else(|| format!("cannot fetch {url}")));
+        inbox.panoramas.push((url.to_owned(), entry));
+        // Asked for once: the app asks again only for another query.
+        inbox.wanted = None;
+        if let Some(ctx) = &inbox.ctx {
+            ctx.request_repaint();
+        }
+    }
+
+    /// Whether the selected query's panorama is shown (for tests).
+    pub fn panorama_shown(&self) -> bool {
+        self.inbox.borrow().shown
     }
 
     /// Shows an error in the app (a failed fetch, say).
@@ -141,12 +222,15 @@ impl WebHandle {
 /// What was loaded, in one line.
 fn summary(scene: &Scene) -> String {
     let mut s = format!(
-        "{}: {} map points, {} cuboids, {} queries ({} localised), {} predicted points",
+        "{}: {} map points, {} cuboids, {} database cameras, {} queries ({} localised, \
+         {} with ground truth), {} predicted points",
         scene.map_path.display(),
         scene.map_points.positions.len(),
         scene.cuboids.len(),
+        scene.database.len(),
         scene.queries.len(),
         scene.queries.iter().filter(|q| q.ok).count(),
+        scene.queries.iter().filter(|q| q.truth.is_some()).count(),
         scene
             .predicted
             .as_ref()

@@ -1,17 +1,22 @@
 #!/usr/bin/env python3
 """Checks a headless-Chromium screenshot of the web viewer shows the scene.
 
-Usage: check_screenshot.py SHOT.png WIDTH HEIGHT
+Usage: check_screenshot.py SHOT.png WIDTH HEIGHT [--bottom-panel PX]
+                           [--min-yellow N] [--min-green N]
 
 Fails (exit 1) unless the PNG has that size, is not one uniform colour, and
-its 3D view (the canvas right of the side panel) has enough pixels that are
-not the renderer's background, in enough distinct colours (label colours of
-points, red/green/yellow trails) - a blank canvas, an egui error message or a
-page that never loaded all fail. Standard library only (zlib PNG decoding).
+its 3D view (the canvas right of the side panel, above the details panel of
+a selected query, PX high) has enough pixels that are not the renderer's
+background, in enough distinct colours (label colours of points,
+red/green/yellow trails) - a blank canvas, an egui error message or a page
+that never loaded all fail. With --min-yellow / --min-green it also needs
+that many pixels of the database trail's yellow and the ground truth's
+green (gucr_view::render::DATABASE_COLOUR, TRUTH_COLOUR; no label colour is
+near either). Standard library only (zlib PNG decoding).
 """
 
+import argparse
 import struct
-import sys
 import zlib
 
 BACKGROUND = (18, 20, 26)  # gucr_view::render::BACKGROUND
@@ -58,26 +63,53 @@ def read_png(path):
     return width, height, rows
 
 
+def yellowish(p):
+    # DATABASE_COLOUR (250, 220, 30), blended at marker and line edges.
+    r, g, b = p
+    return r > 170 and g > 150 and b < 100 and r - b > 110
+
+
+def greenish(p):
+    # TRUTH_COLOUR (40, 220, 60).
+    r, g, b = p
+    return g > 150 and r < 110 and b < 120 and g - r > 80
+
+
 def main():
-    path, want_w, want_h = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("shot")
+    parser.add_argument("width", type=int)
+    parser.add_argument("height", type=int)
+    parser.add_argument("--bottom-panel", type=int, default=0)
+    parser.add_argument("--min-yellow", type=int, default=0)
+    parser.add_argument("--min-green", type=int, default=0)
+    args = parser.parse_args()
+    path, want_w, want_h = args.shot, args.width, args.height
     width, height, rows = read_png(path)
     if (width, height) != (want_w, want_h):
         raise SystemExit(f"{path}: {width}x{height}, expected {want_w}x{want_h}")
     colours = {p for row in rows for p in row}
     if len(colours) < 2:
         raise SystemExit(f"{path}: one uniform colour {colours}: blank page")
-    view = [p for row in rows[BAR_PX + 2 :] for p in row[SIDE_PANEL_PX:]]
+    view = [p for row in rows[BAR_PX + 2 : height - args.bottom_panel] for p in row[SIDE_PANEL_PX:]]
     background = sum(p == BACKGROUND for p in view) / len(view)
     drawn = [p for p in view if p != BACKGROUND]
     distinct = len(set(drawn))
+    yellow = sum(map(yellowish, drawn))
+    green = sum(map(greenish, drawn))
     print(
         f"{path}: {width}x{height}, {len(colours)} colours; 3D view: "
-        f"{background:.1%} background, {len(drawn) / len(view):.1%} drawn in {distinct} colours"
+        f"{background:.1%} background, {len(drawn) / len(view):.1%} drawn in {distinct} colours; "
+        f"{yellow} yellow (database trail), {green} green (ground truth) pixels"
     )
     if background < 0.1:
         raise SystemExit("the 3D view is not showing: too little of the renderer's background")
     if len(drawn) / len(view) < 0.01 or distinct < 16:
         raise SystemExit("the 3D view shows no scene: too few drawn pixels or colours")
+    if yellow < args.min_yellow:
+        raise SystemExit(f"no database trail: {yellow} yellow pixels, expected {args.min_yellow}")
+    if green < args.min_green:
+        raise SystemExit(f"no ground truth: {green} green pixels, expected {args.min_green}")
 
 
 if __name__ == "__main__":

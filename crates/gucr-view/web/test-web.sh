@@ -1,8 +1,10 @@
 #!/usr/bin/env bash
 # `make test-web`: builds the web viewer, makes a tiny map and results with
-# gucr itself, serves them with `gucr view --serve`, loads the page in headless
-# Chromium (WebGL2 through SwiftShader) and checks that the page reports the
-# scene as loaded and that the screenshot shows it (check_screenshot.py).
+# gucr itself, serves them with `gucr view --serve --gt Q --database D`, loads
+# the page in headless Chromium (WebGL2 through SwiftShader) and checks that
+# the page reports the scene as loaded with its database trail, ground truth
+# and the selected query's panorama, and that the top-view screenshot shows
+# the scene with the yellow trail and green ground truth (check_screenshot.py).
 # Needs chromium (apt-get install -y chromium) and python3.
 set -euo pipefail
 cd "$(dirname "$0")/../../.."
@@ -24,11 +26,24 @@ rm -rf "$WORK" && mkdir -p "$WORK"
 echo "[test-web] a tiny city, its map and oracle results in $WORK"
 "$GUCR" synth --preset tiny --seed 3 --out "$WORK/city" --quiet >/dev/null
 "$GUCR" map build "$WORK/city/database" --out "$WORK/city.gmap" >/dev/null
-"$GUCR" localise --oracle --map "$WORK/city.gmap" "$WORK/city/queries/track" --out "$WORK/results" >/dev/null
+# A noisy oracle (3 m RMS on the scene coordinates, 30 % wrong instance
+# labels; seeded) gives estimates metres off the truth and some failures, as
+# a weak network would: red estimates, green ground truth beside them, white
+# lines between, and green alone for the failed queries. Exit 2: some failed.
+rc=0
+"$GUCR" localise --oracle --noise-m 3 --label-error 0.3 --seed 1 --map "$WORK/city.gmap" \
+  "$WORK/city/queries/track" --out "$WORK/results" --quiet >/dev/null || rc=$?
+if [ "$rc" -ne 0 ] && [ "$rc" -ne 2 ]; then
+  echo "error: gucr localise failed (exit $rc)" >&2
+  exit 1
+fi
+QUERIES=$(grep -c . "$WORK/results/poses.jsonl")
+LOCALISED=$(grep -c '"status":"ok"' "$WORK/results/poses.jsonl" || true)
 
 echo "[test-web] gucr view --serve"
 "$GUCR" view --serve --port 0 --web-dir "$TARGET_DIR/web" --map "$WORK/city.gmap" \
-  --results "$WORK/results" >"$WORK/url.txt" 2>"$WORK/serve.log" &
+  --results "$WORK/results" --gt "$WORK/city/queries/track" --database "$WORK/city/database" \
+  >"$WORK/url.txt" 2>"$WORK/serve.log" &
 SERVER=$!
 PROFILE_DIRS=()
 cleanup() {
@@ -38,6 +53,8 @@ cleanup() {
 trap cleanup EXIT
 for _ in $(seq 50); do [ -s "$WORK/url.txt" ] && break; sleep 0.1; done
 URL=$(head -n1 "$WORK/url.txt")
+# Select the first query (its panorama shows) and look from the top.
+PAGE="$URL&select=0&view=top"
 case "$URL" in
   http://127.0.0.1:*) echo "[test-web] $URL" ;;
   *) echo "error: gucr view --serve printed no URL:" >&2; cat "$WORK/serve.log" >&2; exit 1 ;;
@@ -54,8 +71,15 @@ chrome() {
 }
 
 echo "[test-web] headless Chromium: the page's state"
-chrome --dump-dom "$URL" >"$WORK/dom.html"
-STATE=$(grep -o '<body data-state="[a-z]*"' "$WORK/dom.html" | sed 's/<body //' || true)
+# Chromium's virtual time can run out before a cold start (wasm compile under
+# load) has fetched everything: try up to three times.
+for attempt in 1 2 3; do
+  chrome --dump-dom "$PAGE" >"$WORK/dom.html"
+  STATE=$(grep -o '<body data-state="[a-z]*"' "$WORK/dom.html" | sed 's/<body //' || true)
+  PANORAMA=$(grep -o '<body [^>]*data-panorama="[a-z]*"' "$WORK/dom.html" | grep -o 'data-panorama="[a-z]*"' || true)
+  [ "$STATE" = 'data-state="loaded"' ] && [ "$PANORAMA" = 'data-panorama="shown"' ] && break
+  echo "[test-web] attempt $attempt: $STATE $PANORAMA"
+done
 STATUS=$(grep -o '<span id="status"[^>]*>[^<]*' "$WORK/dom.html" | sed 's/.*>//' || true)
 echo "[test-web] $STATE: $STATUS"
 if [ "$STATE" != 'data-state="loaded"' ]; then
@@ -63,11 +87,23 @@ if [ "$STATE" != 'data-state="loaded"' ]; then
   exit 1
 fi
 case "$STATUS" in
-  *"12 queries (12 localised)"*) ;;
-  *) echo "error: the page's summary does not list the 12 localised queries" >&2; exit 1 ;;
+  *"$QUERIES queries ($LOCALISED localised, $QUERIES with ground truth)"*) ;;
+  *) echo "error: the page's summary does not list the $QUERIES queries ($LOCALISED localised) with ground truth" >&2; exit 1 ;;
 esac
+case "$STATUS" in
+  *" 0 database cameras"*|*"no database"*) echo "error: the page shows no database trail" >&2; exit 1 ;;
+  *" database cameras"*) ;;
+  *) echo "error: the page's summary does not count the database cameras" >&2; exit 1 ;;
+esac
+echo "[test-web] $PANORAMA"
+if [ "$PANORAMA" != 'data-panorama="shown"' ]; then
+  echo "error: the selected query's panorama (/data/query/...) is not shown" >&2
+  exit 1
+fi
 
 echo "[test-web] headless Chromium: screenshot"
-chrome --screenshot="$WORK/shot.png" "$URL" >/dev/null
-python3 "$HERE/check_screenshot.py" "$WORK/shot.png" $W $H
+chrome --screenshot="$WORK/shot.png" "$PAGE" >/dev/null
+# The 3D view is above the details panel of the selected query (< 300 px).
+python3 "$HERE/check_screenshot.py" "$WORK/shot.png" $W $H --bottom-panel 300 \
+  --min-yellow 500 --min-green 100
 echo "[test-web] passed: $WORK/shot.png"

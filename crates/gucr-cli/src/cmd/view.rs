@@ -121,18 +121,25 @@ pub fn run(args: &ViewArgs) -> Result<Outcome> {
 
 /// `gucr view --serve`: runs until interrupted.
 fn serve(args: &ViewArgs) -> Result<Outcome> {
-    if args.gt.is_some() || args.database.is_some() {
-        eprintln!(
-            "warning: the web view shows no ground truth or database trail (a browser cannot read dataset folders); --gt and --database are ignored"
-        );
-    }
     let web_dir = gucr_view::serve::find_web_build(args.web_dir.as_deref())?;
     let server = gucr_view::serve::Server::bind(gucr_view::serve::ServeOptions {
         web_dir: web_dir.clone(),
         map: args.map.clone(),
         results: args.results.clone(),
+        gt: args.gt.clone(),
+        database: args.database.clone(),
         port: args.port,
     })?;
+    let scene = &server.site().scene;
+    eprintln!(
+        "scene.json: {} database cameras, {} ground-truth poses, {} panoramas",
+        scene.database.len(),
+        scene.ground_truth.len(),
+        scene.panoramas.len()
+    );
+    for w in &scene.warnings {
+        eprintln!("warning: {w}");
+    }
     eprintln!(
         "serving {} with {}{} (Ctrl-C stops)",
         web_dir.display(),

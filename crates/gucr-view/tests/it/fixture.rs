@@ -217,3 +217,74 @@ pub fn scene(dir: &Path) -> gucr_view::Scene {
     scene.database = database_centres();
     scene
 }
+
+/// A dataset folder as `gucr synth` writes one: 64x32 grey panoramas (RGB
+/// 128), label 1, depth 10 m, at `poses` (frame name, camera_from_world).
+pub fn write_dataset(root: &Path, poses: &[(String, Pose)]) -> PathBuf {
+    use gucr_core::dataset::{
+        DatasetSpec, DatasetWriter, DepthEncoding, Frame, ImageFormat, Plane,
+    };
+    fn plane<T: Clone>(v: T) -> Plane<T> {
+        Plane {
+            width: 64,
+            height: 32,
+            data: vec![v; 64 * 32],
+        }
+    }
+    let writer = DatasetWriter::create(
+        root,
+        DatasetSpec {
+            name: "fixture".into(),
+            description: "test dataset".into(),
+            camera: Camera::Equirectangular {
+                width: 64,
+                height: 32,
+            },
+            labels: labels(),
+            image_format: ImageFormat::Png,
+            depth_encoding: DepthEncoding::Log16 {
+                min_m: 0.05,
+                max_m: 5000.0,
+            },
+            generator: serde_json::json!({}),
+        },
+    )
+    .expect("dataset");
+    let mut frames = Vec::new();
+    for (name, pose) in poses {
+        writer
+            .write_frame(
+                name,
+                &plane([128u8, 128, 128]),
+                &plane(1u16),
+                &plane(10.0f32),
+            )
+            .expect("frame");
+        frames.push(Frame {
+            name: name.clone(),
+            camera_from_world: *pose,
+        });
+    }
+    writer.finish(&frames, None).expect("finish");
+    root.to_path_buf()
+}
+
+/// The query dataset: frames `q000`.. at [`TRUTHS`] (the results' names).
+pub fn write_query_dataset(dir: &Path) -> PathBuf {
+    let poses: Vec<(String, Pose)> = TRUTHS
+        .iter()
+        .enumerate()
+        .map(|(i, t)| (format!("q{i:03}"), pose_at(*t)))
+        .collect();
+    write_dataset(&dir.join("queries"), &poses)
+}
+
+/// The database dataset: frames `d000`.. at [`database_centres`].
+pub fn write_database_dataset(dir: &Path) -> PathBuf {
+    let poses: Vec<(String, Pose)> = database_centres()
+        .iter()
+        .enumerate()
+        .map(|(i, c)| (format!("d{i:03}"), pose_at(c.map(f64::from))))
+        .collect();
+    write_dataset(&dir.join("database"), &poses)
+}

@@ -157,65 +157,12 @@ fn bad_poses_jsonl_names_the_line() {
     );
 }
 
-/// A query dataset (grey panoramas, ground-truth poses) as `gucr synth` writes one.
-fn write_query_dataset(dir: &std::path::Path) -> std::path::PathBuf {
-    use gucr_core::dataset::{
-        DatasetSpec, DatasetWriter, DepthEncoding, Frame, ImageFormat, Plane,
-    };
-    let root = dir.join("queries");
-    let camera = gucr_core::Camera::Equirectangular {
-        width: 64,
-        height: 32,
-    };
-    let writer = DatasetWriter::create(
-        &root,
-        DatasetSpec {
-            name: "queries".into(),
-            description: "test queries".into(),
-            camera,
-            labels: fixture::labels(),
-            image_format: ImageFormat::Png,
-            depth_encoding: DepthEncoding::Log16 {
-                min_m: 0.05,
-                max_m: 5000.0,
-            },
-            generator: serde_json::json!({}),
-        },
-    )
-    .expect("dataset");
-    fn plane<T: Clone>(v: T) -> Plane<T> {
-        Plane {
-            width: 64,
-            height: 32,
-            data: vec![v; 64 * 32],
-        }
-    }
-    let mut frames = Vec::new();
-    for (i, t) in fixture::TRUTHS.iter().enumerate() {
-        let name = format!("q{i:03}");
-        writer
-            .write_frame(
-                &name,
-                &plane([128u8, 128, 128]),
-                &plane(1u16),
-                &plane(10.0f32),
-            )
-            .expect("frame");
-        frames.push(Frame {
-            name,
-            camera_from_world: fixture::pose_at(*t),
-        });
-    }
-    writer.finish(&frames, None).expect("finish");
-    root
-}
-
 #[test]
 fn ground_truth_and_panorama_come_from_the_query_dataset() {
     let dir = fixture::temp_dir("load-gt");
     let map = fixture::write_map(&dir);
     let results = fixture::write_results(&dir, true);
-    let gt = write_query_dataset(&dir);
+    let gt = fixture::write_query_dataset(&dir);
     let scene = Scene::load(&LoadOptions {
         map,
         results: Some(results),

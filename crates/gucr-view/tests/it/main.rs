@@ -6,3 +6,4 @@ mod load;
 mod render;
 mod snapshot;
 mod web;
+mod webdata;

@@ -5,7 +5,7 @@ use std::io::{Read, Write};
 use std::net::TcpStream;
 use std::path::Path;
 
-use gucr_view::serve::{ServeOptions, Server, find_web_build, route};
+use gucr_view::serve::{Routed, ServeOptions, Server, Site, find_web_build, route};
 use gucr_view::{LoadOptions, ResultFiles, Scene, ViewError};
 
 use crate::fixture;
@@ -30,8 +30,8 @@ fn scene_from_bytes_matches_scene_from_files() {
     })
     .expect("loads from disk");
     let bytes = std::fs::read(&map).expect("map bytes");
-    let from_bytes =
-        Scene::from_bytes("tiny.gmap", &bytes, Some(&files(&results, true))).expect("from bytes");
+    let from_bytes = Scene::from_bytes("tiny.gmap", &bytes, Some(&files(&results, true)), None)
+        .expect("from bytes");
     assert_eq!(
         from_bytes.map_points.positions,
         from_disk.map_points.positions
@@ -54,10 +54,10 @@ fn scene_from_bytes_matches_scene_from_files() {
     assert_eq!(p.positions, q.positions);
     assert_eq!(p.error_m, q.error_m);
     // The map alone, and results without points.ply (a warning).
-    let alone = Scene::from_bytes("tiny.gmap", &bytes, None).expect("map alone");
+    let alone = Scene::from_bytes("tiny.gmap", &bytes, None, None).expect("map alone");
     assert!(alone.queries.is_empty() && alone.predicted.is_none());
-    let no_ply =
-        Scene::from_bytes("tiny.gmap", &bytes, Some(&files(&results, false))).expect("no ply");
+    let no_ply = Scene::from_bytes("tiny.gmap", &bytes, Some(&files(&results, false)), None)
+        .expect("no ply");
     assert!(no_ply.predicted.is_none());
     assert!(no_ply.warnings.iter().any(|w| w.contains("points.ply")));
 }
@@ -68,12 +68,12 @@ fn bad_bytes_are_typed_errors_naming_the_source() {
     let map = fixture::write_map(&dir);
     let results = fixture::write_results(&dir, true);
     let bytes = std::fs::read(&map).expect("map bytes");
-    let truncated =
-        Scene::from_bytes("tiny.gmap", &bytes[..bytes.len() / 2], None).expect_err("truncated map");
+    let truncated = Scene::from_bytes("tiny.gmap", &bytes[..bytes.len() / 2], None, None)
+        .expect_err("truncated map");
     assert!(matches!(truncated, ViewError::Map(_)), "{truncated}");
     let mut bad = files(&results, true);
     bad.poses_jsonl.insert_str(0, "{not json\n");
-    let err = Scene::from_bytes("tiny.gmap", &bytes, Some(&bad)).expect_err("bad poses");
+    let err = Scene::from_bytes("tiny.gmap", &bytes, Some(&bad), None).expect_err("bad poses");
     let text = err.to_string();
     assert!(
         text.contains("data/results/poses.jsonl") && text.contains("line 1"),
@@ -81,12 +81,12 @@ fn bad_bytes_are_typed_errors_naming_the_source() {
     );
     let mut bad = files(&results, true);
     bad.points_ply = bad.points_ply.map(|p| p[..p.len() - 7].to_vec());
-    let err = Scene::from_bytes("tiny.gmap", &bytes, Some(&bad)).expect_err("truncated ply");
+    let err = Scene::from_bytes("tiny.gmap", &bytes, Some(&bad), None).expect_err("truncated ply");
     assert!(err.to_string().contains("points.ply"), "{err}");
 }
 
 /// A web build folder with the two files the server requires.
-fn web_dir(dir: &Path) -> std::path::PathBuf {
+pub fn web_dir(dir: &Path) -> std::path::PathBuf {
     let web = dir.join("web");
     std::fs::create_dir_all(&web).expect("web dir");
     std::fs::write(
@@ -99,7 +99,7 @@ fn web_dir(dir: &Path) -> std::path::PathBuf {
     web
 }
 
-fn get(port: u16, path: &str) -> (String, Vec<u8>) {
+pub fn get(port: u16, path: &str) -> (String, Vec<u8>) {
     let mut s = TcpStream::connect(("127.0.0.1", port)).expect("connects");
     write!(s, "GET {path} HTTP/1.1\r\nHost: 127.0.0.1\r\n\r\n").expect("request");
     let mut answer = Vec::new();
@@ -121,13 +121,17 @@ fn serve_answers_the_page_the_build_and_the_data() {
         web_dir: web_dir(&dir),
         map: map.clone(),
         results: Some(results.clone()),
+        gt: None,
+        database: None,
         port: 0,
     })
     .expect("binds");
     let port = server.port();
     assert_eq!(
         server.url(),
-        format!("http://127.0.0.1:{port}/?map=data/map.gmap&results=data/results")
+        format!(
+            "http://127.0.0.1:{port}/?map=data/map.gmap&results=data/results&scene=data/scene.json"
+        )
     );
     std::thread::spawn(move || server.run());
     let (head, body) = get(port, "/?map=data/map.gmap");
@@ -170,6 +174,8 @@ fn serve_without_a_web_build_says_how_to_build_it() {
         web_dir: dir.join("nothing"),
         map,
         results: None,
+        gt: None,
+        database: None,
         port: 0,
     })
     .expect_err("no build");
@@ -180,6 +186,8 @@ fn serve_without_a_web_build_says_how_to_build_it() {
         web_dir: web,
         map: dir.join("none.gmap"),
         results: None,
+        gt: None,
+        database: None,
         port: 0,
     };
     let err = Server::bind(options.clone()).expect_err("no map");
@@ -191,13 +199,24 @@ fn serve_without_a_web_build_says_how_to_build_it() {
     })
     .expect_err("no poses");
     assert!(err.to_string().contains("poses.jsonl"), "{err}");
+    let site = Site::new(ServeOptions {
+        map: fixture::write_map(&dir),
+        ..options
+    })
+    .expect("site");
     assert_eq!(
-        route(&options, "/"),
-        Some(options.web_dir.join("index.html"))
+        route(&site, "/"),
+        Some(Routed::File(site.options.web_dir.join("index.html")))
     );
     assert_eq!(
-        route(&options, "/data/results/poses.jsonl"),
+        route(&site, "/data/results/poses.jsonl"),
         None,
         "no results given"
     );
+    assert_eq!(
+        route(&site, "/data/query/q000.png"),
+        None,
+        "no ground truth given"
+    );
+    assert_eq!(route(&site, "/data/scene.json"), Some(Routed::SceneJson));
 }
