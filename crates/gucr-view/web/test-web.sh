@@ -32,7 +32,7 @@ echo "[test-web] a tiny city, its map and oracle results in $WORK"
 # lines between, and green alone for the failed queries. Exit 2: some failed.
 rc=0
 "$GUCR" localise --oracle --noise-m 3 --label-error 0.3 --seed 1 --map "$WORK/city.gmap" \
-  "$WORK/city/queries/track" --out "$WORK/results" --quiet >/dev/null || rc=$?
+  "$WORK/city/queries/track" --out "$WORK/results" --quiet >/dev/null 2>"$WORK/localise.log" || rc=$?
 if [ "$rc" -ne 0 ] && [ "$rc" -ne 2 ]; then
   echo "error: gucr localise failed (exit $rc)" >&2
   exit 1
