@@ -150,8 +150,7 @@ impl WebHandle {
             points_ply,
         });
         let loaded = scene_json
-            .as_deref()
-            .map(SceneData::from_json)
+            .map(|text| SceneData::from_json(&text))
             .transpose()
             .and_then(|data| {
                 Scene::from_bytes(map_name, map_bytes, results.as_ref(), data.as_ref())
