@@ -79,7 +79,7 @@ train-default: demo py-wheel
 	@echo "[train-default] python -m gucr_train (CPU configuration) -> $(TRAIN_DEFAULT)"
 	@$(GUCR) map build $(DEMO_CITY)/database --out $(DEMO_CITY)/city-nopoints.gmap --no-points --overwrite
 	@PYTHONPATH=train $(PY) -m gucr_train --data $(DEMO_CITY)/database --map $(DEMO_CITY)/city-nopoints.gmap \
-	  --out $(TRAIN_DEFAULT) --epochs 30 --time-budget-s 2280 --export-map $(TRAIN_DEFAULT)/default.gmap
+	  --out $(TRAIN_DEFAULT) --epochs 30 --time-budget-s 2280 --threads 0 --export-map $(TRAIN_DEFAULT)/default.gmap
 	@mkdir -p maps && cp $(TRAIN_DEFAULT)/default.gmap maps/default.gmap
 	@PYTHONPATH=train $(PY) -m gucr_train.plot $(TRAIN_DEFAULT)/log.csv $(TRAIN_DEFAULT)/log.png
 	@$(GUCR) localise --map maps/default.gmap $(DEMO_CITY)/queries/track --out out/default \

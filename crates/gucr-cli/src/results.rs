@@ -823,14 +823,19 @@ pub fn print_summary(m: &MetricsFile) {
         m.poses.n_queries,
         m.poses.n_failed
     );
-    println!(
-        "  scene coordinates ({} pixels): {:.1}% within 0.5 m, {:.1}% within 1 m, {:.1}% within 3 m, mean {} of those within 3 m",
-        m.scene.n_pixels,
-        m.scene.pct_within_0_5m,
-        m.scene.pct_within_1m,
-        m.scene.pct_within_3m,
-        f(m.scene.mean_dist_within_3m, "m")
-    );
+    if m.scene.n_pixels == 0 {
+        // A direct-pose network, or no ground-truth depth: nothing to score.
+        println!("  scene coordinates: none scored (no predicted points with ground-truth depth)");
+    } else {
+        println!(
+            "  scene coordinates ({} pixels): {:.1}% within 0.5 m, {:.1}% within 1 m, {:.1}% within 3 m, mean {} of those within 3 m",
+            m.scene.n_pixels,
+            m.scene.pct_within_0_5m,
+            m.scene.pct_within_1m,
+            m.scene.pct_within_3m,
+            f(m.scene.mean_dist_within_3m, "m")
+        );
+    }
     println!(
         "  position error: median {}, 95th percentile {}",
         f(m.poses.median_position_error_m, "m"),
