@@ -22,7 +22,7 @@ help:
 	@echo "make test       every test: fmt, clippy, layering, cargo tests, pytest"
 	@echo "make test-web   the web viewer (wasm32) served by gucr view --serve with a tiny city's trail, ground truth and panoramas, checked in headless Chromium"
 	@echo "make bench      criterion benchmarks of the pose engine"
-	@echo "make train-default  retrain maps/default.gmap on the demo city (CPU, ~40 min)"
+	@echo "make train-default  retrain maps/default.gmap on the demo city (CPU, ~35 min)"
 	@echo "make bench-pnp  gucr against OpenCV, PoseLib and pycolmap on the same problems (--quick: make bench-pnp-quick)"
 	@echo "make bench-pipeline  gucr localise against a Python reference pipeline (onnxruntime + numpy + PoseLib)"
 
@@ -79,7 +79,7 @@ train-default: demo py-wheel
 	@echo "[train-default] python -m gucr_train (CPU configuration) -> $(TRAIN_DEFAULT)"
 	@$(GUCR) map build $(DEMO_CITY)/database --out $(DEMO_CITY)/city-nopoints.gmap --no-points --overwrite
 	@PYTHONPATH=train $(PY) -m gucr_train --data $(DEMO_CITY)/database --map $(DEMO_CITY)/city-nopoints.gmap \
-	  --out $(TRAIN_DEFAULT) --epochs 30 --time-budget-s 2280 --threads 0 --export-map $(TRAIN_DEFAULT)/default.gmap
+	  --out $(TRAIN_DEFAULT) --epochs 100 --time-budget-s 1800 --threads 0 --export-map $(TRAIN_DEFAULT)/default.gmap
 	@mkdir -p maps && cp $(TRAIN_DEFAULT)/default.gmap maps/default.gmap
 	@PYTHONPATH=train $(PY) -m gucr_train.plot $(TRAIN_DEFAULT)/log.csv $(TRAIN_DEFAULT)/log.png
 	@$(GUCR) localise --map maps/default.gmap $(DEMO_CITY)/queries/track --out out/default \
