@@ -10,10 +10,11 @@ import torch
 
 from gucr_train import losses as L
 from gucr_train.calibrate import MAX_THRESHOLD_DEG, MIN_THRESHOLD_DEG, calibrate, holdout_frames, main
-from gucr_train.config import TrainConfig
-from gucr_train.data import DataError, load_cache
+from gucr_train.data import DataError
 from gucr_train.export import export_checkpoint
-from gucr_train.train import Data, normalise, predicted_scene, train
+from gucr_train.train import normalise, predicted_scene, train
+
+from .common import tiny_config
 
 gucr = pytest.importorskip("gucr")
 
@@ -22,11 +23,7 @@ gucr = pytest.importorskip("gucr")
 def net_map(tiny_city, tiny_cache, tmp_path_factory, gucr):
     """A 30-step L5 network of the tiny city packed into a map (and its training run)."""
     out = tmp_path_factory.mktemp("calib")
-    config = TrainConfig(
-        data=str(tiny_city / "database"), map=str(tiny_city / "city.gmap"), cache=str(tiny_cache), out=str(out),
-        input_width=64, input_height=32, output_stride=4, tiny_width=8, head_channels=16, batch_size=4,
-        holdout_every=10, lr=3e-3, quiet=True, threads=1, max_steps=30,
-    )
+    config = tiny_config(tiny_city, tiny_cache, out, max_steps=30)
     result = train(config)
     gmap = out / "net.gmap"
     export_checkpoint(result["checkpoint"], tiny_city / "city.gmap", gmap, str(gucr))

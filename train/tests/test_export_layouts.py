@@ -15,21 +15,16 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from gucr_train.config import TrainConfig
 from gucr_train.export import LAYOUTS, ExportError, contract_for, export_checkpoint, export_onnx
 from gucr_train.losses import quaternion_to_matrix
 from gucr_train.model import build_model
 from gucr_train.train import normalise, train
 
+from .common import tiny_config
+
 
 def _config(tiny_city, tiny_cache, out, **kw):
-    base = dict(
-        data=str(tiny_city / "database"), map=str(tiny_city / "city.gmap"), cache=str(tiny_cache), out=str(out),
-        input_width=64, input_height=32, output_stride=4, tiny_width=8, head_channels=16, batch_size=4,
-        holdout_every=10, lr=3e-3, quiet=True, threads=1, max_steps=2,
-    )
-    base.update(kw)
-    return TrainConfig(**base)
+    return tiny_config(tiny_city, tiny_cache, out, **{"max_steps": 2, **kw})
 
 
 def _localise(gucr, gmap, queries, out):

@@ -11,22 +11,16 @@ import numpy as np
 import pytest
 import torch
 
-from gucr_train.config import TrainConfig
 from gucr_train.export import contract_for, export_checkpoint
 from gucr_train.model import build_model
 from gucr_train.plot import plot
 from gucr_train.train import Data, compute_loss, normalise, train
 from gucr_train.data import load_cache
 
+from .common import tiny_config
 
-def _config(tiny_city, tiny_cache, out, **kw):
-    base = dict(
-        data=str(tiny_city / "database"), map=str(tiny_city / "city.gmap"), cache=str(tiny_cache), out=str(out),
-        input_width=64, input_height=32, output_stride=4, tiny_width=8, head_channels=16, batch_size=4,
-        holdout_every=10, lr=3e-3, quiet=True, threads=1, posenet_warmup=0.0,
-    )
-    base.update(kw)
-    return TrainConfig(**base)
+
+_config = tiny_config
 
 
 def _train_loss(model, config, data):
