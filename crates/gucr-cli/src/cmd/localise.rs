@@ -375,15 +375,12 @@ pub(super) fn localise_options(
         ransac.max_iterations = paper.max_iterations;
         ransac.threshold_deg = paper.threshold_deg;
     }
-    if let Some(t) = args.threshold_deg {
-        ransac.threshold_deg = t;
+    super::map::RansacChange {
+        threshold_deg: args.threshold_deg,
+        max_iterations: args.max_iterations,
+        min_inliers: args.min_inliers,
     }
-    if let Some(n) = args.max_iterations {
-        ransac.max_iterations = n;
-    }
-    if let Some(n) = args.min_inliers {
-        ransac.min_inliers = n;
-    }
+    .apply(&mut ransac);
     ransac.seed = args.seed;
     // Queries run in parallel; each RANSAC stays on its thread.
     ransac.parallel = false;

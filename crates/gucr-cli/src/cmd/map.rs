@@ -9,6 +9,7 @@ use gucr_core::dataset::Dataset;
 use gucr_core::map::{
     BuiltMap, GMap, MapBuildOptions, MapInfo, WhiteningOptions, build_map, provenance_now,
 };
+use gucr_core::pose::RansacOptions;
 
 use super::Outcome;
 use crate::cli::{MapArgs, MapCommand};
@@ -52,12 +53,33 @@ pub fn run(args: MapArgs) -> Result<Outcome> {
     }
 }
 
-/// The options `gucr map ransac` changes.
+/// RANSAC options given on the command line (`gucr map ransac`, and
+/// `gucr localise` over the map's defaults).
 #[derive(Clone, Copy)]
-struct RansacChange {
-    threshold_deg: Option<f64>,
-    max_iterations: Option<usize>,
-    min_inliers: Option<usize>,
+pub(super) struct RansacChange {
+    pub(super) threshold_deg: Option<f64>,
+    pub(super) max_iterations: Option<usize>,
+    pub(super) min_inliers: Option<usize>,
+}
+
+impl RansacChange {
+    /// Whether any option is given.
+    fn is_empty(self) -> bool {
+        self.threshold_deg.is_none() && self.max_iterations.is_none() && self.min_inliers.is_none()
+    }
+
+    /// Sets the given options in `options`.
+    pub(super) fn apply(self, options: &mut RansacOptions) {
+        if let Some(t) = self.threshold_deg {
+            options.threshold_deg = t;
+        }
+        if let Some(n) = self.max_iterations {
+            options.max_iterations = n;
+        }
+        if let Some(n) = self.min_inliers {
+            options.min_inliers = n;
+        }
+    }
 }
 
 /// `gucr map ransac MAP [--threshold-deg T] [--max-iterations N] [--min-inliers K] [--out NEW]`.
@@ -69,9 +91,7 @@ fn ransac(
 ) -> Result<Outcome> {
     let map = GMap::open(map_path)?;
     let mut options = map.ransac_options()?;
-    let changed = change.threshold_deg.is_some()
-        || change.max_iterations.is_some()
-        || change.min_inliers.is_some();
+    let changed = !change.is_empty();
     let Some(out) = out else {
         if changed {
             bail!(
@@ -86,15 +106,7 @@ fn ransac(
         bail!("nothing to change: pass --threshold-deg, --max-iterations or --min-inliers");
     }
     super::refuse_to_overwrite(out, overwrite)?;
-    if let Some(t) = change.threshold_deg {
-        options.threshold_deg = t;
-    }
-    if let Some(n) = change.max_iterations {
-        options.max_iterations = n;
-    }
-    if let Some(n) = change.min_inliers {
-        options.min_inliers = n;
-    }
+    change.apply(&mut options);
     let note = serde_json::json!({ "set_by": "gucr map ransac", "at": provenance_now() });
     let new = map
         .with_ransac(&options, note)
