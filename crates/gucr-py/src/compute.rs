@@ -6,7 +6,7 @@ use gucr_core::map::{
 };
 use gucr_core::metrics::{SceneCoordAccumulator, pose_metrics as core_pose_metrics};
 use gucr_core::pose::{
-    AbsolutePoseOptions, AbsolutePoseResult, MinimalSolver, RansacOptions, RefineOptions,
+    AbsolutePoseOptions, AbsolutePoseResult, MinimalSolver, RansacOptions, RefineOptions, Residual,
     estimate_absolute_pose,
 };
 use gucr_core::targets::{NO_POINT, TargetOptions, project_targets as core_project_targets};
@@ -157,7 +157,9 @@ fn rows3(a: &arrays::Checked<'_, f64>) -> Vec<Vector3<f64>> {
 /// the camera (panoramas) work.
 ///
 /// Give either `bearings (N, 3)` (camera frame, any length) or `pixels (N, 2)`
-/// with their `camera`, and `points (N, 3)` in the world.
+/// with their `camera`, and `points (N, 3)` in the world. Pixels of a pinhole
+/// camera are refined on their reprojection error in pixels (the
+/// maximum-likelihood cost for pixel noise); everything else on the angle.
 #[pyfunction]
 #[pyo3(signature = (
     bearings = None, pixels = None, camera = None, points = None, *,
@@ -189,18 +191,26 @@ pub fn pnp_ransac(
     };
     let points = arrays::float64(points, "points", &[Dim::Any("N"), Dim::Fixed(3)])?;
     let n = points.shape[0];
-    let bearings: Vec<Vector3<f64>> = match (bearings, pixels, camera) {
-        (Some(b), None, None) => rows3(&arrays::float64(
-            b,
-            "bearings",
-            &[Dim::Fixed(n), Dim::Fixed(3)],
-        )?),
+    // Pixels of a pinhole camera are refined on their reprojection error,
+    // the maximum-likelihood cost for pixel noise; bearings on the angle.
+    let (bearings, residual): (Vec<Vector3<f64>>, Residual) = match (bearings, pixels, camera) {
+        (Some(b), None, None) => (
+            rows3(&arrays::float64(
+                b,
+                "bearings",
+                &[Dim::Fixed(n), Dim::Fixed(3)],
+            )?),
+            Residual::Angular,
+        ),
         (None, Some(p), Some(camera)) => {
             let p = arrays::float64(p, "pixels", &[Dim::Fixed(n), Dim::Fixed(2)])?;
-            p.slice()
-                .chunks_exact(2)
-                .map(|q| camera.inner.bearing_from_pixel(Vector2::new(q[0], q[1])))
-                .collect()
+            (
+                p.slice()
+                    .chunks_exact(2)
+                    .map(|q| camera.inner.bearing_from_pixel(Vector2::new(q[0], q[1])))
+                    .collect(),
+                Residual::for_pixels_of(&camera.inner),
+            )
         }
         _ => {
             return Err(errors::value(
@@ -232,6 +242,7 @@ pub fn pnp_ransac(
         },
         refine: RefineOptions {
             enabled: refine,
+            residual,
             ..RefineOptions::default()
         },
     };

@@ -14,7 +14,7 @@ use anyhow::{Context, Result, bail};
 use clap::{Args, ValueEnum};
 use gucr_core::Camera;
 use gucr_core::pose::{
-    AbsolutePoseOptions, AbsolutePoseResult, MinimalSolver, RansacOptions, RefineOptions,
+    AbsolutePoseOptions, AbsolutePoseResult, MinimalSolver, RansacOptions, RefineOptions, Residual,
     estimate_absolute_pose,
 };
 use nalgebra::{Vector2, Vector3};
@@ -78,6 +78,11 @@ pub struct PnpArgs {
     /// Scale of the refinement's Cauchy loss, degrees [default: the engine's].
     #[arg(long)]
     pub loss_scale_deg: Option<f64>,
+    /// What the final refinement minimises: `auto` is the pixel reprojection
+    /// error for --pixels on a pinhole camera (the maximum-likelihood cost for
+    /// pixel noise) and the angle otherwise; `pixel` needs a pinhole --camera.
+    #[arg(long, value_enum, default_value_t = ResidualArg::Auto)]
+    pub residual: ResidualArg,
     /// Fewest inliers accepted [default: the engine's].
     #[arg(long)]
     pub min_inliers: Option<usize>,
@@ -126,6 +131,17 @@ impl From<SolverArg> for MinimalSolver {
     }
 }
 
+/// The refinement residuals offered on the command line.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum ResidualArg {
+    /// Pixel error for pinhole pixel input, angle otherwise.
+    Auto,
+    /// Tangent-plane angle at each bearing.
+    Angular,
+    /// Pixel reprojection error of the pinhole --camera.
+    Pixel,
+}
+
 /// Where the observations come from.
 enum Observations {
     Bearings(Vec<Vector3<f64>>),
@@ -138,6 +154,24 @@ impl Observations {
             Self::Bearings(b) => b.len(),
             Self::Pixels(_, p) => p.len(),
         }
+    }
+
+    /// The refinement residual `choice` gives for these observations.
+    fn residual(&self, choice: ResidualArg) -> Result<Residual> {
+        let pinhole = match self {
+            Self::Pixels(camera @ Camera::Pinhole { .. }, _) => {
+                Some(Residual::for_pixels_of(camera))
+            }
+            _ => None,
+        };
+        Ok(match (choice, pinhole) {
+            (ResidualArg::Angular, _) | (ResidualArg::Auto, None) => Residual::Angular,
+            (ResidualArg::Auto | ResidualArg::Pixel, Some(r)) => r,
+            (ResidualArg::Pixel, None) => bail!(
+                "--residual pixel needs --pixels with a pinhole --camera; bearings and \
+                 equirectangular pixels are refined on the angle (--residual angular)"
+            ),
+        })
     }
 
     /// Unit bearings (unprojecting pixels through the camera).
@@ -189,8 +223,9 @@ struct Input {
 
 /// Runs `gucr pnp`.
 pub fn run(args: &PnpArgs) -> Result<()> {
-    let options = options_from(args)?;
+    let mut options = options_from(args)?;
     let observations = read_observations(args)?;
+    options.refine.residual = observations.residual(args.residual)?;
     let points = read_points(&args.points)?;
     let obs_path = args
         .bearings

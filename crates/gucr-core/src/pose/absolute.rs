@@ -372,6 +372,7 @@ pub fn estimate_absolute_pose(
     };
     let required = estimator_probe.max(options.ransac.min_inliers);
     let unit = validate(bearings, points_in_world, required)?;
+    options.refine.residual.validate(&unit)?;
     let estimator = AbsolutePoseEstimator::new(&unit, points_in_world, options);
     let n = points_in_world.len();
 

@@ -22,4 +22,4 @@ pub use absolute::{AbsolutePoseOptions, AbsolutePoseResult, Quality, estimate_ab
 pub use epnp::epnp;
 pub use p3p::p3p;
 pub use ransac::{Estimator, MinimalSolver, RansacOptions, Score, ScoreBound, ransac};
-pub use refine::{RefineOptions, refine_pose};
+pub use refine::{RefineOptions, Residual, refine_pose};

@@ -1,16 +1,27 @@
-//! Non-linear refinement of an absolute pose on angular residuals.
+//! Non-linear refinement of an absolute pose.
 //!
 //! Levenberg-Marquardt over `(ω, δt)` with the update `R ← exp([ω]×) R`,
-//! `t ← t + δt`. The residual of a correspondence is the normalised
-//! camera-frame point `p̂ = (R X + t)/|R X + t|` expressed in an orthonormal
-//! basis `(e1, e2)` of the tangent plane at its bearing `y`: `r = (e1·p̂, e2·p̂)`,
-//! whose norm is `sin θ` for the angle `θ` between `p̂` and `y` (≈ θ for
-//! inliers). A Cauchy loss with scale `loss_scale_deg` down-weights
-//! outliers by iteratively reweighted least squares.
+//! `t ← t + δt`. Two residuals are offered ([`Residual`]):
+//!
+//! * **Angular** (the default, any camera and the full sphere): the normalised
+//!   camera-frame point `p̂ = (R X + t)/|R X + t|` expressed in an orthonormal
+//!   basis `(e1, e2)` of the tangent plane at its bearing `y`:
+//!   `r = (e1·p̂, e2·p̂)`, whose norm is `sin θ` for the angle `θ` between `p̂`
+//!   and `y` (≈ θ for inliers).
+//! * **Pinhole**: the reprojection error in pixels,
+//!   `r = (fx (p_x/p_z − y_x/y_z), fy (p_y/p_z − y_y/y_z))`. For an ordinary
+//!   camera whose noise is in pixels this is the maximum-likelihood cost
+//!   (PoseLib's and COLMAP's); the angular cost weighs an off-axis pixel by
+//!   `cos² α` less than it should.
+//!
+//! A Cauchy loss with scale `loss_scale_deg` (converted to pixels at the
+//! principal point, `f tan c`, for the pinhole residual) down-weights outliers
+//! by iteratively reweighted least squares.
 
 use nalgebra::{Matrix2x3, Matrix3, Matrix6, Rotation3, SMatrix, Vector2, Vector3, Vector6};
 use serde::{Deserialize, Serialize};
 
+use crate::error::GeometryError;
 use crate::rigid::Pose;
 
 /// A 2x6 Jacobian block.
@@ -26,6 +37,68 @@ pub struct RefineOptions {
     pub max_iterations: usize,
     /// Scale of the Cauchy loss, degrees (default 0.22, the inlier threshold).
     pub loss_scale_deg: f64,
+    /// What is minimised (default angular; see the module docs).
+    pub residual: Residual,
+}
+
+/// The residual the refinement minimises.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case", tag = "kind")]
+pub enum Residual {
+    /// Tangent-plane angle at each bearing: any camera, points all around.
+    #[default]
+    Angular,
+    /// Reprojection error in the pixels of a pinhole camera with these focal
+    /// lengths: the maximum-likelihood cost for pixel noise. Every bearing
+    /// must point forward (`z > 0`), as a pinhole camera's do.
+    Pinhole {
+        /// Focal length along x, pixels.
+        fx: f64,
+        /// Focal length along y, pixels.
+        fy: f64,
+    },
+}
+
+impl Residual {
+    /// The maximum-likelihood residual for pixel observations of `camera`:
+    /// the pixel reprojection error of a pinhole camera, the angle for an
+    /// equirectangular one (whose pixels are not a uniform noise model
+    /// towards the poles, and which sees behind itself).
+    #[must_use]
+    pub fn for_pixels_of(camera: &crate::camera::Camera) -> Self {
+        match *camera {
+            crate::camera::Camera::Pinhole { fx, fy, .. } => Self::Pinhole { fx, fy },
+            crate::camera::Camera::Equirectangular { .. } => Self::Angular,
+        }
+    }
+
+    /// Checks the focal lengths, and that every bearing can be a pinhole
+    /// observation.
+    ///
+    /// # Errors
+    /// [`GeometryError::InvalidOption`] naming `refine.residual`.
+    pub fn validate(&self, bearings: &[Vector3<f64>]) -> Result<(), GeometryError> {
+        let Self::Pinhole { fx, fy } = *self else {
+            return Ok(());
+        };
+        if !(fx.is_finite() && fy.is_finite() && fx > 0.0 && fy > 0.0) {
+            return Err(GeometryError::InvalidOption {
+                name: "refine.residual",
+                reason: format!("pinhole focal lengths must be positive, got fx {fx}, fy {fy}"),
+            });
+        }
+        if let Some(i) = bearings.iter().position(|y| !(y.z > 1e-12 * y.norm())) {
+            return Err(GeometryError::InvalidOption {
+                name: "refine.residual",
+                reason: format!(
+                    "bearing {i} does not point forward (z = {}), so it cannot be a pinhole \
+                     observation; use the angular residual for wide-angle or 360° cameras",
+                    bearings[i].z
+                ),
+            });
+        }
+        Ok(())
+    }
 }
 
 impl Default for RefineOptions {
@@ -34,6 +107,7 @@ impl Default for RefineOptions {
             enabled: true,
             max_iterations: 25,
             loss_scale_deg: 0.22,
+            residual: Residual::Angular,
         }
     }
 }
@@ -113,10 +187,6 @@ fn cauchy(s: f64, c2: f64) -> (f64, f64) {
     (c2 * (s / c2).ln_1p(), 1.0 / (1.0 + s / c2))
 }
 
-/// Squared residual charged to a correspondence that cannot be linearised
-/// (behind its bearing or at the camera centre): one radian², zero weight.
-const BEHIND_PENALTY: f64 = 1.0;
-
 /// Correspondences per partial sum; above [`PARALLEL_MIN`] the partial sums
 /// run on rayon and are added in a fixed order, so results do not depend on
 /// the thread count.
@@ -151,35 +221,94 @@ impl Linearisation {
     }
 }
 
-/// One pass over the data: cost and normal equations together.
-fn linearise_chunk(
-    pose: &Pose,
-    bearings: &[Vector3<f64>],
-    bases: &[(Vector3<f64>, Vector3<f64>)],
-    points: &[Vector3<f64>],
-    c2: f64,
-) -> Linearisation {
-    let mut acc = Linearisation::zero();
-    let r = pose.rotation.matrix();
-    for ((y, (e1, e2)), x) in bearings.iter().zip(bases).zip(points) {
-        let q = r * x;
-        let p = q + pose.translation;
+/// A residual and its derivative with respect to the camera-frame point:
+/// `(r1, r2, ∂r1/∂p, ∂r2/∂p)`, or `None` where it cannot be linearised.
+type PointResidual = Option<(f64, f64, Vector3<f64>, Vector3<f64>)>;
+
+/// Per-correspondence data of a residual, prepared once per refinement.
+trait ResidualModel: Sync {
+    fn eval(&self, i: usize, p: &Vector3<f64>) -> PointResidual;
+}
+
+/// Angular residuals in the tangent plane of each bearing.
+struct Tangent<'a> {
+    bearings: &'a [Vector3<f64>],
+    bases: Vec<(Vector3<f64>, Vector3<f64>)>,
+}
+
+impl ResidualModel for Tangent<'_> {
+    #[inline]
+    fn eval(&self, i: usize, p: &Vector3<f64>) -> PointResidual {
+        let y = &self.bearings[i];
+        let (e1, e2) = &self.bases[i];
         let norm = p.norm();
         if !(norm > 0.0) || p.dot(y) <= 0.0 {
-            acc.cost += cauchy(BEHIND_PENALTY, c2).0;
-            continue;
+            return None;
         }
         let inv = 1.0 / norm;
         let p_hat = p * inv;
         let r1 = e1.dot(&p_hat);
         let r2 = e2.dot(&p_hat);
+        // d r_k / d p = (e_k - r_k p̂) / |p|.
+        Some((r1, r2, (e1 - p_hat * r1) * inv, (e2 - p_hat * r2) * inv))
+    }
+}
+
+/// Pixel reprojection residuals of a pinhole camera.
+struct Plane {
+    /// Observed normalised image coordinates `(y_x/y_z, y_y/y_z)`.
+    observed: Vec<Vector2<f64>>,
+    fx: f64,
+    fy: f64,
+}
+
+impl ResidualModel for Plane {
+    #[inline]
+    fn eval(&self, i: usize, p: &Vector3<f64>) -> PointResidual {
+        if !(p.z > 1e-12 * p.norm()) {
+            return None;
+        }
+        let inv_z = 1.0 / p.z;
+        let (u, v) = (p.x * inv_z, p.y * inv_z);
+        let o = &self.observed[i];
+        let r1 = self.fx * (u - o.x);
+        let r2 = self.fy * (v - o.y);
+        Some((
+            r1,
+            r2,
+            Vector3::new(self.fx * inv_z, 0.0, -self.fx * u * inv_z),
+            Vector3::new(0.0, self.fy * inv_z, -self.fy * v * inv_z),
+        ))
+    }
+}
+
+/// Cost and normal equations of the correspondences in `range`, in one pass.
+///
+/// A correspondence that cannot be linearised (behind its bearing, or at the
+/// camera centre) is charged the squared residual `penalty` (one radian², or
+/// one focal length² of pixels) with zero weight.
+fn linearise_chunk<M: ResidualModel>(
+    pose: &Pose,
+    model: &M,
+    points: &[Vector3<f64>],
+    range: std::ops::Range<usize>,
+    c2: f64,
+    penalty: f64,
+) -> Linearisation {
+    let mut acc = Linearisation::zero();
+    let r = pose.rotation.matrix();
+    for i in range {
+        let q = r * points[i];
+        let p = q + pose.translation;
+        let Some((r1, r2, j1, j2)) = model.eval(i, &p) else {
+            acc.cost += cauchy(penalty, c2).0;
+            continue;
+        };
         let s = r1 * r1 + r2 * r2;
         let (loss, w) = cauchy(s, c2);
         acc.cost += loss;
         acc.wsq += w * s;
-        // d r_k / d p = (e_k - r_k p̂) / |p|; d p / d ω = -[q]×, so the ω row is q × j.
-        let j1 = (e1 - p_hat * r1) * inv;
-        let j2 = (e2 - p_hat * r2) * inv;
+        // d p / d ω = -[q]×, so the ω row of a residual is q × (d r / d p).
         let a1 = q.cross(&j1);
         let a2 = q.cross(&j2);
         let row1 = [a1.x, a1.y, a1.z, j1.x, j1.y, j1.z];
@@ -195,26 +324,21 @@ fn linearise_chunk(
     acc
 }
 
-fn linearise(
+fn linearise<M: ResidualModel>(
     pose: &Pose,
-    bearings: &[Vector3<f64>],
-    bases: &[(Vector3<f64>, Vector3<f64>)],
+    model: &M,
     points: &[Vector3<f64>],
     c2: f64,
+    penalty: f64,
 ) -> Linearisation {
-    let mut total = if bearings.len() >= PARALLEL_MIN {
+    let n = points.len();
+    let mut total = if n >= PARALLEL_MIN {
         use rayon::prelude::*;
-        let parts: Vec<Linearisation> = (0..bearings.len().div_ceil(CHUNK))
+        let parts: Vec<Linearisation> = (0..n.div_ceil(CHUNK))
             .into_par_iter()
             .map(|k| {
-                let range = k * CHUNK..((k + 1) * CHUNK).min(bearings.len());
-                linearise_chunk(
-                    pose,
-                    &bearings[range.clone()],
-                    &bases[range.clone()],
-                    &points[range],
-                    c2,
-                )
+                let range = k * CHUNK..((k + 1) * CHUNK).min(n);
+                linearise_chunk(pose, model, points, range, c2, penalty)
             })
             .collect();
         let mut total = Linearisation::zero();
@@ -223,7 +347,7 @@ fn linearise(
         }
         total
     } else {
-        linearise_chunk(pose, bearings, bases, points, c2)
+        linearise_chunk(pose, model, points, 0..n, c2, penalty)
     };
     for i in 0..6 {
         for k in 0..i {
@@ -234,6 +358,11 @@ fn linearise(
 }
 
 /// Refines `initial` on the given correspondences (typically the inliers).
+///
+/// With [`Residual::Pinhole`] the bearings must point forward (see
+/// [`Residual::validate`]); one that does not is charged as a point behind
+/// the camera. The returned cost, Hessian and residual sum are in the
+/// residual's units (radians or pixels).
 pub fn refine_pose(
     initial: &Pose,
     bearings: &[Vector3<f64>],
@@ -241,10 +370,46 @@ pub fn refine_pose(
     options: &RefineOptions,
 ) -> Refined {
     let c = options.loss_scale_deg.to_radians().max(1e-9);
-    let c2 = c * c;
-    let bases: Vec<_> = bearings.iter().map(tangent_basis).collect();
+    match options.residual {
+        Residual::Angular => {
+            let model = Tangent {
+                bearings,
+                bases: bearings.iter().map(tangent_basis).collect(),
+            };
+            levenberg_marquardt(initial, &model, points, c * c, 1.0, options)
+        }
+        Residual::Pinhole { fx, fy } => {
+            let f = 0.5 * (fx + fy);
+            let model = Plane {
+                observed: bearings
+                    .iter()
+                    .map(|y| {
+                        if y.z > 0.0 {
+                            Vector2::new(y.x / y.z, y.y / y.z)
+                        } else {
+                            Vector2::new(f64::NAN, f64::NAN)
+                        }
+                    })
+                    .collect(),
+                fx,
+                fy,
+            };
+            let c_px = f * c.tan();
+            levenberg_marquardt(initial, &model, points, c_px * c_px, f * f, options)
+        }
+    }
+}
+
+fn levenberg_marquardt<M: ResidualModel>(
+    initial: &Pose,
+    model: &M,
+    points: &[Vector3<f64>],
+    c2: f64,
+    penalty: f64,
+    options: &RefineOptions,
+) -> Refined {
     let mut pose = *initial;
-    let mut lin = linearise(&pose, bearings, &bases, points, c2);
+    let mut lin = linearise(&pose, model, points, c2, penalty);
     let mut lambda = 1e-4;
     let mut iterations = 0;
     while iterations < options.max_iterations {
@@ -265,7 +430,7 @@ pub fn refine_pose(
             break;
         }
         let candidate = apply_update(&pose, &delta);
-        let next = linearise(&candidate, bearings, &bases, points, c2);
+        let next = linearise(&candidate, model, points, c2, penalty);
         if next.cost < lin.cost {
             let gain = lin.cost - next.cost;
             pose = candidate;
@@ -345,29 +510,128 @@ mod tests {
         }
     }
 
-    #[test]
-    fn normal_equations_match_the_jacobian() {
-        let mut rng = Rng::new(31);
-        let pose = Pose::from_axis_angle(Vector3::new(0.2, 0.1, -0.4), Vector3::new(0.5, 0.2, 1.0));
-        let (mut bearings, mut points) = (Vec::new(), Vec::new());
-        for _ in 0..20 {
-            let pc = random_unit(&mut rng) * 5.0;
-            bearings.push((pc.normalize() + random_unit(&mut rng) * 1e-3).normalize());
-            points.push(pose.inverse().transform_point(&pc));
-        }
-        let bases: Vec<_> = bearings.iter().map(tangent_basis).collect();
-        let c2 = 1e-6;
-        let lin = linearise(&pose, &bearings, &bases, &points, c2);
+    /// Residuals of correspondence `i` at `pose`, from the model alone.
+    fn residual_at<M: ResidualModel>(
+        model: &M,
+        pose: &Pose,
+        point: &Vector3<f64>,
+        i: usize,
+    ) -> Vector2<f64> {
+        let (r1, r2, _, _) = model.eval(i, &pose.transform_point(point)).unwrap();
+        Vector2::new(r1, r2)
+    }
+
+    /// The normal equations of `linearise` equal `Jᵀ W J` and `Jᵀ W r` built
+    /// from finite-difference Jacobians of the model's residuals.
+    fn check_normal_equations<M: ResidualModel>(
+        model: &M,
+        pose: &Pose,
+        points: &[Vector3<f64>],
+        c2: f64,
+    ) {
+        let lin = linearise(pose, model, points, c2, 1.0);
         let mut h = Matrix6::zeros();
         let mut g = Vector6::zeros();
-        for ((y, b), x) in bearings.iter().zip(&bases).zip(&points) {
-            let (r, j) = residual_and_jacobian(&pose, y, b, x).unwrap();
+        let step = 1e-6;
+        for (i, x) in points.iter().enumerate() {
+            let r = residual_at(model, pose, x, i);
+            let mut j = Matrix2x6::zeros();
+            for k in 0..6 {
+                let mut d = Vector6::zeros();
+                d[k] = step;
+                let plus = residual_at(model, &apply_update(pose, &d), x, i);
+                d[k] = -step;
+                let minus = residual_at(model, &apply_update(pose, &d), x, i);
+                j.set_column(k, &((plus - minus) / (2.0 * step)));
+            }
             let w = cauchy(r.norm_squared(), c2).1;
             h += j.transpose() * j * w;
             g += j.transpose() * r * w;
         }
-        assert_relative_eq!(lin.h, h, max_relative = 1e-9, epsilon = 1e-12);
-        assert_relative_eq!(lin.g, g, max_relative = 1e-9, epsilon = 1e-15);
+        assert_relative_eq!(lin.h, h, max_relative = 1e-5, epsilon = 1e-6 * h.norm());
+        assert_relative_eq!(lin.g, g, max_relative = 1e-5, epsilon = 1e-6 * g.norm());
+    }
+
+    /// Forward-looking correspondences with a little noise.
+    fn forward_problem(
+        rng: &mut Rng,
+        pose: &Pose,
+        n: usize,
+    ) -> (Vec<Vector3<f64>>, Vec<Vector3<f64>>) {
+        let (mut bearings, mut points) = (Vec::new(), Vec::new());
+        for _ in 0..n {
+            let pc = Vector3::new(rng.unit_f64() * 2.0 - 1.0, rng.unit_f64() * 2.0 - 1.0, 1.0)
+                * (2.0 + 8.0 * rng.unit_f64());
+            bearings.push((pc.normalize() + random_unit(rng) * 1e-3).normalize());
+            points.push(pose.inverse().transform_point(&pc));
+        }
+        (bearings, points)
+    }
+
+    #[test]
+    fn normal_equations_match_finite_differences_angular_and_pinhole() {
+        let mut rng = Rng::new(31);
+        let pose = Pose::from_axis_angle(Vector3::new(0.2, 0.1, -0.4), Vector3::new(0.5, 0.2, 1.0));
+        let (bearings, points) = forward_problem(&mut rng, &pose, 20);
+        let tangent = Tangent {
+            bearings: &bearings,
+            bases: bearings.iter().map(tangent_basis).collect(),
+        };
+        check_normal_equations(&tangent, &pose, &points, 1e-6);
+        let plane = Plane {
+            observed: bearings
+                .iter()
+                .map(|y| Vector2::new(y.x / y.z, y.y / y.z))
+                .collect(),
+            fx: 500.0,
+            fy: 480.0,
+        };
+        check_normal_equations(&plane, &pose, &points, 4.0);
+    }
+
+    #[test]
+    fn pinhole_residual_is_the_pixel_reprojection_error() {
+        let pose = Pose::from_axis_angle(Vector3::new(0.0, 0.1, 0.0), Vector3::new(0.1, 0.0, 0.0));
+        let camera = crate::camera::Camera::pinhole(640, 480, 500.0, 520.0, 320.0, 240.0);
+        let point = pose
+            .inverse()
+            .transform_point(&Vector3::new(1.0, -0.5, 4.0));
+        let projected = camera
+            .pixel_from_bearing(pose.transform_point(&point))
+            .unwrap();
+        let observed_px = projected + Vector2::new(1.5, -2.0);
+        let bearing = camera.bearing_from_pixel(observed_px);
+        let plane = Plane {
+            observed: vec![Vector2::new(bearing.x / bearing.z, bearing.y / bearing.z)],
+            fx: 500.0,
+            fy: 520.0,
+        };
+        let r = residual_at(&plane, &pose, &point, 0);
+        assert_relative_eq!(r, projected - observed_px, epsilon = 1e-9);
+    }
+
+    #[test]
+    fn pinhole_validation_names_the_backward_bearing_and_bad_focals() {
+        let ok = [Vector3::new(0.1, 0.0, 1.0)];
+        let back = [Vector3::new(0.1, 0.0, 1.0), Vector3::new(0.0, 0.0, -1.0)];
+        let pinhole = Residual::Pinhole {
+            fx: 500.0,
+            fy: 500.0,
+        };
+        assert!(pinhole.validate(&ok).is_ok());
+        assert!(Residual::Angular.validate(&back).is_ok());
+        let err = pinhole.validate(&back).unwrap_err().to_string();
+        assert!(
+            err.contains("bearing 1") && err.contains("angular"),
+            "{err}"
+        );
+        let err = Residual::Pinhole {
+            fx: 0.0,
+            fy: f64::NAN,
+        }
+        .validate(&ok)
+        .unwrap_err();
+        assert!(err.to_string().contains("focal"), "{err}");
     }
 
     #[test]

@@ -402,3 +402,67 @@ fn far_from_origin_coordinates_keep_precision() {
     assert!(result.pose.rotation_error_deg(&truth) < 1e-6);
     assert!(result.pose.position_error(&truth) < 1e-5);
 }
+
+/// Pixel noise on a wide-angle pinhole camera: refining on the pixel
+/// reprojection error (the maximum-likelihood cost for this noise) beats
+/// refining on the angle, which under-weights off-axis pixels by `cos² α`.
+#[test]
+fn pixel_residual_is_more_accurate_for_pixel_noise_on_a_pinhole() {
+    use gucr_core::nalgebra::Vector2;
+    use gucr_core::pose::problems::gaussian;
+    use gucr_core::pose::{RefineOptions, Residual};
+    use gucr_core::rng::Rng;
+    // 640x480 at f = 250: corners 58° off axis, where cos² α = 0.28.
+    let camera = Camera::pinhole(640, 480, 250.0, 250.0, 320.0, 240.0);
+    let (mut err_angular, mut err_pixel) = ([0.0; 2], [0.0; 2]);
+    let mut rng = Rng::new(4242);
+    let problems = 30;
+    for seed in 0..problems {
+        let spec = ProblemSpec {
+            n: 400,
+            outlier_ratio: 0.3,
+            coverage: Coverage::Pinhole(camera),
+            ..ProblemSpec::default()
+        };
+        let problem = generate(&spec, 9100 + seed);
+        // Replace the exact bearings of the inliers by noisy pixels (1 px).
+        let bearings: Vec<Vector3<f64>> = problem
+            .bearings
+            .iter()
+            .zip(&problem.is_inlier)
+            .map(|(b, &inlier)| {
+                if !inlier {
+                    return *b;
+                }
+                let px = camera.pixel_from_bearing(*b).unwrap()
+                    + Vector2::new(gaussian(&mut rng), gaussian(&mut rng));
+                camera.bearing_from_pixel(px)
+            })
+            .collect();
+        for (residual, acc) in [
+            (Residual::Angular, &mut err_angular),
+            (Residual::for_pixels_of(&camera), &mut err_pixel),
+        ] {
+            let options = AbsolutePoseOptions {
+                ransac: RansacOptions {
+                    threshold_deg: 1.5,
+                    seed,
+                    ..RansacOptions::default()
+                },
+                refine: RefineOptions {
+                    residual,
+                    loss_scale_deg: 1.5,
+                    ..RefineOptions::default()
+                },
+            };
+            let r = estimate_absolute_pose(&bearings, &problem.points, &options).unwrap();
+            acc[0] += r.pose.rotation_error_deg(&problem.pose) / problems as f64;
+            acc[1] += r.pose.position_error(&problem.pose) / problems as f64;
+        }
+    }
+    eprintln!("mean rotation / position error: angular {err_angular:?}, pixel {err_pixel:?}");
+    assert!(
+        err_pixel[0] < err_angular[0] && err_pixel[1] < err_angular[1],
+        "angular {err_angular:?}, pixel {err_pixel:?}"
+    );
+}
