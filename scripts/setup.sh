@@ -10,6 +10,27 @@ cd "$(dirname "$0")/.."
 
 say() { printf '\033[1;34m[setup]\033[0m %s\n' "$*"; }
 
+# --- System packages --------------------------------------------------------
+# Listed once here; later parts of the product add theirs to this list.
+# First, because rustup needs curl and certificates, cargo needs a C linker
+# (build-essential) and the Python environment needs python3-venv.
+APT_PACKAGES=(build-essential curl ca-certificates git pkg-config python3 python3-venv
+              mesa-vulkan-drivers libvulkan1)
+missing=()
+for pkg in "${APT_PACKAGES[@]}"; do
+  dpkg -s "$pkg" >/dev/null 2>&1 || missing+=("$pkg")
+done
+if [ ${#missing[@]} -gt 0 ]; then
+  if command -v apt-get >/dev/null 2>&1; then
+    SUDO=""; [ "$(id -u)" -ne 0 ] && SUDO="sudo"
+    say "installing system packages: ${missing[*]}"
+    $SUDO apt-get update -qq
+    DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq "${missing[@]}"
+  else
+    say "warning: cannot install ${missing[*]} (no apt-get); install them by hand"
+  fi
+fi
+
 # --- Rust -------------------------------------------------------------------
 if ! command -v cargo >/dev/null 2>&1; then
   if [ -x "$HOME/.cargo/bin/cargo" ]; then
@@ -27,24 +48,6 @@ if command -v rustup >/dev/null 2>&1; then
       rustup component add "${component}"
     fi
   done
-fi
-
-# --- System packages --------------------------------------------------------
-# Listed once here; later parts of the product add theirs to this list.
-APT_PACKAGES=(pkg-config mesa-vulkan-drivers libvulkan1)
-missing=()
-for pkg in "${APT_PACKAGES[@]}"; do
-  dpkg -s "$pkg" >/dev/null 2>&1 || missing+=("$pkg")
-done
-if [ ${#missing[@]} -gt 0 ]; then
-  if command -v apt-get >/dev/null 2>&1; then
-    SUDO=""; [ "$(id -u)" -ne 0 ] && SUDO="sudo"
-    say "installing system packages: ${missing[*]}"
-    $SUDO apt-get update -qq
-    DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq "${missing[@]}"
-  else
-    say "warning: cannot install ${missing[*]} (no apt-get); install them by hand"
-  fi
 fi
 
 # --- Python -----------------------------------------------------------------
