@@ -771,6 +771,38 @@ def render_table(report: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+#: The peer gucr's accuracy is held against, per geometry: PoseLib's own
+#: estimator on pinhole sets, its generalized cube rig on full-sphere sets.
+ACCURACY_PEER = {"pinhole": "poselib", "sphere": "poselib-rig"}
+
+
+def render_accuracy(report: dict[str, Any]) -> str:
+    """gucr P3P against PoseLib problem by problem: medians can tie within
+    noise on a few problems, so the table also gives means and how often
+    gucr's error is at most the peer's on the same problem."""
+    lines = ["| set | mode | peer | rot. err. median gucr / peer (deg) | rot. err. mean gucr / peer "
+             "| pos. err. median gucr / peer (mm) | pos. err. mean gucr / peer | gucr <= peer: rot., pos. |",
+             "|---|---|---|---:|---:|---:|---:|---:|"]
+    for set_name, raw in report["raw"].items():
+        peer_prefix = ACCURACY_PEER["sphere" if set_name.startswith("sphere") else "pinhole"]
+        for mode in ("fixed", "adaptive"):
+            def errors(key: str) -> dict[str, tuple[float, float]]:
+                return {e["problem"]: (e["rotation_error_deg"], e["position_error_m"] * 1e3) for e in raw
+                        if e.get("method") == key and e.get("status") == "ok" and "rotation_error_deg" in e}
+            ours, theirs = errors(f"gucr-p3p-{mode}"), errors(f"{peer_prefix}-{mode}")
+            common = sorted(set(ours) & set(theirs))
+            if not common:
+                continue
+            a = np.array([ours[k] for k in common])
+            b = np.array([theirs[k] for k in common])
+            lines.append(
+                f"| {set_name} | {mode} | {peer_prefix} ({len(common)} problems) "
+                f"| {np.median(a[:, 0]):.4f} / {np.median(b[:, 0]):.4f} | {a[:, 0].mean():.4f} / {b[:, 0].mean():.4f} "
+                f"| {np.median(a[:, 1]):.2f} / {np.median(b[:, 1]):.2f} | {a[:, 1].mean():.2f} / {b[:, 1].mean():.2f} "
+                f"| {np.mean(a[:, 0] <= b[:, 0]):.0%}, {np.mean(a[:, 1] <= b[:, 1]):.0%} |")
+    return "\n".join(lines) if len(lines) > 2 else ""
+
+
 def render_markdown(report: dict[str, Any]) -> str:
     m = report["machine"]
     s = report["settings"]
@@ -784,7 +816,11 @@ def render_markdown(report: dict[str, Any]) -> str:
            f"Settings: threshold {s['threshold_deg']} deg, {s['iterations']} iterations, adaptive confidence "
            f"{s['confidence']}, {s['repeats']} timed repeats per problem; "
            f"{report['problems_per_set']} problems per set, {int(OUTLIER_RATIO * 100)}% outliers.", "",
-           render_table(report), "", "## Notes", ""]
+           render_table(report), ""]
+    accuracy = render_accuracy(report)
+    if accuracy:
+        out += ["## Accuracy against PoseLib, problem by problem", "", accuracy, ""]
+    out += ["## Notes", ""]
     out += [f"- {n}" for n in report["notes"]]
     out += ["", f"Reproduce: `{report['command']}`", ""]
     return "\n".join(out)
@@ -859,7 +895,7 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--quick", action="store_true", help="CI smoke: 3 problems per set, 2 repeats")
-    p.add_argument("--problems", type=int, help="problems per set (default 10, quick 3)")
+    p.add_argument("--problems", type=int, help="problems per set (default 20, quick 3)")
     p.add_argument("--repeats", type=int, help="timed repeats per problem (default 5, quick 2)")
     p.add_argument("--sizes", default="2000,20000", help="correspondences per problem, comma-separated")
     p.add_argument("--geometries", default="pinhole,sphere", help="pinhole and/or sphere")
@@ -925,7 +961,7 @@ def main(argv: list[str]) -> int:
     if args.methods:
         pats = [re.compile(p) for p in args.methods.split(",") if p]
         methods = [m for m in methods if any(p.search(m.key) for p in pats)]
-    problems = args.problems or (3 if args.quick else 10)
+    problems = args.problems or (3 if args.quick else 20)
     repeats = args.repeats or (2 if args.quick else 5)
     s = Settings(args.threshold_deg, args.iterations, args.confidence, repeats)
     sizes = [int(x) for x in args.sizes.split(",") if x]
@@ -1016,6 +1052,10 @@ def main(argv: list[str]) -> int:
     print()
     print(render_table(report))
     print()
+    accuracy = render_accuracy(report)
+    if accuracy:
+        print(accuracy)
+        print()
     for n in report["notes"]:
         print(f"- {n}")
     print(f"\nmachine: {report['machine']['cpu']}, nproc {report['machine']['nproc']}, load average "

@@ -158,3 +158,20 @@ def test_a_crashed_worker_is_reported(monkeypatch, tmp_path) -> None:
     header, lines = pp.run_library_worker("pycolmap", methods, tmp_path, pp.Settings(), seed=1)
     assert header["crash"] == "worker crashed (signal 11): Segmentation fault"
     assert [x["method"] for x in lines] == ["pycolmap-fixed"]
+
+
+def test_accuracy_table_pairs_problems_and_counts_wins() -> None:
+    def entry(method: str, problem: str, rot: float, pos_m: float) -> dict:
+        return {"method": method, "problem": problem, "status": "ok", "rotation_error_deg": rot,
+                "position_error_m": pos_m}
+    raw = [entry("gucr-p3p-fixed", "p0", 0.001, 0.001), entry("poselib-fixed", "p0", 0.002, 0.0005),
+           entry("gucr-p3p-fixed", "p1", 0.003, 0.001), entry("poselib-fixed", "p1", 0.002, 0.002),
+           # A problem the peer failed is left out of the pairing.
+           entry("gucr-p3p-fixed", "p2", 0.5, 0.5), {"method": "poselib-fixed", "problem": "p2", "status": "failed"}]
+    table = pp.render_accuracy({"raw": {"pinhole-2000": raw}})
+    row = [line for line in table.splitlines() if line.startswith("| pinhole-2000 | fixed")]
+    assert len(row) == 1, table
+    assert "poselib (2 problems)" in row[0]
+    assert "0.0020 / 0.0020" in row[0]  # medians of rotation error
+    assert row[0].rstrip().endswith("| 50%, 50% |"), row[0]
+    assert pp.render_accuracy({"raw": {"pinhole-2000": raw[:1]}}) == ""
