@@ -40,7 +40,10 @@ build: setup
 DEMO_CITY := out/city
 DEMO_OUT := out/demo
 DEFAULT_MAP := maps/default.gmap
-ORACLE := --oracle --noise-m 0.3 --label-error 0.1 --quiet
+# The oracle's coordinates are 0.3 m off: at the 5-30 m the buildings are seen
+# from that is 0.6-3.4 degrees, so its inlier threshold is 2 degrees (the
+# paper's 0.22 keeps only the luckiest correspondences: 7.4 cm instead of 6 mm).
+ORACLE := --oracle --noise-m 0.3 --label-error 0.1 --threshold-deg 2 --quiet
 
 demo: build
 	@if [ -f $(DEMO_CITY)/database/dataset.json ] && [ -f $(DEMO_CITY)/queries/othercam/dataset.json ]; then \
