@@ -40,6 +40,10 @@ pub enum Command {
     /// Import an OpenSfM or COLMAP reconstruction with label PNGs as a
     /// dataset folder: points labelled by voting, targets by projection.
     Import(crate::cmd::import::ImportArgs),
+    /// Write a copy of a dataset whose training targets (its depth) are ray
+    /// cast from a cuboid map's cuboids instead of the point cloud: the
+    /// paper's approximate maps.
+    Targets(crate::cmd::targets::TargetsArgs),
     /// Show a map and localisation results: a desktop window, or with
     /// `--screenshot out.png` an off-screen render (no display needed).
     View(crate::cmd::view::ViewArgs),

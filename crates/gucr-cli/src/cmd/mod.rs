@@ -13,6 +13,7 @@ mod map;
 mod network;
 pub mod pnp;
 pub mod synth;
+pub mod targets;
 pub mod view;
 
 /// How a subcommand ended when it did not fail outright.
@@ -48,6 +49,10 @@ pub fn run(cli: Cli) -> Result<Outcome> {
         }
         Command::Synth(args) => {
             synth::run(&args)?;
+            Ok(Outcome::Success)
+        }
+        Command::Targets(args) => {
+            targets::run(&args)?;
             Ok(Outcome::Success)
         }
         Command::View(args) => view::run(&args),

@@ -7,4 +7,5 @@ mod localise_outputs;
 mod map_info;
 mod pnp;
 mod synth_cli;
+mod targets_cli;
 mod view_cli;

@@ -1007,6 +1007,67 @@ impl DatasetWriter {
         Ok(total)
     }
 
+    /// Writes frame `index` of `source` with new depth: its RGB and label
+    /// files are hard-linked from `source` (copied where the file system
+    /// cannot link), `depth` is encoded as [`write_frame`](Self::write_frame)
+    /// does. `source` must have this writer's camera, image format and label
+    /// table. Returns the bytes of the depth file written. Safe to call from
+    /// several threads at once.
+    pub fn write_frame_with_depth(
+        &self,
+        source: &Dataset,
+        index: usize,
+        depth: &DepthImage,
+    ) -> Result<u64, DatasetError> {
+        let name = &source.frames()[index].name;
+        let bad = |reason: String| DatasetError::BadFrame {
+            frame: name.clone(),
+            reason,
+        };
+        if source.camera() != &self.spec.camera
+            || source.info().image_format != self.spec.image_format
+            || source.labels() != &self.spec.labels
+        {
+            return Err(bad(format!(
+                "{} has another camera, image format or label table than the dataset being written",
+                source.root().display()
+            )));
+        }
+        let (w, h) = (self.spec.camera.width(), self.spec.camera.height());
+        if (depth.width, depth.height) != (w, h) || depth.data.len() != w as usize * h as usize {
+            return Err(bad(format!(
+                "depth image is {}x{} ({} pixels), camera is {w}x{h}",
+                depth.width,
+                depth.height,
+                depth.data.len()
+            )));
+        }
+        for (from, to, what) in [
+            (
+                source.rgb_path(index),
+                rgb_path(&self.root, name, self.spec.image_format),
+                "RGB image",
+            ),
+            (
+                source.labels_path(index),
+                labels_path(&self.root, name),
+                "label image",
+            ),
+        ] {
+            link_or_copy(&from, &to, &format!("{what} of frame {name:?}"))?;
+        }
+        let enc = self.spec.depth_encoding;
+        let codes = Plane {
+            width: w,
+            height: h,
+            data: depth.data.iter().map(|&d| enc.encode(d)).collect(),
+        };
+        let bytes = encode_u16_png(&codes);
+        let path = depth_path(&self.root, name);
+        fs::write(&path, &bytes).map_err(io_err(&path))?;
+        Ok(bytes.len() as u64)
+    }
+
     /// Writes `camera.json`, `labels.json`, `poses.json`, the point cloud
     /// (if given) and finally `dataset.json`; checks that every frame's
     /// images were written. Returns the bytes written.
@@ -1015,6 +1076,29 @@ impl DatasetWriter {
         frames: &[Frame],
         point_cloud: Option<&PointCloud>,
     ) -> Result<u64, DatasetError> {
+        self.finish_with(
+            frames,
+            point_cloud.map_or(CloudSource::None, CloudSource::Cloud),
+        )
+    }
+
+    /// As [`finish`](Self::finish), with the point cloud hard-linked (or
+    /// copied) from `source`'s `points.ply` when it has one, unchanged.
+    pub fn finish_like(self, frames: &[Frame], source: &Dataset) -> Result<u64, DatasetError> {
+        let cloud = source
+            .info()
+            .point_cloud
+            .as_ref()
+            .map(|rel| source.root().join(rel));
+        self.finish_with(
+            frames,
+            cloud
+                .as_deref()
+                .map_or(CloudSource::None, CloudSource::File),
+        )
+    }
+
+    fn finish_with(self, frames: &[Frame], cloud: CloudSource<'_>) -> Result<u64, DatasetError> {
         let mut total = 0u64;
         let mut seen = std::collections::HashSet::new();
         for f in frames {
@@ -1053,11 +1137,18 @@ impl DatasetWriter {
         total += write_json(CAMERA_FILE, &self.spec.camera)?;
         total += write_json(LABELS_FILE, &self.spec.labels)?;
         total += write_poses(&self.root.join(POSES_FILE), frames)?;
-        let point_cloud_name = if let Some(cloud) = point_cloud {
-            total += ply::write_ply(&self.root.join(POINTS_FILE), cloud)?;
-            Some(POINTS_FILE.to_string())
-        } else {
-            None
+        let point_cloud_name = match cloud {
+            CloudSource::None => None,
+            CloudSource::Cloud(cloud) => {
+                total += ply::write_ply(&self.root.join(POINTS_FILE), cloud)?;
+                Some(POINTS_FILE.to_string())
+            }
+            CloudSource::File(from) => {
+                let to = self.root.join(POINTS_FILE);
+                link_or_copy(from, &to, "point cloud listed in dataset.json")?;
+                total += fs::metadata(&to).map_err(io_err(&to))?.len();
+                Some(POINTS_FILE.to_string())
+            }
         };
         let info = DatasetInfo {
             format: DATASET_FORMAT.to_string(),
@@ -1073,6 +1164,32 @@ impl DatasetWriter {
         total += write_json(INFO_FILE, &info)?;
         Ok(total)
     }
+}
+
+/// Where [`DatasetWriter::finish_with`] takes the point cloud from.
+#[derive(Clone, Copy)]
+enum CloudSource<'a> {
+    None,
+    Cloud(&'a PointCloud),
+    File(&'a Path),
+}
+
+/// Hard-links `from` to `to` (replacing `to`), or copies it where the file
+/// system cannot link (another device, no hard links).
+fn link_or_copy(from: &Path, to: &Path, what: &str) -> Result<(), DatasetError> {
+    if !from.is_file() {
+        return Err(DatasetError::Missing {
+            path: from.to_path_buf(),
+            what: format!("{what} (restore the file, or re-create the dataset)"),
+        });
+    }
+    if to.exists() {
+        fs::remove_file(to).map_err(io_err(to))?;
+    }
+    if fs::hard_link(from, to).is_err() {
+        fs::copy(from, to).map_err(io_err(to))?;
+    }
+    Ok(())
 }
 
 /// Writes `poses.json`: one JSON document, one frame per line.

@@ -46,7 +46,8 @@ pub fn build_map(
     options: &MapBuildOptions,
 ) -> Result<BuiltMap, MapError> {
     let labels = dataset.labels();
-    let cuboids = fit_cuboids(cloud, labels, &CuboidFitOptions::default())?;
+    let fit_options = CuboidFitOptions::default();
+    let cuboids = fit_cuboids(cloud, labels, &fit_options)?;
     let (stats, without_points) = if options.cuboids {
         (cuboid_stats(&cuboids, &options.whitening)?, Vec::new())
     } else {
@@ -64,6 +65,16 @@ pub fn build_map(
         "point_cloud"
     });
     provenance["min_std_m"] = json!(options.whitening.min_std_m);
+    // Every setting the map was built with, so a map can be rebuilt alike.
+    provenance["build_settings"] = json!({
+        "cuboids": options.cuboids,
+        "no_points": options.no_points,
+        "whitening": {
+            "min_std_m": options.whitening.min_std_m,
+            "max_condition": options.whitening.max_condition,
+        },
+        "cuboid_fit": fit_options,
+    });
     let mut builder = GMap::builder(labels, *dataset.camera(), &stats)
         .ransac(ransac)
         .provenance(provenance)

@@ -30,6 +30,10 @@ pub struct CuboidTargets {
     pub height: u32,
     /// Target scene coordinate of each pixel, row-major, NaN where none.
     pub coords: Vec<[f32; 3]>,
+    /// Distance from the camera centre to the target along the pixel's
+    /// ray, metres, row-major, NaN where none (what a dataset's depth
+    /// image stores).
+    pub depth_m: Vec<f32>,
     /// Pixels whose label has a cuboid.
     pub pixels_with_cuboid: usize,
     /// Of those, the pixels whose ray hit the cuboid (finite targets).
@@ -113,13 +117,17 @@ pub fn cuboid_targets(
     let bearings = camera.bearing_table();
     let world_from_camera = pose.rotation.inverse();
     let mut coords = vec![[f32::NAN; 3]; pixels];
+    let mut depth_m = vec![f32::NAN; pixels];
     let (with_cuboid, hits) = coords
         .par_chunks_mut(width as usize)
+        .zip(depth_m.par_chunks_mut(width as usize))
         .zip(label_image.par_chunks(width as usize))
         .enumerate()
-        .map(|(row, (out_row, label_row))| {
+        .map(|(row, ((out_row, depth_row), label_row))| {
             let (mut with_cuboid, mut hits) = (0usize, 0usize);
-            for (col, (out, &label)) in out_row.iter_mut().zip(label_row).enumerate() {
+            for (col, ((out, depth), &label)) in
+                out_row.iter_mut().zip(depth_row).zip(label_row).enumerate()
+            {
                 let Some(Some(c)) = by_label.get(usize::from(label)) else {
                     continue;
                 };
@@ -136,6 +144,7 @@ pub fn cuboid_targets(
                 if let Some(t) = first_positive(enter, exit) {
                     let p = centre + dir * t;
                     *out = [p.x as f32, p.y as f32, p.z as f32];
+                    *depth = t as f32;
                     hits += 1;
                 }
             }
@@ -146,6 +155,7 @@ pub fn cuboid_targets(
         width,
         height,
         coords,
+        depth_m,
         pixels_with_cuboid: with_cuboid,
         hits,
     })

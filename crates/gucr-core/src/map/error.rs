@@ -59,6 +59,10 @@ pub enum MapError {
     /// A camera or another geometric input is invalid (see [`GeometryError`]).
     #[error(transparent)]
     Geometry(#[from] GeometryError),
+    /// A dataset file could not be read or written (see
+    /// [`DatasetError`](crate::dataset::DatasetError); the message names the file).
+    #[error(transparent)]
+    Dataset(#[from] crate::dataset::DatasetError),
     /// A cuboid was asked for from no points (an instance of the label table
     /// that no point of the cloud carries). Leave the instance out.
     #[error("instance {label} has no points to fit a cuboid to")]

@@ -5,6 +5,7 @@
 //! * [`mod@cuboid`]: upright minimum-footprint cuboids fitted to instances
 //!   (the paper's approximate maps).
 //! * [`mod@cuboid_targets`]: training targets by ray casting those cuboids.
+//! * [`cuboid_dataset`]: a dataset folder with those targets as its depth.
 //! * [`gmap`]: the versioned, checksummed `.gmap` container ([`GMap`]).
 //!
 //! Everything takes in-memory inputs ([`crate::LabelTable`],
@@ -14,6 +15,7 @@
 mod add_network;
 pub mod build;
 pub mod cuboid;
+pub mod cuboid_dataset;
 pub mod cuboid_targets;
 mod error;
 pub mod gmap;
@@ -21,6 +23,7 @@ pub mod whitening;
 
 pub use build::{BuiltMap, MapBuildOptions, build_map};
 pub use cuboid::{Cuboid, CuboidFitOptions, fit_cuboid, fit_cuboids};
+pub use cuboid_dataset::{CuboidDatasetSummary, write_cuboid_target_dataset};
 pub use cuboid_targets::{CuboidTargets, cuboid_targets};
 pub use error::MapError;
 pub use gmap::{GMap, GMapBuilder, MapInfo, NetworkInput, SectionInfo, provenance_now};
