@@ -1,8 +1,9 @@
 //! Free functions: `unwhiten`, `pnp_ransac`, `instance_stats`,
-//! `fit_cuboids`, `project_targets` and the metrics.
+//! `fit_cuboids`, `project_targets`, `cuboid_targets` and the metrics.
 
 use gucr_core::map::{
-    CuboidFitOptions, WhiteningOptions, fit_cuboids as core_fit_cuboids, whiten_instances,
+    Cuboid, CuboidFitOptions, WhiteningOptions, cuboid_targets as core_cuboid_targets,
+    fit_cuboids as core_fit_cuboids, whiten_instances,
 };
 use gucr_core::metrics::{SceneCoordAccumulator, pose_metrics as core_pose_metrics};
 use gucr_core::pose::{
@@ -425,6 +426,100 @@ pub fn project_targets<'py>(
     counts.set_item("instance_pixels", c.instance_pixels)?;
     counts.set_item("target_pixels", c.target_pixels)?;
     d.set_item("counts", counts)?;
+    Ok(d)
+}
+
+/// Cuboids from a `Map` (its cuboids) or a dict of arrays as `Map.cuboids()`
+/// returns (`label`, `centre`, `half_extents`, `yaw`).
+fn cuboid_list(cuboids: &Bound<'_, PyAny>) -> PyResult<Vec<Cuboid>> {
+    if let Ok(map) = cuboids.cast::<Map>() {
+        return match map.get().inner.cuboids() {
+            Some(c) if !c.is_empty() => Ok(c.to_vec()),
+            _ => Err(errors::value(
+                "the map holds no cuboids; build one with `gucr map build DATABASE --cuboids \
+                 --out CUBOIDS.gmap` (or gucr.Map.build(..., cuboids=True))",
+            )),
+        };
+    }
+    let get = |key: &str| -> PyResult<Bound<'_, PyAny>> {
+        cuboids.get_item(key).map_err(|_| {
+            errors::value(format!(
+                "cuboids must be a gucr.Map or a dict with label (C,), centre (C, 3), \
+                 half_extents (C, 3) and yaw (C,) as Map.cuboids() returns; `{key}` is missing"
+            ))
+        })
+    };
+    let labels = arrays::exact::<u16>(
+        &get("label")?,
+        "cuboids['label']",
+        "uint16",
+        &[Dim::Any("C")],
+    )?;
+    let n = labels.shape[0];
+    let centre = arrays::float64(
+        &get("centre")?,
+        "cuboids['centre']",
+        &[Dim::Fixed(n), Dim::Fixed(3)],
+    )?;
+    let half = arrays::float64(
+        &get("half_extents")?,
+        "cuboids['half_extents']",
+        &[Dim::Fixed(n), Dim::Fixed(3)],
+    )?;
+    let yaw = arrays::float64(&get("yaw")?, "cuboids['yaw']", &[Dim::Fixed(n)])?;
+    Ok((0..n)
+        .map(|i| {
+            let c = &centre.slice()[3 * i..3 * i + 3];
+            let h = &half.slice()[3 * i..3 * i + 3];
+            Cuboid {
+                label: labels.slice()[i],
+                centre: Vector3::new(c[0], c[1], c[2]),
+                half_extents: Vector3::new(h[0], h[1], h[2]),
+                yaw: yaw.slice()[i],
+            }
+        })
+        .collect())
+}
+
+/// Per-pixel training targets by ray casting cuboids (the paper's
+/// approximate maps): each pixel's ray is cut with the cuboid of the pixel's
+/// own instance, the first surface point in front of the camera is its
+/// target.
+///
+/// `label_image (H, W)` uint16 is the view's label image, `cuboids` a `Map`
+/// or a dict as `Map.cuboids()` returns. Returns a dict: `coords (H, W, 3)`
+/// float32 (NaN without a target), `depth (H, W)` float32 (the distance
+/// along the ray, NaN without), `pixels_with_cuboid` and `hits`.
+#[pyfunction]
+#[pyo3(signature = (camera, pose, label_image, cuboids))]
+pub fn cuboid_targets<'py>(
+    py: Python<'py>,
+    camera: Camera,
+    pose: Pose,
+    label_image: &Bound<'py, PyAny>,
+    cuboids: &Bound<'py, PyAny>,
+) -> PyResult<Bound<'py, PyDict>> {
+    let (h, w) = (
+        camera.inner.height() as usize,
+        camera.inner.width() as usize,
+    );
+    let label_image = arrays::exact::<u16>(
+        label_image,
+        "label_image",
+        "uint16",
+        &[Dim::Fixed(h), Dim::Fixed(w)],
+    )?;
+    let cuboids = cuboid_list(cuboids)?;
+    let li = label_image.slice();
+    let targets = py
+        .detach(|| core_cuboid_targets(&camera.inner, &pose.inner, li, &cuboids))
+        .map_err(|e| errors::map(&e))?;
+    let d = PyDict::new(py);
+    let coords: Vec<f32> = targets.coords.iter().flatten().copied().collect();
+    d.set_item("coords", arrays::to_numpy(py, coords, &[h, w, 3])?)?;
+    d.set_item("depth", arrays::to_numpy(py, targets.depth_m, &[h, w])?)?;
+    d.set_item("pixels_with_cuboid", targets.pixels_with_cuboid)?;
+    d.set_item("hits", targets.hits)?;
     Ok(d)
 }
 

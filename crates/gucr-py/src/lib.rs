@@ -51,6 +51,7 @@ fn gucr_native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(compute::instance_stats, m)?)?;
     m.add_function(wrap_pyfunction!(compute::fit_cuboids, m)?)?;
     m.add_function(wrap_pyfunction!(compute::project_targets, m)?)?;
+    m.add_function(wrap_pyfunction!(compute::cuboid_targets, m)?)?;
     m.add_function(wrap_pyfunction!(compute::scene_coordinate_metrics, m)?)?;
     m.add_function(wrap_pyfunction!(compute::pose_metrics, m)?)?;
     m.add_function(wrap_pyfunction!(synth::synth, m)?)?;

@@ -12,7 +12,7 @@ import pytest
 
 import gucr
 
-from gucr_py_city import city  # noqa: F401 (the session fixture)
+from gucr_py_city import city, run_gucr  # noqa: F401 (the session fixture)
 
 from test_py_map import one_by_one_conv
 
@@ -274,3 +274,44 @@ def test_localiser_runs_the_network_and_unwhitens(city: Path, tmp_path: Path) ->
         loc.localise(tmp_path / "missing.png")
     with pytest.raises(gucr.ModelError, match="no network"):
         gucr.Localiser(city / "city.gmap")
+
+
+def test_cuboid_targets_agree_with_the_gucr_targets_dataset(city: Path, tmp_path: Path) -> None:
+    # `gucr targets` writes a dataset whose depth is the cuboid ray cast; the
+    # binding returns the same targets in memory, on each pixel's own cuboid.
+    out = tmp_path / "cuboid_targets"
+    run_gucr("targets", city / "database", "--map", city / "cuboids.gmap", "--out", out, "--quiet")
+    ds, made = gucr.Dataset(city / "database"), gucr.Dataset(out)
+    cmap = gucr.Map(city / "cuboids.gmap")
+    cub = cmap.cuboids()
+    i = 2
+    labels = ds.load_labels(i)
+    pose = ds.camera_from_world(i)
+    t = gucr.cuboid_targets(ds.camera, pose, labels, cmap)
+    same = gucr.cuboid_targets(ds.camera, pose, labels, cub)
+    np.testing.assert_array_equal(same["coords"], t["coords"])
+    coords, depth = t["coords"], t["depth"]
+    has = np.isfinite(depth)
+    assert np.array_equal(has, np.isfinite(coords).all(-1))
+    assert has.sum() == t["hits"] > 100
+    assert t["hits"] <= t["pixels_with_cuboid"]
+    assert np.isin(labels[has], cub["label"]).all()
+    # Depth is the distance from the camera centre to the target.
+    np.testing.assert_allclose(np.linalg.norm(coords[has] - pose.centre, axis=1), depth[has], rtol=1e-5)
+    # On the surface of the pixel's own cuboid (in its yawed frame).
+    assert (np.diff(cub["label"].astype(int)) > 0).all()
+    k = np.searchsorted(cub["label"], labels[has])
+    assert np.array_equal(cub["label"][k], labels[has])
+    d = coords[has].astype(np.float64) - cub["centre"][k]
+    c, s = np.cos(cub["yaw"][k]), np.sin(cub["yaw"][k])
+    local = np.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1], d[:, 2]], axis=1)
+    gap = np.abs(np.abs(local) - cub["half_extents"][k])
+    assert (np.abs(local) <= cub["half_extents"][k] + 1e-3).all()
+    assert (gap.min(axis=1) < 1e-3).all()
+    # The dataset stores the same targets (up to its 16-bit log depth).
+    stored = made.load_scene_coordinates(i)
+    assert np.array_equal(np.isfinite(stored).all(-1), has)
+    err = np.linalg.norm(stored[has] - coords[has], axis=1)
+    assert (err <= 2e-4 * depth[has] + 1e-3).all()
+    with pytest.raises(ValueError, match="half_extents"):
+        gucr.cuboid_targets(ds.camera, pose, labels, {"label": cub["label"], "centre": cub["centre"]})

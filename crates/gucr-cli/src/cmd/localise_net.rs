@@ -148,9 +148,9 @@ fn finish_query(
         return (record, QueryPoints::default());
     }
     let mut truth_xyz = None;
-    if let Some((d, i)) = truth
-        && d.depth_path(i).exists()
-    {
+    // A missing or corrupt ground-truth depth fails this query only, with
+    // the dataset's message (which names the file and what to do).
+    if let Some((d, i)) = truth {
         let at_output = d.load_depth(i).and_then(|depth| {
             scene_coordinates_at(&depth, &out.output_camera, &d.frames()[i].camera_from_world)
                 .map_err(|e| DatasetError::Invalid {
@@ -330,7 +330,18 @@ fn prepare(
     let started = Instant::now();
     let mut timing = Timing::default();
     let item = read_image(&query.path)
-        .map_err(|e| e.to_string())
+        .map_err(|e| {
+            if query.path.exists() {
+                e.to_string()
+            } else {
+                format!(
+                    "{}: missing query image {:?} (restore the file, or leave it out of the \
+                     queries' poses.json)",
+                    query.path.display(),
+                    query.name
+                )
+            }
+        })
         .and_then(|image| {
             timing.decode = Some(ms(started));
             let camera = query

@@ -58,7 +58,7 @@ pub(crate) fn truth(sc: &Value) -> Pose {
 }
 
 /// Sky (a class) and the two box-room instances of the scene model.
-fn labels() -> LabelTable {
+pub(crate) fn labels() -> LabelTable {
     LabelTable {
         labels: ["sky", "wall_000", "wall_001"]
             .iter()
@@ -94,7 +94,7 @@ fn temp_dir(tag: &str) -> PathBuf {
     dir
 }
 
-fn rgb(width: u32, height: u32, seed: u32) -> Plane<[u8; 3]> {
+pub(crate) fn rgb(width: u32, height: u32, seed: u32) -> Plane<[u8; 3]> {
     let mut p = Plane::filled(width, height, [0u8; 3]);
     for (k, v) in p.data.iter_mut().enumerate() {
         let k = u32::try_from(k).expect("small") ^ seed;

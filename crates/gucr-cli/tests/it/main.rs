@@ -2,6 +2,7 @@
 
 mod import_cli;
 mod localise_layouts;
+mod localise_missing;
 mod localise_net;
 mod localise_outputs;
 mod map_info;

@@ -15,10 +15,12 @@
 //! ```
 //!
 //! Scene coordinates are not stored: [`scene_coordinates`] derives them from
-//! depth, camera and pose. [`Dataset::open`] checks every metadata file and
-//! that every frame's three images exist; the `load_*` methods check each
-//! image's format, size and (labels) that every id is in the table. Every
-//! error names the file and says what is wrong.
+//! depth, camera and pose. [`Dataset::open`] checks every metadata file (a
+//! frame's own images are checked when loaded, so one missing or corrupt
+//! image fails that frame only; [`Dataset::check_frame_files`] checks them
+//! all up front); the `load_*` methods check each image's existence, format,
+//! size and (labels) that every id is in the table. Every error names the
+//! file and says what is wrong.
 
 mod planes;
 
@@ -411,8 +413,12 @@ fn check_pose(pose: &Pose) -> Result<(), String> {
 }
 
 impl Dataset {
-    /// Opens a dataset folder and checks its metadata and that every frame's
-    /// files exist.
+    /// Opens a dataset folder and checks its dataset-level files
+    /// (`dataset.json`, `camera.json`, `labels.json`, `poses.json` and the
+    /// point cloud it lists). A frame's own files are checked when they are
+    /// loaded, so that one missing image fails that frame only (a batch goes
+    /// on); [`check_frame_files`](Self::check_frame_files) checks them all
+    /// up front.
     pub fn open(root: impl AsRef<Path>) -> Result<Self, DatasetError> {
         let root = root.as_ref().to_path_buf();
         if !root.is_dir() {
@@ -510,23 +516,6 @@ impl Dataset {
             labels,
             frames,
         };
-        for i in 0..dataset.frames.len() {
-            for (path, what) in [
-                (dataset.rgb_path(i), "RGB image"),
-                (dataset.labels_path(i), "label image"),
-                (dataset.depth_path(i), "depth image"),
-            ] {
-                if !path.is_file() {
-                    return Err(DatasetError::Missing {
-                        path,
-                        what: format!(
-                            "{what} of frame {:?} listed in poses.json",
-                            dataset.frames[i].name
-                        ),
-                    });
-                }
-            }
-        }
         if let Some(rel) = &dataset.info.point_cloud {
             let path = dataset.root.join(rel);
             if !path.is_file() {
@@ -537,6 +526,54 @@ impl Dataset {
             }
         }
         Ok(dataset)
+    }
+
+    /// Checks that every frame's RGB, label and depth files exist; the
+    /// error names the first missing one.
+    pub fn check_frame_files(&self) -> Result<(), DatasetError> {
+        for i in 0..self.frames.len() {
+            for (path, what) in [
+                (self.rgb_path(i), "RGB image"),
+                (self.labels_path(i), "label image"),
+                (self.depth_path(i), "depth image"),
+            ] {
+                if !path.is_file() {
+                    return Err(self.missing_frame_file(i, path, what));
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// The error for a missing file of frame `index`.
+    fn missing_frame_file(&self, index: usize, path: PathBuf, what: &str) -> DatasetError {
+        DatasetError::Missing {
+            path,
+            what: format!(
+                "{what} of frame {:?} listed in poses.json (restore the file from the original \
+                 dataset, or re-create the dataset)",
+                self.frames[index].name
+            ),
+        }
+    }
+
+    /// Reads a frame file's bytes; a missing file is [`DatasetError::Missing`].
+    fn read_frame_file(
+        &self,
+        index: usize,
+        path: &Path,
+        what: &str,
+    ) -> Result<Vec<u8>, DatasetError> {
+        match fs::read(path) {
+            Ok(bytes) => Ok(bytes),
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+                Err(self.missing_frame_file(index, path.to_path_buf(), what))
+            }
+            Err(source) => Err(DatasetError::Io {
+                path: path.to_path_buf(),
+                source,
+            }),
+        }
     }
 
     /// The folder.
@@ -594,8 +631,8 @@ impl Dataset {
         depth_path(&self.root, &self.frames[index].name)
     }
 
-    fn decode(&self, path: &Path) -> Result<DynamicImage, DatasetError> {
-        let bytes = fs::read(path).map_err(io_err(path))?;
+    fn decode(&self, index: usize, path: &Path, what: &str) -> Result<DynamicImage, DatasetError> {
+        let bytes = self.read_frame_file(index, path, what)?;
         let img = image::ImageReader::new(Cursor::new(bytes))
             .with_guessed_format()
             .map_err(io_err(path))?
@@ -620,7 +657,7 @@ impl Dataset {
     /// Loads frame `index`'s RGB image (8-bit RGB; checks its size).
     pub fn load_rgb(&self, index: usize) -> Result<RgbImage, DatasetError> {
         let path = self.rgb_path(index);
-        let img = self.decode(&path)?;
+        let img = self.decode(index, &path, "RGB image")?;
         let DynamicImage::ImageRgb8(buf) = img else {
             return Err(DatasetError::WrongPixelFormat {
                 path,
@@ -641,8 +678,8 @@ impl Dataset {
         })
     }
 
-    fn load_u16(&self, path: &Path) -> Result<Plane<u16>, DatasetError> {
-        let img = self.decode(path)?;
+    fn load_u16(&self, index: usize, path: &Path, what: &str) -> Result<Plane<u16>, DatasetError> {
+        let img = self.decode(index, path, what)?;
         let DynamicImage::ImageLuma16(buf) = img else {
             return Err(DatasetError::WrongPixelFormat {
                 path: path.to_path_buf(),
@@ -665,6 +702,9 @@ impl Dataset {
         use crate::import::labels::{LabelImage as LabelPng, LabelPngFailure};
         let path = self.labels_path(index);
         let image = LabelPng::decode_png(&path).map_err(|failure| match failure {
+            LabelPngFailure::Open(source) if source.kind() == std::io::ErrorKind::NotFound => {
+                self.missing_frame_file(index, path.clone(), "label image")
+            }
             LabelPngFailure::Open(source) => DatasetError::Io {
                 path: path.clone(),
                 source,
@@ -717,7 +757,7 @@ impl Dataset {
     /// sky); checks its format and size.
     pub fn load_depth(&self, index: usize) -> Result<DepthImage, DatasetError> {
         let path = self.depth_path(index);
-        let plane = self.load_u16(&path)?;
+        let plane = self.load_u16(index, &path, "depth image")?;
         let enc = self.info.depth_encoding;
         Ok(DepthImage {
             width: plane.width,

@@ -266,13 +266,40 @@ fn truncated_png_names_the_file() {
 
 #[test]
 fn missing_files_are_named_on_open() {
+    // A frame's missing file fails that frame's loads only (a batch goes on
+    // past it); check_frame_files finds it up front; dataset-level files
+    // are checked by open.
     let (dir, _) = fresh("missing-file");
     let ds = Dataset::open(&dir).unwrap();
-    let depth = ds.depth_path(1);
-    std::fs::remove_file(&depth).unwrap();
-    let err = Dataset::open(&dir).unwrap_err();
+    let (depth, rgb, labels) = (ds.depth_path(1), ds.rgb_path(0), ds.labels_path(0));
+    for path in [&depth, &rgb, &labels] {
+        std::fs::remove_file(path).unwrap();
+    }
+    let ds = Dataset::open(&dir).expect("frame files are checked when loaded");
+    let err = ds.check_frame_files().unwrap_err();
     assert!(matches!(err, DatasetError::Missing { .. }), "{err}");
-    names_file(&err, &depth);
+    names_file(&err, &rgb);
+    for (err, path, what) in [
+        (ds.load_depth(1).unwrap_err(), &depth, "depth image"),
+        (
+            ds.load_scene_coordinates(1).unwrap_err(),
+            &depth,
+            "depth image",
+        ),
+        (ds.load_rgb(0).unwrap_err(), &rgb, "RGB image"),
+        (ds.load_labels(0).unwrap_err(), &labels, "label image"),
+    ] {
+        assert!(matches!(err, DatasetError::Missing { .. }), "{err}");
+        names_file(&err, path);
+        let text = err.to_string();
+        assert!(
+            text.contains(what) && text.contains("restore the file"),
+            "{text}"
+        );
+    }
+    ds.load_rgb(1).unwrap();
+    ds.load_labels(1).unwrap();
+    ds.load_depth(0).unwrap();
     for file in ["poses.json", "camera.json", "labels.json", "dataset.json"] {
         let (dir, _) = fresh(&format!("missing-{file}"));
         std::fs::remove_file(dir.join(file)).unwrap();

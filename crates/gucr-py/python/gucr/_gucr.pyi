@@ -357,6 +357,15 @@ def fit_cuboids(
 ) -> dict[str, npt.NDArray[Any]]:
     """``label``, ``centre``, ``half_extents``, ``yaw``."""
 
+def cuboid_targets(
+    camera: Camera,
+    pose: Pose,
+    label_image: npt.NDArray[np.uint16],
+    cuboids: Union[Map, dict[str, npt.NDArray[Any]]],
+) -> dict[str, Any]:
+    """``coords (H, W, 3)`` float32 and ``depth (H, W)`` float32 (NaN without target),
+    ``pixels_with_cuboid``, ``hits``: rays cut with the cuboid of each pixel's instance."""
+
 def project_targets(
     camera: Camera,
     pose: Pose,
