@@ -437,7 +437,7 @@ fn cuboid_list(cuboids: &Bound<'_, PyAny>) -> PyResult<Vec<Cuboid>> {
             Some(c) if !c.is_empty() => Ok(c.to_vec()),
             _ => Err(errors::value(
                 "the map holds no cuboids; build one with `gucr map build DATABASE --cuboids \
-                 --out CUBOIDS.gmap` (or gucr.Map.build(..., cuboids=True))",
+                 --out CUBOIDS.gmap` (or gucr.Map.build(dataset, out, cuboids=True))",
             )),
         };
     }

@@ -282,7 +282,7 @@ def test_cuboid_targets_agree_with_the_gucr_targets_dataset(city: Path, tmp_path
     out = tmp_path / "cuboid_targets"
     run_gucr("targets", city / "database", "--map", city / "cuboids.gmap", "--out", out, "--quiet")
     ds, made = gucr.Dataset(city / "database"), gucr.Dataset(out)
-    cmap = gucr.Map(city / "cuboids.gmap")
+    cmap = gucr.Map.open(city / "cuboids.gmap")
     cub = cmap.cuboids()
     i = 2
     labels = ds.load_labels(i)

@@ -494,7 +494,7 @@ fn depth_encoding_precision() {
 }
 
 /// Checks every frame of a real dataset folder:
-/// `GUCR_CHECK_DATASET=D/database cargo test -p gucr-core --test dataset_roundtrip -- --ignored`.
+/// `GUCR_CHECK_DATASET=D/database cargo test -p gucr-core --test it dataset_roundtrip::check_a_dataset_folder -- --ignored`.
 #[test]
 #[ignore = "needs GUCR_CHECK_DATASET=<dataset folder>"]
 fn check_a_dataset_folder() {

@@ -3,7 +3,7 @@
 //! Not run by default (they print timings and assert nothing about them):
 //!
 //! ```text
-//! cargo test -p gucr-core --test targets_bench -- --ignored --nocapture --test-threads 1
+//! cargo test -p gucr-core --test it targets_bench -- --ignored --nocapture --test-threads 1
 //! ```
 
 use std::time::Instant;
