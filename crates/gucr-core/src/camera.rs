@@ -11,8 +11,13 @@
 //!   longitude `lon = (x / width - 0.5) * 2π` grows to the right (towards +x),
 //!   latitude `lat = (0.5 - y / height) * π` grows upwards (towards -y), and
 //!   the bearing is `(cos lat sin lon, -sin lat, cos lat cos lon)`.
-//!   In OpenSfM's normalised coordinates (`x_n = (col + 0.5 - w/2) / w`),
-//!   `lon = 2π x_n` and `lat = -2π y_n`; the two conventions agree exactly.
+//!   This is COLMAP's `EQUIRECTANGULAR` at any aspect ratio (width spans 2π,
+//!   height π). OpenSfM scales both normalised axes by the larger side
+//!   (`x_n = (col + 0.5 - w/2) / max(w, h)`, likewise `y_n`) and uses
+//!   `lon = 2π x_n`, `lat = -2π y_n`: the same mapping exactly when
+//!   `width = 2 * height`, and otherwise a panorama that does not cover the
+//!   sphere vertically (`2π h / w` of latitude), which gucr cannot
+//!   represent; the OpenSfM importer refuses such cameras with the fix.
 //! * **Pinhole**: `x = fx * X/Z + cx`, `y = fy * Y/Z + cy`; only points with
 //!   `Z > 0` project.
 

@@ -134,6 +134,26 @@ fn camera_from_json(camera: &JsonCamera) -> Result<Camera, Result<String, (Strin
             }
         };
     let camera_out = match projection {
+        // OpenSfM scales both normalised axes by max(width, height): a
+        // spherical image spans 2π across its width and `2π h / w` down its
+        // height, a full sphere only when width = 2 height (gucr's and
+        // COLMAP's EQUIRECTANGULAR give the height π whatever the aspect).
+        "spherical" | "equirectangular" if width != 2 * height => {
+            return Err(Err((
+                projection.to_string(),
+                format!(
+                    "the image is {width}x{height}, but OpenSfM's {projection} model is a full \
+                     360x180 degree panorama only at width = 2 x height (it scales both axes by \
+                     the larger side, so this image would cover {:.1} degrees of latitude); gucr \
+                     reads full-sphere panoramas only: pad or resample the images to {width}x{} \
+                     and set the camera's height to {} (or width to {})",
+                    360.0 * h / w,
+                    width / 2,
+                    width / 2,
+                    2 * height
+                ),
+            )));
+        }
         "spherical" | "equirectangular" => Camera::equirectangular(width, height),
         "perspective" => {
             undistort(&[("k1", camera.k1), ("k2", camera.k2)])?;

@@ -383,6 +383,24 @@ fn opensfm_errors() {
         r#"{"projection_type": "spherical", "width": 640}"#,
     ));
     assert!(text.contains("height"), "{text}");
+    // OpenSfM's spherical model is a full sphere only at width = 2 height
+    // (both normalised axes are scaled by the larger side).
+    for projection in ["spherical", "equirectangular"] {
+        let (err, text) = opensfm_error(&with_camera(&format!(
+            r#"{{"projection_type": "{projection}", "width": 640, "height": 480}}"#
+        )));
+        assert!(
+            matches!(err, ImportError::UnsupportedCamera { .. }),
+            "{err:?}"
+        );
+        assert!(
+            text.contains("camera \"c\"")
+                && text.contains("640x480")
+                && text.contains("width = 2 x height")
+                && text.contains("640x320"),
+            "{text}"
+        );
+    }
     let (_, text) = opensfm_error(&with_camera(
         r#"{"projection_type": "perspective", "width": 640, "height": 480}"#,
     ));
