@@ -1,10 +1,15 @@
 //! Interoperability with COLMAP itself, through pycolmap (a peer, not a
-//! dependency). Ignored by default; run with a Python that has pycolmap:
+//! dependency), on random reconstructions with pinhole and equirectangular
+//! cameras and unmatched keypoints. It runs with `$GUCR_PYCOLMAP_PYTHON`,
+//! else the repository's `.venv/bin/python` (which `make test` sets up with
+//! pycolmap); without either it says so and passes:
 //!
 //! ```text
-//! GUCR_PYCOLMAP_PYTHON=/path/to/venv/bin/python \
-//!   cargo test -p gucr-core --test import_peer -- --ignored --nocapture
+//! cargo test -p gucr-core --test it import_peer -- --nocapture
 //! ```
+//!
+//! The same check through the real binary (`gucr export` of a synthetic
+//! city, pycolmap, `gucr import`) is `tests/test_colmap_peer.py`.
 //!
 //! gucr writes a model (binary and text); pycolmap reads each, projects
 //! every track point into its images with COLMAP's camera models, and writes
@@ -36,9 +41,23 @@ r.write_text(out + "/txt")
 print(r.summary())
 "#;
 
+/// `$GUCR_PYCOLMAP_PYTHON`, else the repository's `.venv/bin/python` when
+/// it imports pycolmap.
+fn pycolmap_python() -> Option<std::path::PathBuf> {
+    if let Some(explicit) = std::env::var_os("GUCR_PYCOLMAP_PYTHON") {
+        return Some(explicit.into());
+    }
+    let venv = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../.venv/bin/python");
+    let works = Command::new(&venv)
+        .args(["-c", "import pycolmap"])
+        .output()
+        .is_ok_and(|o| o.status.success());
+    works.then_some(venv)
+}
+
 fn pycolmap_round_trip(original: &Reconstruction, binary: bool) {
-    let Ok(python) = std::env::var("GUCR_PYCOLMAP_PYTHON") else {
-        println!("GUCR_PYCOLMAP_PYTHON is not set: skipped");
+    let Some(python) = pycolmap_python() else {
+        println!("no Python with pycolmap (GUCR_PYCOLMAP_PYTHON, .venv/bin/python): skipped");
         return;
     };
     let dir = TempDir::new("peer");
@@ -88,7 +107,6 @@ fn pycolmap_round_trip(original: &Reconstruction, binary: bool) {
 }
 
 #[test]
-#[ignore = "needs pycolmap (GUCR_PYCOLMAP_PYTHON)"]
 fn pycolmap_reads_and_writes_what_gucr_writes() {
     pycolmap_round_trip(&random_reconstruction(61, Keypoints::WithUnmatched), true);
     pycolmap_round_trip(&random_reconstruction(62, Keypoints::WithUnmatched), false);
