@@ -128,6 +128,10 @@ fn damaged_or_missing_maps_fail_with_a_clear_message() {
     assert_eq!(out.status.code(), Some(1));
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("/no/such/map.gmap"), "{err}");
+    // The operating system's reason once: a cause already in the message
+    // above it is not printed again.
+    assert_eq!(err.matches("No such file or directory").count(), 1, "{err}");
+    assert!(!err.contains("caused by"), "{err}");
 }
 
 #[test]

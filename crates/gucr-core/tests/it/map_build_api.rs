@@ -58,6 +58,16 @@ fn build_map_holds_the_statistics_cuboids_and_points_of_the_cloud() {
     );
     assert!(approx.point_cloud().is_none());
     assert_eq!(approx.provenance()["map_kind"], "cuboids");
+    // Every build setting is in the provenance, so the map can be rebuilt alike.
+    let settings = &approx.provenance()["build_settings"];
+    assert_eq!(settings["cuboids"], true);
+    assert_eq!(settings["no_points"], true);
+    assert_eq!(settings["whitening"]["min_std_m"], whitening.min_std_m);
+    assert_eq!(
+        settings["whitening"]["max_condition"],
+        whitening.max_condition
+    );
+    assert_eq!(settings["cuboid_fit"]["outlier_fraction"], 0.0);
 
     let bad = MapBuildOptions {
         whitening: WhiteningOptions {
