@@ -28,11 +28,17 @@ impl Dataset {
 #[pymethods]
 impl Dataset {
     /// Opens `root` (str or os.PathLike); checks its metadata files and that
-    /// every frame's images exist.
+    /// every frame's images exist (the trainer reads every frame, so a
+    /// missing one is reported before any work; `gucr localise` instead
+    /// fails just that query).
     #[new]
     fn new(py: Python<'_>, root: PathBuf) -> PyResult<Self> {
         let inner = py
-            .detach(move || CoreDataset::open(root))
+            .detach(move || {
+                let d = CoreDataset::open(root)?;
+                d.check_frame_files()?;
+                Ok(d)
+            })
             .map_err(|e| errors::dataset(&e))?;
         Ok(Self { inner })
     }

@@ -138,6 +138,9 @@ def test_bad_datasets_raise_dataset_errors_naming_the_file(city: Path, tmp_path:
     (copy / "labels" / f"{name}.png").unlink()
     with pytest.raises(gucr.GucrError, match=f"labels/{name}.png"):
         ds.load_labels(1)
+    # Opening checks every frame's files up front (the trainer reads them all).
+    with pytest.raises(gucr.DatasetError, match=f"labels/{name}.png: missing label image of frame"):
+        gucr.Dataset(copy)
     with pytest.raises(IndexError, match="frame index 6"):
         ds.load_depth(6)
     with pytest.raises(IndexError):
