@@ -2,9 +2,11 @@
 
 mod import_cli;
 mod localise_layouts;
+mod localise_missing;
 mod localise_net;
 mod localise_outputs;
 mod map_info;
 mod pnp;
 mod synth_cli;
+mod targets_cli;
 mod view_cli;
