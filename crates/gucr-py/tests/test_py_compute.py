@@ -68,6 +68,9 @@ def test_pnp_ransac_errors() -> None:
         gucr.pnp_ransac(bearings=bearings, points=points, solver="dlt")
     with pytest.raises(gucr.GeometryError, match="threshold"):
         gucr.pnp_ransac(bearings=bearings, points=points, threshold_deg=-1.0)
+    # Once a panic (clamp with min > max): now the typed option error.
+    with pytest.raises(gucr.GeometryError, match=r"min_iterations.*100.*10"):
+        gucr.pnp_ransac(bearings=bearings, points=points, max_iterations=10, min_iterations=100)
     nan = points.copy()
     nan[3, 1] = np.nan
     with pytest.raises(gucr.GeometryError, match="non-finite"):

@@ -482,4 +482,24 @@ fn a_bad_camera_or_option_is_reported() {
     ]);
     assert_eq!(out.status.code(), Some(1));
     assert!(String::from_utf8_lossy(&out.stderr).contains("confidence"));
+
+    // Once a panic (exit 101) in the adaptive clamp: now a clear option error.
+    let out = gucr(&[
+        "pnp",
+        "--bearings",
+        path_str(&f.bearings),
+        "--points",
+        path_str(&f.points),
+        "--iterations",
+        "100",
+        "--min-iterations",
+        "2000",
+    ]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "stderr: {stderr}");
+    assert!(
+        stderr.contains("min_iterations") && stderr.contains("2000") && stderr.contains("100"),
+        "stderr: {stderr}"
+    );
+    assert!(!stderr.contains("panicked"), "stderr: {stderr}");
 }

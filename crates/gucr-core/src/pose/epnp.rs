@@ -16,6 +16,11 @@
 //! angular error wins, and the pose comes from aligning the camera-frame
 //! points with the world points. Depths must be positive: the sign of the
 //! null vector is chosen so that most points lie along their bearings.
+//!
+//! Coplanar points (a cuboid's face, a wall, the ground) take the paper's
+//! planar case (sec. 3.4): three control points in the plane and a 9-column
+//! system of the same form. Thin, nearly planar scenes run both cases and
+//! keep the better fit. Only collinear or coincident points are degenerate.
 
 use nalgebra::{
     DMatrix, DVector, Matrix3, SMatrix, SVector, SymmetricEigen, Vector3, Vector4, Vector6,
@@ -27,6 +32,8 @@ use crate::rigid::{Pose, nearest_rotation};
 type Matrix12 = SMatrix<f64, 12, 12>;
 type Vector12 = SVector<f64, 12>;
 type Matrix6x10 = SMatrix<f64, 6, 10>;
+type Matrix9 = SMatrix<f64, 9, 9>;
+type Vector9 = SVector<f64, 9>;
 
 /// Minimum number of correspondences.
 pub const EPNP_MIN_POINTS: usize = 4;
@@ -34,10 +41,19 @@ pub const EPNP_MIN_POINTS: usize = 4;
 /// Gauss-Newton iterations on the betas.
 const BETA_ITERATIONS: usize = 25;
 
-/// Ratio of the smallest to the largest principal spread below which the
-/// points are taken as coplanar (EPnP's four control points then do not
-/// span space).
-const PLANAR_RATIO: f64 = 1e-7;
+/// Ratio of the smallest to the largest principal spread (variance) below
+/// which the points are taken as exactly coplanar (rounding only): EPnP's four
+/// control points then do not span space, and only the planar case runs.
+const PLANAR_RATIO: f64 = 1e-12;
+
+/// Below this ratio (a thin scene) both the general and the planar case run
+/// and the better fit (mean angular error) wins: the general case loses
+/// precision as the scene flattens, the planar one is exact on the plane.
+const THIN_RATIO: f64 = 1e-4;
+
+/// Ratio of the second to the largest principal spread below which the
+/// points are collinear (no pose is defined).
+const COLLINEAR_RATIO: f64 = 1e-12;
 
 /// Solves the absolute pose from 4 or more bearing/point pairs.
 ///
@@ -61,20 +77,70 @@ pub fn epnp(bearings: &[Vector3<f64>], points: &[Vector3<f64>]) -> Result<Pose, 
         scatter += d * d.transpose();
     }
     let eig = SymmetricEigen::new(scatter / n as f64);
-    let largest = eig.eigenvalues.max();
+    // Principal axes, largest spread first.
+    let mut axes = [0usize, 1, 2];
+    axes.sort_by(|&a, &b| eig.eigenvalues[b].total_cmp(&eig.eigenvalues[a]));
+    let spreads = axes.map(|k| eig.eigenvalues[k].max(0.0));
+    let directions = axes.map(|k| eig.eigenvectors.column(k).into_owned());
+    let largest = spreads[0];
     if !(largest > 0.0) || !largest.is_finite() {
         return Err(GeometryError::Degenerate {
             reason: "all points coincide",
         });
     }
-    if eig.eigenvalues.min() <= PLANAR_RATIO * largest {
+    if spreads[1] <= COLLINEAR_RATIO * largest {
         return Err(GeometryError::Degenerate {
-            reason: "points are coplanar or collinear; EPnP needs points spanning 3D",
+            reason: "all points are collinear; EPnP needs points spanning a plane",
         });
     }
-    let mut controls = [centroid; 4];
+
+    let mut best: Option<(f64, Pose)> = None;
+    let mut keep = |pose: Pose| {
+        let error = mean_angular_error(&pose, bearings, points);
+        if error.is_finite() && best.as_ref().is_none_or(|(e, _)| error < *e) {
+            best = Some((error, pose));
+        }
+    };
+    if spreads[2] > PLANAR_RATIO * largest {
+        general(&centroid, &spreads, &directions, bearings, points)
+            .into_iter()
+            .for_each(&mut keep);
+    }
+    if spreads[2] <= THIN_RATIO * largest {
+        planar(&centroid, &spreads, &directions, bearings, points)
+            .into_iter()
+            .for_each(&mut keep);
+    }
+    // With exactly four points the 4-dimensional null space leaves the beta
+    // equations with local minima that Gauss-Newton does not always escape
+    // (about one random configuration in ten). P3P on three of the points,
+    // disambiguated by the fourth, has no such failure: keep whichever fits best.
+    if n == EPNP_MIN_POINTS {
+        let mut solutions = Vec::with_capacity(4);
+        super::p3p::p3p(
+            &[bearings[0], bearings[1], bearings[2]],
+            &[points[0], points[1], points[2]],
+            &mut solutions,
+        );
+        solutions.into_iter().for_each(&mut keep);
+    }
+    best.map(|(_, pose)| pose).ok_or(GeometryError::Degenerate {
+        reason: "EPnP found no finite solution",
+    })
+}
+
+/// EPnP's general case: four control points (the centroid and the three
+/// principal axes); candidates of the N = 1..4 null-space cases.
+fn general(
+    centroid: &Vector3<f64>,
+    spreads: &[f64; 3],
+    directions: &[Vector3<f64>; 3],
+    bearings: &[Vector3<f64>],
+    points: &[Vector3<f64>],
+) -> Vec<Pose> {
+    let mut controls = [*centroid; 4];
     for k in 0..3 {
-        controls[k + 1] = centroid + eig.eigenvectors.column(k) * eig.eigenvalues[k].sqrt();
+        controls[k + 1] = centroid + directions[k] * spreads[k].sqrt();
     }
 
     // Barycentric coordinates: X - C0 = [C1-C0 C2-C0 C3-C0] (α1 α2 α3).
@@ -84,9 +150,7 @@ pub fn epnp(bearings: &[Vector3<f64>], points: &[Vector3<f64>]) -> Result<Pose, 
         controls[3] - centroid,
     ]);
     let Some(basis_inv) = basis.try_inverse() else {
-        return Err(GeometryError::Degenerate {
-            reason: "control points do not span space",
-        });
+        return Vec::new();
     };
     let alphas: Vec<Vector4<f64>> = points
         .iter()
@@ -124,45 +188,189 @@ pub fn epnp(bearings: &[Vector3<f64>], points: &[Vector3<f64>]) -> Result<Pose, 
     let l = distance_matrix(&v);
     let rho = control_distances(&controls);
 
-    let mut best: Option<(f64, Pose)> = None;
     let candidates = [
         betas_one(&l, &rho),
         betas_two(&l, &rho),
         betas_three(&l, &rho),
         betas_four(&l, &rho),
     ];
-    for betas in candidates.into_iter().flatten() {
-        let betas = gauss_newton_betas(&l, &rho, betas);
-        let Some(pose) = pose_from_betas(&v, &betas, &alphas, bearings, points) else {
-            continue;
-        };
-        let error = mean_angular_error(&pose, bearings, points);
-        if error.is_finite() && best.as_ref().is_none_or(|(e, _)| error < *e) {
-            best = Some((error, pose));
-        }
-    }
-    // With exactly four points the 4-dimensional null space leaves the beta
-    // equations with local minima that Gauss-Newton does not always escape
-    // (about one random configuration in ten). P3P on three of the points,
-    // disambiguated by the fourth, has no such failure: keep whichever fits best.
-    if n == EPNP_MIN_POINTS {
-        let mut solutions = Vec::with_capacity(4);
-        super::p3p::p3p(
-            &[bearings[0], bearings[1], bearings[2]],
-            &[points[0], points[1], points[2]],
-            &mut solutions,
-        );
-        for pose in solutions {
-            let error = mean_angular_error(&pose, bearings, points);
-            if error.is_finite() && best.as_ref().is_none_or(|(e, _)| error < *e) {
-                best = Some((error, pose));
+    candidates
+        .into_iter()
+        .flatten()
+        .filter_map(|betas| {
+            let betas = gauss_newton_betas(&l, &rho, betas);
+            pose_from_betas(&v, &betas, &alphas, bearings, points)
+        })
+        .collect()
+}
+
+/// EPnP's planar case (Lepetit et al. 2009, sec. 3.4): three control points,
+/// the centroid and the two in-plane principal axes, barycentric weights from
+/// the in-plane coordinates, and the 9-column system in the same
+/// cross-product form. Candidates of the N = 1, 2, 3 null-space cases, each
+/// polished by Gauss-Newton on three betas. Points off the plane (a thin
+/// scene) are projected onto it, so their pose is approximate.
+fn planar(
+    centroid: &Vector3<f64>,
+    spreads: &[f64; 3],
+    directions: &[Vector3<f64>; 3],
+    bearings: &[Vector3<f64>],
+    points: &[Vector3<f64>],
+) -> Vec<Pose> {
+    let s1 = spreads[0].sqrt();
+    let s2 = spreads[1].sqrt();
+    let controls = [
+        *centroid,
+        centroid + directions[0] * s1,
+        centroid + directions[1] * s2,
+    ];
+    let alphas: Vec<Vector3<f64>> = points
+        .iter()
+        .map(|p| {
+            let d = p - centroid;
+            let (a1, a2) = (d.dot(&directions[0]) / s1, d.dot(&directions[1]) / s2);
+            Vector3::new(1.0 - a1 - a2, a1, a2)
+        })
+        .collect();
+    // The world points the weights describe (on the plane).
+    let in_plane: Vec<Vector3<f64>> = alphas
+        .iter()
+        .map(|a| controls[0] * a[0] + controls[1] * a[1] + controls[2] * a[2])
+        .collect();
+
+    // Normal matrix Σ (α αᵀ) ⊗ (I - y yᵀ), 9x9.
+    let mut mtm = Matrix9::zeros();
+    for (alpha, y) in alphas.iter().zip(bearings) {
+        let projector = Matrix3::identity() - y * y.transpose();
+        for j in 0..3 {
+            for k in j..3 {
+                let block = projector * (alpha[j] * alpha[k]);
+                let mut view = mtm.fixed_view_mut::<3, 3>(3 * j, 3 * k);
+                view += block;
             }
         }
     }
-    best.map(|(_, pose)| pose).ok_or(GeometryError::Degenerate {
-        reason: "EPnP found no finite solution",
-    })
+    for j in 0..3 {
+        for k in 0..j {
+            let block = mtm.fixed_view::<3, 3>(3 * k, 3 * j).transpose();
+            mtm.fixed_view_mut::<3, 3>(3 * j, 3 * k).copy_from(&block);
+        }
+    }
+    let eig9 = SymmetricEigen::new(mtm);
+    let mut order: Vec<usize> = (0..9).collect();
+    order.sort_by(|&a, &b| eig9.eigenvalues[a].total_cmp(&eig9.eigenvalues[b]));
+    let v: [Vector9; 3] = std::array::from_fn(|k| eig9.eigenvectors.column(order[k]).into_owned());
+
+    // Differences of the null vectors over the three control-point pairs.
+    let dv: [[Vector3<f64>; 3]; 3] = std::array::from_fn(|pair| {
+        let (a, b) = PLANAR_PAIRS[pair];
+        std::array::from_fn(|k| {
+            v[k].fixed_rows::<3>(3 * a).into_owned() - v[k].fixed_rows::<3>(3 * b).into_owned()
+        })
+    });
+    let rho: [f64; 3] = PLANAR_PAIRS.map(|(a, b)| (controls[a] - controls[b]).norm_squared());
+    // dots[p][j][k] = Δv_j · Δv_k over pair p.
+    let dots: [[[f64; 3]; 3]; 3] = std::array::from_fn(|p| {
+        std::array::from_fn(|j| std::array::from_fn(|k| dv[p][j].dot(&dv[p][k])))
+    });
+
+    let mut candidates: Vec<Vector3<f64>> = Vec::with_capacity(3);
+    // N = 1: β1² dots[p][0][0] = ρ_p in least squares.
+    let (num, den) = (0..3).fold((0.0, 0.0), |(num, den), p| {
+        (
+            num + dots[p][0][0] * rho[p],
+            den + dots[p][0][0] * dots[p][0][0],
+        )
+    });
+    if den > 0.0 && num > 0.0 {
+        candidates.push(Vector3::new((num / den).sqrt(), 0.0, 0.0));
+    }
+    // N = 2: (b11, b12, b22), three equations in three unknowns.
+    let a2 = Matrix3::from_fn(|p, c| match c {
+        0 => dots[p][0][0],
+        1 => 2.0 * dots[p][0][1],
+        _ => dots[p][1][1],
+    });
+    let rho_v = Vector3::from(rho);
+    if let Some(b) = a2.try_inverse().map(|inv| inv * rho_v)
+        && b.iter().all(|x| x.is_finite())
+        && (b[0] > 0.0 || b[2] > 0.0)
+    {
+        candidates.push(Vector3::new(
+            b[0].abs().sqrt(),
+            b[2].abs().sqrt() * b[1].signum(),
+            0.0,
+        ));
+    }
+    // N = 3, linearised as EPnP's first approximation: (b11, b12, b13), β1 dominant.
+    let a3 = Matrix3::from_fn(|p, c| match c {
+        0 => dots[p][0][0],
+        1 => 2.0 * dots[p][0][1],
+        _ => 2.0 * dots[p][0][2],
+    });
+    if let Some(b) = a3.try_inverse().map(|inv| inv * rho_v)
+        && b.iter().all(|x| x.is_finite())
+        && b[0] != 0.0
+    {
+        let (b1, sign) = if b[0] < 0.0 {
+            ((-b[0]).sqrt(), -1.0)
+        } else {
+            (b[0].sqrt(), 1.0)
+        };
+        candidates.push(Vector3::new(b1, sign * b[1] / b1, sign * b[2] / b1));
+    }
+
+    candidates
+        .into_iter()
+        .filter_map(|betas| {
+            let betas = gauss_newton_planar(&dv, &rho, betas);
+            let x = v[0] * betas[0] + v[1] * betas[1] + v[2] * betas[2];
+            let controls_cam: [Vector3<f64>; 3] =
+                std::array::from_fn(|j| x.fixed_rows::<3>(3 * j).into_owned());
+            let points_cam: Vec<Vector3<f64>> = alphas
+                .iter()
+                .map(|a| controls_cam[0] * a[0] + controls_cam[1] * a[1] + controls_cam[2] * a[2])
+                .collect();
+            signed_alignment(&in_plane, points_cam, bearings, points)
+        })
+        .collect()
 }
+
+/// Gauss-Newton on three betas: `Σ_pairs (|Σ_k β_k Δv_k|² - ρ)²`.
+fn gauss_newton_planar(
+    dv: &[[Vector3<f64>; 3]; 3],
+    rho: &[f64; 3],
+    mut betas: Vector3<f64>,
+) -> Vector3<f64> {
+    for _ in 0..BETA_ITERATIONS {
+        let mut residual = Vector3::zeros();
+        let mut jac = Matrix3::zeros();
+        for p in 0..3 {
+            let d = dv[p][0] * betas[0] + dv[p][1] * betas[1] + dv[p][2] * betas[2];
+            residual[p] = d.norm_squared() - rho[p];
+            for k in 0..3 {
+                jac[(p, k)] = 2.0 * d.dot(&dv[p][k]);
+            }
+        }
+        let jtj = jac.transpose() * jac;
+        let jtr = jac.transpose() * residual;
+        let Some(step) = jtj.cholesky().map(|c| c.solve(&jtr)) else {
+            break;
+        };
+        let next = betas - step;
+        if !next.iter().all(|v| v.is_finite()) {
+            break;
+        }
+        betas = next;
+        if step.norm() <= 1e-13 * betas.norm() {
+            break;
+        }
+    }
+    betas
+}
+
+/// Pairs of the planar case's three control points.
+const PLANAR_PAIRS: [(usize, usize); 3] = [(0, 1), (0, 2), (1, 2)];
 
 /// Pairs of control points, in the order of the rows of `L` and `rho`.
 const PAIRS: [(usize, usize); 6] = [(0, 1), (0, 2), (0, 3), (1, 2), (1, 3), (2, 3)];
@@ -329,13 +537,24 @@ fn pose_from_betas(
         .iter()
         .map(|a| controls_cam.iter().zip(a.iter()).map(|(c, w)| c * *w).sum())
         .collect();
+    signed_alignment(points, points_cam, bearings, points)
+}
+
+/// The pose aligning `world` with `points_cam` or with its negation, whichever
+/// puts the points along their bearings (scored on `points`).
+fn signed_alignment(
+    world: &[Vector3<f64>],
+    points_cam: Vec<Vector3<f64>>,
+    bearings: &[Vector3<f64>],
+    points: &[Vector3<f64>],
+) -> Option<Pose> {
     // Depths must be positive along the bearings. The null-space solution is
     // defined up to sign: with few points both signs can put some points
     // behind, so both are aligned and the one with the smaller error is kept.
     let flipped: Vec<Vector3<f64>> = points_cam.iter().map(|p| -p).collect();
     [points_cam, flipped]
         .iter()
-        .filter_map(|cam| align(points, cam))
+        .filter_map(|cam| align(world, cam))
         .map(|pose| (mean_angular_error(&pose, bearings, points), pose))
         .filter(|(e, _)| e.is_finite())
         .min_by(|a, b| a.0.total_cmp(&b.0))

@@ -142,6 +142,16 @@ impl RansacOptions {
         if self.max_iterations == 0 {
             return bad("max_iterations", "must be at least 1".into());
         }
+        if self.min_iterations > self.max_iterations {
+            return bad(
+                "min_iterations",
+                format!(
+                    "must not exceed max_iterations: min_iterations {} > max_iterations {}; \
+                     lower min_iterations or raise max_iterations",
+                    self.min_iterations, self.max_iterations
+                ),
+            );
+        }
         if !(self.threshold_deg.is_finite()
             && self.threshold_deg > 0.0
             && self.threshold_deg < 90.0)
@@ -249,7 +259,11 @@ pub fn ransac<E: Estimator>(
             && let Some((score, _, _)) = &best
         {
             let needed = adaptive_iterations(score.inliers, n, s, options.confidence);
-            required = needed.clamp(options.min_iterations.max(1), options.max_iterations);
+            // max(min).min(max) rather than clamp: never panics, and the
+            // upper bound wins should the options not have been validated.
+            required = needed
+                .max(options.min_iterations.max(1))
+                .min(options.max_iterations.max(1));
         }
     }
     best.map(|(score, _, model)| RansacOutput {
@@ -511,5 +525,30 @@ mod tests {
             ..RansacOptions::default()
         };
         assert!(bad.validate().is_err());
+        let bad = RansacOptions {
+            max_iterations: 100,
+            min_iterations: 2000,
+            ..RansacOptions::default()
+        };
+        let Err(GeometryError::InvalidOption { name, reason }) = bad.validate() else {
+            panic!("min_iterations > max_iterations must be rejected");
+        };
+        assert_eq!(name, "min_iterations");
+        assert!(
+            reason.contains("2000") && reason.contains("100"),
+            "{reason}"
+        );
+    }
+
+    #[test]
+    fn unvalidated_min_above_max_does_not_panic() {
+        let est = line_problem();
+        let opts = RansacOptions {
+            max_iterations: 50,
+            min_iterations: 500,
+            ..RansacOptions::default()
+        };
+        let out = ransac(&est, &opts).unwrap();
+        assert!(out.iterations <= 64, "{}", out.iterations);
     }
 }

@@ -5,10 +5,13 @@ use gucr_core::Pose;
 use gucr_core::camera::Camera;
 use gucr_core::error::GeometryError;
 use gucr_core::nalgebra::Vector3;
-use gucr_core::pose::problems::{Coverage, ProblemSpec, generate};
+use gucr_core::pose::problems::{
+    Coverage, Problem, ProblemSpec, generate, random_rotation, random_unit_vector,
+};
 use gucr_core::pose::{
     AbsolutePoseOptions, MinimalSolver, RansacOptions, epnp, estimate_absolute_pose, p3p,
 };
+use gucr_core::rng::Rng;
 
 fn best_error(solutions: &[Pose], truth: &Pose) -> (f64, f64) {
     solutions
@@ -132,19 +135,213 @@ fn epnp_errors_are_typed() {
         },
         5,
     );
-    let planar: Vec<_> = problem
+    // Coplanar points are EPnP's planar case (tested below); only a line or
+    // a point is degenerate.
+    let collinear: Vec<_> = problem
         .points
         .iter()
-        .map(|p| Vector3::new(p.x, p.y, 0.0))
+        .map(|p| Vector3::new(p.x, 2.0 * p.x + 1.0, -p.x))
         .collect();
     assert!(matches!(
-        epnp(&problem.bearings, &planar),
-        Err(GeometryError::Degenerate { .. })
+        epnp(&problem.bearings, &collinear),
+        Err(GeometryError::Degenerate { reason }) if reason.contains("collinear")
+    ));
+    let coincident = vec![Vector3::new(1.0, 2.0, 3.0); 10];
+    assert!(matches!(
+        epnp(&problem.bearings, &coincident),
+        Err(GeometryError::Degenerate { reason }) if reason.contains("coincide")
     ));
     assert!(matches!(
         epnp(&problem.bearings[..9], &problem.points),
         Err(GeometryError::MismatchedLengths { .. })
     ));
+}
+
+/// A scene on one plane: `normal` (camera frame) at distance `offset` from
+/// the camera, points up to `extent` along the plane, seen on the whole
+/// sphere or through a pinhole. `thickness` scatters points off the plane
+/// (uniform in ±thickness). Outliers get a random bearing, so that the world
+/// points stay on the plane. Deterministic for the seed.
+struct PlaneScene {
+    normal: Vector3<f64>,
+    offset: f64,
+    extent: f64,
+    thickness: f64,
+    pinhole: Option<Camera>,
+    outlier_ratio: f64,
+}
+
+fn plane_problem(scene: &PlaneScene, n: usize, seed: u64) -> Problem {
+    let mut rng = Rng::new(seed);
+    let rotation = random_rotation(&mut rng);
+    let truth = Pose::from_centre(rotation, random_unit_vector(&mut rng) * 10.0);
+    let world_from_camera = truth.inverse();
+    let normal = scene.normal.normalize();
+    let a = normal.cross(&random_unit_vector(&mut rng)).normalize();
+    let b = normal.cross(&a);
+    let n_outliers = (n as f64 * scene.outlier_ratio).round() as usize;
+    let (mut bearings, mut points, mut is_inlier) = (Vec::new(), Vec::new(), Vec::new());
+    while points.len() < n {
+        let off = scene.thickness * (2.0 * rng.unit_f64() - 1.0);
+        let camera_point = match scene.pinhole {
+            None => {
+                let u = scene.extent * (2.0 * rng.unit_f64() - 1.0);
+                let v = scene.extent * (2.0 * rng.unit_f64() - 1.0);
+                normal * (scene.offset + off) + a * u + b * v
+            }
+            Some(camera) => {
+                let pixel = nalgebra::Vector2::new(
+                    rng.unit_f64() * f64::from(camera.width()),
+                    rng.unit_f64() * f64::from(camera.height()),
+                );
+                let ray = camera.bearing_from_pixel(pixel);
+                let cos = ray.dot(&normal);
+                if cos < 0.05 {
+                    continue; // The ray misses the plane.
+                }
+                ray * ((scene.offset + off) / cos)
+            }
+        };
+        let outlier = points.len() < n_outliers;
+        bearings.push(if outlier {
+            random_unit_vector(&mut rng)
+        } else {
+            camera_point.normalize()
+        });
+        points.push(world_from_camera.transform_point(&camera_point));
+        is_inlier.push(!outlier);
+    }
+    Problem {
+        pose: truth,
+        bearings,
+        points,
+        is_inlier,
+    }
+}
+
+/// Plane orientations (camera frame): ahead, the ground below, a wall at the
+/// camera's side (half its points behind the camera), and oblique.
+fn plane_normals() -> [Vector3<f64>; 4] {
+    [
+        Vector3::z(),
+        Vector3::y(),
+        Vector3::x(),
+        Vector3::new(0.3, -0.5, 0.8),
+    ]
+}
+
+#[test]
+fn epnp_recovers_planar_scenes_exactly() {
+    let pinhole = Camera::pinhole(640, 480, 500.0, 500.0, 320.0, 240.0);
+    let mut behind = 0;
+    for (k, normal) in plane_normals().into_iter().enumerate() {
+        for camera in [None, Some(pinhole)] {
+            if camera.is_some() && normal.z < 0.5 {
+                continue; // The pinhole does not see that plane.
+            }
+            for n in [4usize, 5, 6, 10, 100, 1000] {
+                let trials = if n >= 100 { 5 } else { 40 };
+                let mut failures = 0;
+                for seed in 0..trials {
+                    let scene = PlaneScene {
+                        normal,
+                        offset: 4.0,
+                        extent: 20.0,
+                        thickness: 0.0,
+                        pinhole: camera,
+                        outlier_ratio: 0.0,
+                    };
+                    let problem = plane_problem(&scene, n, 5000 + 100 * k as u64 + seed);
+                    behind += problem.bearings.iter().filter(|b| b.z < 0.0).count();
+                    let pose = epnp(&problem.bearings, &problem.points).unwrap();
+                    let rot = pose.rotation_error_deg(&problem.pose);
+                    let pos = pose.position_error(&problem.pose);
+                    if !(rot < 1e-6 && pos < 1e-6) {
+                        failures += 1;
+                    }
+                }
+                // As in the general case, a few random 4-point configurations are ill-conditioned.
+                let allowed = if n == 4 { trials / 20 } else { 0 };
+                assert!(
+                    failures <= allowed,
+                    "normal {normal:?} pinhole={} n={n}: {failures} of {trials} not recovered",
+                    camera.is_some()
+                );
+            }
+        }
+    }
+    assert!(
+        behind > 1000,
+        "the side wall must put points behind the camera"
+    );
+}
+
+#[test]
+fn epnp_is_accurate_on_thin_nearly_planar_scenes() {
+    // Thickness against a 20 m extent: from clearly 3D (general case only)
+    // through thin (both cases, the better kept) to 1e-6 m, where only the
+    // planar case runs and projects the points onto their plane.
+    for (thickness, bound_deg) in [
+        (1.0, 1e-6),
+        (1e-2, 1e-6),
+        (1e-3, 1e-6),
+        (1e-4, 1e-6),
+        (1e-5, 1e-6),
+        (1e-6, 1e-6),
+    ] {
+        for (k, normal) in plane_normals().into_iter().enumerate() {
+            for seed in 0..5u64 {
+                let scene = PlaneScene {
+                    normal,
+                    offset: 4.0,
+                    extent: 20.0,
+                    thickness,
+                    pinhole: None,
+                    outlier_ratio: 0.0,
+                };
+                let problem = plane_problem(&scene, 200, 6000 + 10 * k as u64 + seed);
+                let pose = epnp(&problem.bearings, &problem.points).unwrap();
+                let rot = pose.rotation_error_deg(&problem.pose);
+                let pos = pose.position_error(&problem.pose);
+                assert!(
+                    rot < bound_deg && pos < bound_deg,
+                    "thickness {thickness} normal {normal:?}: rot {rot}° pos {pos}"
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn ransac_with_epnp_samples_solves_a_planar_scene_with_outliers() {
+    for sample_size in 4..=6 {
+        for (k, normal) in plane_normals().into_iter().enumerate() {
+            let scene = PlaneScene {
+                normal,
+                offset: 3.0,
+                extent: 15.0,
+                thickness: 0.0,
+                pinhole: None,
+                outlier_ratio: 0.4,
+            };
+            let problem = plane_problem(&scene, 400, 6500 + 10 * k as u64 + sample_size as u64);
+            let result = estimate_absolute_pose(
+                &problem.bearings,
+                &problem.points,
+                &options(MinimalSolver::Epnp { sample_size }, 5000),
+            )
+            .unwrap();
+            let rot = result.pose.rotation_error_deg(&problem.pose);
+            let pos = result.pose.position_error(&problem.pose);
+            assert!(
+                rot < 1e-6 && pos < 1e-6,
+                "EPnP({sample_size}) normal {normal:?}: rot {rot} pos {pos}"
+            );
+            for (found, truth) in result.inliers.iter().zip(&problem.is_inlier) {
+                assert!(!truth || *found, "a true inlier was rejected");
+            }
+        }
+    }
 }
 
 fn options(solver: MinimalSolver, max_iterations: usize) -> AbsolutePoseOptions {
@@ -376,6 +573,22 @@ fn bad_input_gives_typed_errors() {
             name: "threshold_deg",
             ..
         })
+    ));
+    // min_iterations above max_iterations once panicked in the adaptive clamp.
+    let invalid = AbsolutePoseOptions {
+        ransac: RansacOptions {
+            max_iterations: 10,
+            min_iterations: 100,
+            ..RansacOptions::default()
+        },
+        ..AbsolutePoseOptions::default()
+    };
+    assert!(matches!(
+        estimate_absolute_pose(b, x, &invalid),
+        Err(GeometryError::InvalidOption {
+            name: "min_iterations",
+            reason,
+        }) if reason.contains("100") && reason.contains("10")
     ));
 }
 
