@@ -115,6 +115,10 @@ pub enum MapCommand {
         /// Fewest inliers for a pose to count as localised.
         #[arg(long)]
         min_inliers: Option<usize>,
+        /// Minimal solver of each RANSAC sample: Lambda Twist P3P (gucr's
+        /// default) or EPnP on 4, 5 or 6 points (epnp6 is the paper's).
+        #[arg(long, value_enum)]
+        solver: Option<crate::cmd::pnp::SolverArg>,
         /// Where to write the changed map (needed with any change).
         #[arg(long)]
         out: Option<PathBuf>,
@@ -205,10 +209,18 @@ pub struct LocaliseArgs {
     /// Seed of RANSAC and of the oracle's noise.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// The paper's RANSAC: exactly 1000 iterations, no adaptive stopping,
-    /// inliers under 0.22 degrees (whatever the map says).
-    #[arg(long, conflicts_with_all = ["threshold_deg", "max_iterations"])]
+    /// What the paper describes (whatever the map says): RANSAC with EPnP on
+    /// 6-point samples, exactly 1000 iterations, inliers under 0.22 degrees,
+    /// no local optimisation, and no Levenberg-Marquardt refinement (the pose
+    /// is the EPnP refit on all inliers of the best model). gucr's defaults
+    /// add P3P sampling, adaptive stopping, local optimisation and LM, and are
+    /// more accurate.
+    #[arg(long, conflicts_with_all = ["threshold_deg", "max_iterations", "solver"])]
     pub paper: bool,
+    /// Minimal solver of each RANSAC sample (default: the map's, P3P):
+    /// Lambda Twist P3P, or EPnP on 4, 5 or 6 points (epnp6 is the paper's).
+    #[arg(long, value_enum)]
+    pub solver: Option<crate::cmd::pnp::SolverArg>,
     /// RANSAC inlier threshold on the angular error, degrees (default: the
     /// map's, which the trainer calibrates to its network; 0.22 in maps
     /// without a network).

@@ -75,14 +75,23 @@ fn bench_ransac(c: &mut Criterion) {
                 ..ProblemSpec::default()
             };
             let problem = generate(&spec, 17);
-            for (mode, ransac) in [
-                ("fixed1000", RansacOptions::paper()),
-                ("adaptive", RansacOptions::default()),
+            let engine = |ransac| AbsolutePoseOptions {
+                ransac,
+                ..AbsolutePoseOptions::default()
+            };
+            for (mode, options) in [
+                // gucr's engine at the paper's fixed count (P3P, LO, LM).
+                (
+                    "fixed1000",
+                    engine(RansacOptions {
+                        adaptive: false,
+                        ..RansacOptions::default()
+                    }),
+                ),
+                ("adaptive", engine(RansacOptions::default())),
+                // What the paper describes: EPnP(6), 1000 iterations, no LO, no LM.
+                ("paper", AbsolutePoseOptions::paper()),
             ] {
-                let options = AbsolutePoseOptions {
-                    ransac,
-                    ..AbsolutePoseOptions::default()
-                };
                 let result = estimate_absolute_pose(&problem.bearings, &problem.points, &options)
                     .expect("benchmark problem must solve");
                 eprintln!(

@@ -31,7 +31,14 @@ fn main() {
     ] {
         for (n, outliers) in [(2_000usize, 0.0), (2_000, 0.5), (2_000, 0.8), (20_000, 0.5)] {
             for (mode, ransac) in [
-                ("fixed1000", RansacOptions::paper()),
+                // gucr's engine at the paper's fixed count (P3P, LO, LM).
+                (
+                    "fixed1000",
+                    RansacOptions {
+                        adaptive: false,
+                        ..RansacOptions::default()
+                    },
+                ),
                 ("adaptive", RansacOptions::default()),
             ] {
                 let options = AbsolutePoseOptions {

@@ -82,6 +82,10 @@ pub(super) fn manifest(
     let mut options = options;
     options["seed"] = args.seed.into();
     options["paper"] = args.paper.into();
+    // The pose engine's options as run (map defaults and flags): RANSAC
+    // incl. the solver, and whether LM refinement is on.
+    let (_, pose) = localise_options(args, map)?;
+    options["pose"] = serde_json::to_value(&pose.pose)?;
     options["max_correspondences"] = args.max_correspondences.into();
     options["points_per_query"] = args.points_per_query.into();
     Ok(RunManifest {
@@ -369,16 +373,20 @@ pub(super) fn localise_options(
     map: &GMap,
 ) -> Result<(RansacOptions, LocaliseOptions)> {
     let mut ransac = map.ransac_options()?;
-    if args.paper {
-        let paper = RansacOptions::default();
-        ransac.adaptive = false;
-        ransac.max_iterations = paper.max_iterations;
-        ransac.threshold_deg = paper.threshold_deg;
+    // --paper: the paper's whole pipeline; the map keeps only its minimum
+    // support (a localisation criterion, not part of the estimator).
+    let paper = args.paper.then(AbsolutePoseOptions::paper);
+    if let Some(paper) = &paper {
+        ransac = RansacOptions {
+            min_inliers: ransac.min_inliers,
+            ..paper.ransac.clone()
+        };
     }
     super::map::RansacChange {
         threshold_deg: args.threshold_deg,
         max_iterations: args.max_iterations,
         min_inliers: args.min_inliers,
+        solver: args.solver.map(Into::into),
     }
     .apply(&mut ransac);
     ransac.seed = args.seed;
@@ -390,7 +398,7 @@ pub(super) fn localise_options(
     let options = LocaliseOptions {
         pose: AbsolutePoseOptions {
             ransac: ransac.clone(),
-            ..AbsolutePoseOptions::default()
+            ..paper.unwrap_or_default()
         },
         max_correspondences: if args.max_correspondences == 0 {
             None

@@ -9,7 +9,7 @@ use gucr_core::dataset::Dataset;
 use gucr_core::map::{
     BuiltMap, GMap, MapBuildOptions, MapInfo, WhiteningOptions, build_map, provenance_now,
 };
-use gucr_core::pose::RansacOptions;
+use gucr_core::pose::{MinimalSolver, RansacOptions};
 
 use super::Outcome;
 use crate::cli::{MapArgs, MapCommand};
@@ -23,6 +23,7 @@ pub fn run(args: MapArgs) -> Result<Outcome> {
             threshold_deg,
             max_iterations,
             min_inliers,
+            solver,
             out,
             overwrite,
         } => ransac(
@@ -31,6 +32,7 @@ pub fn run(args: MapArgs) -> Result<Outcome> {
                 threshold_deg,
                 max_iterations,
                 min_inliers,
+                solver: solver.map(Into::into),
             },
             out.as_deref(),
             overwrite,
@@ -60,12 +62,16 @@ pub(super) struct RansacChange {
     pub(super) threshold_deg: Option<f64>,
     pub(super) max_iterations: Option<usize>,
     pub(super) min_inliers: Option<usize>,
+    pub(super) solver: Option<MinimalSolver>,
 }
 
 impl RansacChange {
     /// Whether any option is given.
     fn is_empty(self) -> bool {
-        self.threshold_deg.is_none() && self.max_iterations.is_none() && self.min_inliers.is_none()
+        self.threshold_deg.is_none()
+            && self.max_iterations.is_none()
+            && self.min_inliers.is_none()
+            && self.solver.is_none()
     }
 
     /// Sets the given options in `options`.
@@ -79,10 +85,14 @@ impl RansacChange {
         if let Some(n) = self.min_inliers {
             options.min_inliers = n;
         }
+        if let Some(solver) = self.solver {
+            options.solver = solver;
+        }
     }
 }
 
-/// `gucr map ransac MAP [--threshold-deg T] [--max-iterations N] [--min-inliers K] [--out NEW]`.
+/// `gucr map ransac MAP [--threshold-deg T] [--max-iterations N] [--min-inliers K]
+/// [--solver S] [--out NEW]`.
 fn ransac(
     map_path: &Path,
     change: RansacChange,
@@ -103,7 +113,9 @@ fn ransac(
         return Ok(Outcome::Success);
     };
     if !changed {
-        bail!("nothing to change: pass --threshold-deg, --max-iterations or --min-inliers");
+        bail!(
+            "nothing to change: pass --threshold-deg, --max-iterations, --min-inliers or --solver"
+        );
     }
     super::refuse_to_overwrite(out, overwrite)?;
     change.apply(&mut options);
@@ -113,12 +125,14 @@ fn ransac(
         .with_context(|| format!("changing the RANSAC options of {}", map_path.display()))?;
     new.write(out)?;
     println!(
-        "wrote {}: {} with RANSAC threshold {} deg, at most {} iterations, at least {} inliers",
+        "wrote {}: {} with RANSAC threshold {} deg, at most {} iterations, at least {} inliers, \
+         solver {}",
         out.display(),
         map_path.display(),
         options.threshold_deg,
         options.max_iterations,
-        options.min_inliers
+        options.min_inliers,
+        serde_json::to_string(&options.solver)?
     );
     Ok(Outcome::Success)
 }

@@ -305,6 +305,68 @@ fn a_torn_batch_resumes_to_the_same_results() {
     assert_same_poses(&torn, &whole);
 }
 
+/// The pose options a batch ran with, as `run.json` records them.
+fn pose_options(out: &Path) -> Value {
+    let run: Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("run.json")).expect("run.json"))
+            .expect("JSON");
+    run["options"]["pose"].clone()
+}
+
+#[test]
+fn paper_and_solver_flags_reach_the_pose_engine() {
+    let dir = temp_dir("paper-solver");
+    // --paper: the paper's pipeline, EPnP(6) x 1000, 0.22 deg, no LO, no LM.
+    let paper = dir.join("paper");
+    let o = localise(&paper, &["--paper"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let pose = pose_options(&paper);
+    assert_eq!(
+        pose["ransac"]["solver"],
+        serde_json::json!({"epnp": {"sample_size": 6}}),
+        "{pose}"
+    );
+    assert_eq!(pose["ransac"]["max_iterations"], 1000);
+    assert_eq!(pose["ransac"]["threshold_deg"], 0.22);
+    assert_eq!(pose["ransac"]["adaptive"], false);
+    assert_eq!(pose["ransac"]["local_optimisation"], false);
+    assert_eq!(pose["refine"]["enabled"], false);
+    assert_eq!(
+        metrics(&paper)["ransac"]["solver"],
+        pose["ransac"]["solver"]
+    );
+    // Every query localised, each run exactly 1000 iterations.
+    for r in records(&paper) {
+        assert_eq!(r["status"], "ok", "{r}");
+        assert_eq!(r["iterations"], 1000, "{r}");
+    }
+
+    // --solver alone keeps gucr's pipeline (LO, LM) with that sampler.
+    let epnp5 = dir.join("epnp5");
+    let o = localise(&epnp5, &["--solver", "epnp5"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let pose = pose_options(&epnp5);
+    assert_eq!(
+        pose["ransac"]["solver"],
+        serde_json::json!({"epnp": {"sample_size": 5}}),
+        "{pose}"
+    );
+    assert_eq!(pose["ransac"]["local_optimisation"], true);
+    assert_eq!(pose["refine"]["enabled"], true);
+    let p3p = pose_options(&{
+        let out = dir.join("p3p");
+        let o = localise(&out, &["--solver", "p3p"]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        out
+    });
+    assert_eq!(p3p["ransac"]["solver"], "p3p");
+
+    // --paper fixes the solver: both together are refused.
+    let o = localise(&dir.join("both"), &["--paper", "--solver", "p3p"]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("--solver"), "{}", stderr(&o));
+}
+
 #[test]
 fn a_killed_batch_resumes_without_loss_or_duplicates() {
     let dir = temp_dir("kill");

@@ -189,4 +189,31 @@ fn map_ransac_prints_and_rewrites_the_defaults_localise_starts_from() {
     assert!(!bad.status.success());
     assert!(String::from_utf8_lossy(&bad.stderr).contains("threshold_deg"));
     assert!(!bad_out.exists());
+
+    // The minimal solver is one of the map's RANSAC defaults too.
+    let epnp = map.with_file_name("ransac-epnp6.gmap");
+    let _ = std::fs::remove_file(&epnp);
+    let wrote = gucr(&[
+        "map",
+        "ransac",
+        map.to_str().unwrap(),
+        "--solver",
+        "epnp6",
+        "--out",
+        epnp.to_str().unwrap(),
+    ]);
+    assert!(
+        wrote.status.success(),
+        "{}",
+        String::from_utf8_lossy(&wrote.stderr)
+    );
+    let options = GMap::open(&epnp).unwrap().ransac_options().unwrap();
+    assert_eq!(
+        options.solver,
+        gucr_core::pose::MinimalSolver::Epnp { sample_size: 6 }
+    );
+    assert!(
+        (options.threshold_deg - 0.22).abs() < 1e-12,
+        "others unchanged"
+    );
 }

@@ -4,7 +4,7 @@
 use nalgebra::{Matrix3, Matrix3x6, SymmetricEigen, Vector3};
 use serde::{Deserialize, Serialize};
 
-use super::epnp::epnp;
+use super::epnp::{EPNP_MIN_POINTS, epnp};
 use super::p3p::p3p;
 use super::ransac::{
     Estimator, MinimalSolver, PREFIX_LEN, RansacOptions, Score, ScoreBound, ransac,
@@ -22,6 +22,24 @@ pub struct AbsolutePoseOptions {
     pub ransac: RansacOptions,
     /// Final refinement on the inliers.
     pub refine: RefineOptions,
+}
+
+impl AbsolutePoseOptions {
+    /// What the paper describes: RANSAC with EPnP on 6-point samples, exactly
+    /// 1000 iterations, inliers under 0.22°, no local optimisation
+    /// ([`RansacOptions::paper`]), and no Levenberg-Marquardt refinement: the
+    /// final pose is the EPnP refit on all inliers of the best model.
+    /// gucr's defaults add P3P sampling, local optimisation and LM, and are
+    /// more accurate.
+    pub fn paper() -> Self {
+        Self {
+            ransac: RansacOptions::paper(),
+            refine: RefineOptions {
+                enabled: false,
+                ..RefineOptions::default()
+            },
+        }
+    }
 }
 
 /// Figures that let a caller decide whether to trust a pose.
@@ -160,6 +178,24 @@ impl AbsolutePoseEstimator {
         )
     }
 
+    /// MSAC cost (`Σ min(sin² error, sin² threshold)`, the cost of
+    /// [`Estimator::score`]) of a model over the given correspondences.
+    fn subset_cost(&self, model: &Pose, bearings: &[Vector3<f64>], points: &[Vector3<f64>]) -> f64 {
+        bearings
+            .iter()
+            .zip(points)
+            .map(|(b, p)| {
+                let q = model.transform_point(p);
+                let norm2 = q.norm_squared();
+                if b.dot(&q) > 0.0 && norm2 > 0.0 {
+                    (b.cross(&q).norm_squared() / norm2).min(self.threshold_sin2)
+                } else {
+                    self.threshold_sin2
+                }
+            })
+            .sum()
+    }
+
     /// Converts a pose of the centred frame back to the input frame.
     fn uncentre(&self, model: &Pose) -> Pose {
         Pose::new(
@@ -286,7 +322,13 @@ impl Estimator for AbsolutePoseEstimator {
         // enough to improve the model, at a bounded cost on huge images.
         idx.truncate(LO_MAX_DATA);
         let (b, x) = self.gather(&idx);
-        let refined = refine_pose(model, &b, &x, &self.refine);
+        // EPnP on the inliers (the paper's non-minimal fit), kept when its
+        // MSAC cost on them beats the model's; then LM from the better one.
+        let start = match epnp(&b, &x) {
+            Ok(fit) if self.subset_cost(&fit, &b, &x) < self.subset_cost(model, &b, &x) => fit,
+            _ => *model,
+        };
+        let refined = refine_pose(&start, &b, &x, &self.refine);
         refined.pose.is_finite().then_some(refined.pose)
     }
 }
@@ -350,8 +392,10 @@ fn validate(
 }
 
 /// Estimates `camera_from_world` from bearings and world points: RANSAC with
-/// a minimal solver, local optimisation, then Levenberg-Marquardt refinement
-/// on the inliers with a robust loss.
+/// a minimal solver and local optimisation (EPnP on the inliers, then a few
+/// Levenberg-Marquardt steps), the EPnP refit on all inliers of the best
+/// model, then Levenberg-Marquardt refinement on the inliers with a robust
+/// loss. [`AbsolutePoseOptions::paper`] runs what the paper describes.
 ///
 /// ```
 /// use gucr_core::pose::{estimate_absolute_pose, AbsolutePoseOptions};
@@ -387,6 +431,24 @@ pub fn estimate_absolute_pose(
     let mut score = found.score;
     let mut refine_iterations = 0;
     let mut hessian_and_residuals = None;
+
+    // The refit: EPnP on all inliers of the best model (one O(N) solve).
+    // Before LM it is a starting point, kept when its MSAC cost over all data
+    // is lower. Without LM it is the final estimate, as in classic RANSAC
+    // (and the paper): the best sample's pose wins MSAC by selection among
+    // many, but the refit on hundreds of inliers is the more accurate one.
+    let idx = estimator.inlier_indices(&model);
+    if idx.len() >= EPNP_MIN_POINTS {
+        let (b, x) = estimator.gather(&idx);
+        if let Ok(fit) = epnp(&b, &x)
+            && let Some(fit_score) = estimator.score(&fit, &ScoreBound::NONE)
+            && (fit_score.cost < score.cost
+                || !options.refine.enabled && fit_score.inliers >= options.ransac.min_inliers)
+        {
+            model = fit;
+            score = fit_score;
+        }
+    }
 
     if options.refine.enabled {
         let idx = estimator.inlier_indices(&model);

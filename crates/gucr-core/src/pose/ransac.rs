@@ -128,10 +128,18 @@ impl Default for RansacOptions {
 }
 
 impl RansacOptions {
-    /// The paper's setting: exactly 1000 iterations, no adaptive stopping.
+    /// The paper's RANSAC: EPnP on 6-point samples, exactly 1000 iterations,
+    /// inliers under 0.22°, no adaptive stopping and no local optimisation.
+    /// See [`AbsolutePoseOptions::paper`](super::AbsolutePoseOptions::paper)
+    /// for the whole pipeline (no LM refinement either); gucr's defaults add
+    /// P3P sampling, adaptive stopping, local optimisation and LM.
     pub fn paper() -> Self {
         Self {
+            max_iterations: 1000,
+            threshold_deg: 0.22,
+            solver: MinimalSolver::Epnp { sample_size: 6 },
             adaptive: false,
+            local_optimisation: false,
             ..Self::default()
         }
     }

@@ -462,6 +462,73 @@ fn ransac_error_is_bounded_with_noise_and_outliers() {
 }
 
 #[test]
+fn paper_options_are_the_papers_ransac() {
+    let ransac = RansacOptions::paper();
+    assert_eq!(ransac.solver, MinimalSolver::Epnp { sample_size: 6 });
+    assert_eq!(ransac.max_iterations, 1000);
+    assert!((ransac.threshold_deg - 0.22).abs() < 1e-15);
+    assert!(!ransac.adaptive);
+    assert!(!ransac.local_optimisation);
+    assert!(ransac.validate().is_ok());
+    let whole = AbsolutePoseOptions::paper();
+    assert_eq!(whole.ransac, ransac);
+    assert!(!whole.refine.enabled, "the paper has no LM refinement");
+}
+
+#[test]
+fn paper_mode_recovers_the_pose_with_an_epnp_refit_on_all_inliers() {
+    for (k, coverage) in [
+        Coverage::Sphere,
+        Coverage::Pinhole(Camera::pinhole(640, 480, 500.0, 500.0, 320.0, 240.0)),
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        let spec = ProblemSpec {
+            n: 1000,
+            outlier_ratio: 0.3,
+            noise_deg: 0.05,
+            coverage,
+            ..ProblemSpec::default()
+        };
+        let problem = generate(&spec, 8100 + k as u64);
+        let result = estimate_absolute_pose(
+            &problem.bearings,
+            &problem.points,
+            &AbsolutePoseOptions::paper(),
+        )
+        .unwrap();
+        assert_eq!(result.iterations, 1000);
+        assert_eq!(result.refine_iterations, 0);
+        let rot = result.pose.rotation_error_deg(&problem.pose);
+        let pos = result.pose.position_error(&problem.pose);
+        assert!(
+            rot < 0.02 && pos < 0.02,
+            "{coverage:?}: rot {rot} pos {pos}"
+        );
+        // The final pose is EPnP on all inliers of the best model: refitting
+        // on the reported inliers (the refit's own, a few borderline ones
+        // apart) gives it back, far closer than the 6-point models differ.
+        let (b, x): (Vec<_>, Vec<_>) = result
+            .inliers
+            .iter()
+            .zip(problem.bearings.iter().zip(&problem.points))
+            .filter(|(inlier, _)| **inlier)
+            .map(|(_, (b, x))| (*b, *x))
+            .unzip();
+        let refit = epnp(&b, &x).unwrap();
+        let (d_rot, d_pos) = (
+            refit.rotation_error_deg(&result.pose),
+            refit.position_error(&result.pose),
+        );
+        assert!(
+            d_rot < 1e-4 && d_pos < 1e-3,
+            "{coverage:?}: not the EPnP refit on its inliers: {d_rot}° {d_pos}"
+        );
+    }
+}
+
+#[test]
 fn results_are_deterministic_for_a_seed() {
     let spec = ProblemSpec {
         n: 500,
