@@ -1,6 +1,8 @@
 //! The absolute-pose estimator for RANSAC, and the facade that composes
 //! validation, RANSAC, refinement and the quality figures.
 
+use std::sync::atomic::{AtomicUsize, Ordering};
+
 use nalgebra::{Matrix3, Matrix3x6, SymmetricEigen, Vector3};
 use serde::{Deserialize, Serialize};
 
@@ -105,7 +107,7 @@ impl Soa {
 /// World points are stored relative to their centroid so that scoring in
 /// far-from-origin coordinates (UTM, say) keeps its precision; models are
 /// poses of the centred frame and are shifted back at the end.
-#[derive(Debug, Clone)]
+#[derive(Debug)]
 pub struct AbsolutePoseEstimator {
     bearings: Soa,
     points: Soa,
@@ -116,6 +118,11 @@ pub struct AbsolutePoseEstimator {
     threshold_sin2: f64,
     solver: MinimalSolver,
     refine: RefineOptions,
+    /// The most inliers local optimisation has fitted EPnP on so far: EPnP
+    /// runs again only when a model's support has grown past it (RANSAC
+    /// calls local optimisation in a fixed order, so this stays
+    /// deterministic and independent of the thread count).
+    epnp_support: AtomicUsize,
 }
 
 impl AbsolutePoseEstimator {
@@ -146,6 +153,7 @@ impl AbsolutePoseEstimator {
                 max_iterations: 5,
                 ..options.refine.clone()
             },
+            epnp_support: AtomicUsize::new(0),
         }
     }
 
@@ -318,14 +326,20 @@ impl Estimator for AbsolutePoseEstimator {
         if idx.len() < 6 {
             return None;
         }
+        let support = idx.len();
         // Data are in random order, so the first inliers are a random subset:
         // enough to improve the model, at a bounded cost on huge images.
         idx.truncate(LO_MAX_DATA);
         let (b, x) = self.gather(&idx);
-        // EPnP on the inliers (the paper's non-minimal fit), kept when its
-        // MSAC cost on them beats the model's; then LM from the better one.
-        let start = match epnp(&b, &x) {
-            Ok(fit) if self.subset_cost(&fit, &b, &x) < self.subset_cost(model, &b, &x) => fit,
+        // EPnP on the inliers (the paper's non-minimal fit), when the support
+        // has grown since the last fit (a fit on the same inliers changes
+        // little and costs more than the LM steps), kept when its MSAC cost on
+        // them beats the model's; then LM from the better one.
+        let grown = self.epnp_support.fetch_max(support, Ordering::Relaxed) < support;
+        let start = match grown.then(|| epnp(&b, &x)) {
+            Some(Ok(fit)) if self.subset_cost(&fit, &b, &x) < self.subset_cost(model, &b, &x) => {
+                fit
+            }
             _ => *model,
         };
         let refined = refine_pose(&start, &b, &x, &self.refine);

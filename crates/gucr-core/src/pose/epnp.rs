@@ -580,15 +580,26 @@ pub(crate) fn align(world: &[Vector3<f64>], camera: &[Vector3<f64>]) -> Option<P
     pose.is_finite().then_some(pose)
 }
 
-/// Mean angle between bearings and the transformed points, radians.
+/// Points over which candidate poses are compared at most.
+const SELECTION_MAX_POINTS: usize = 256;
+
+/// The criterion candidate poses are compared by: the mean of `1 - cos` of
+/// the angle between bearings and transformed points (monotone in the angle,
+/// `π` for a point behind its bearing counts most), over at most
+/// [`SELECTION_MAX_POINTS`] evenly strided points, so that a large fit's
+/// candidates cost no more to compare than a small one's.
 fn mean_angular_error(pose: &Pose, bearings: &[Vector3<f64>], points: &[Vector3<f64>]) -> f64 {
-    let sum: f64 = bearings
-        .iter()
-        .zip(points)
-        .map(|(y, p)| {
-            let q = pose.transform_point(p);
-            y.cross(&q).norm().atan2(y.dot(&q))
-        })
-        .sum();
-    sum / bearings.len() as f64
+    let step = bearings.len().div_ceil(SELECTION_MAX_POINTS).max(1);
+    let (sum, count) =
+        bearings
+            .iter()
+            .zip(points)
+            .step_by(step)
+            .fold((0.0, 0usize), |(sum, count), (y, p)| {
+                let q = pose.transform_point(p);
+                let norm = q.norm();
+                let cos = if norm > 0.0 { y.dot(&q) / norm } else { -1.0 };
+                (sum + (1.0 - cos), count + 1)
+            });
+    sum / count as f64
 }

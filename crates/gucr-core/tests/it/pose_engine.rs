@@ -9,7 +9,8 @@ use gucr_core::pose::problems::{
     Coverage, Problem, ProblemSpec, generate, random_rotation, random_unit_vector,
 };
 use gucr_core::pose::{
-    AbsolutePoseOptions, MinimalSolver, RansacOptions, epnp, estimate_absolute_pose, p3p,
+    AbsolutePoseOptions, MinimalSolver, RansacOptions, RefineOptions, epnp, estimate_absolute_pose,
+    p3p, refine_pose,
 };
 use gucr_core::rng::Rng;
 
@@ -744,5 +745,264 @@ fn pixel_residual_is_more_accurate_for_pixel_noise_on_a_pinhole() {
     assert!(
         err_pixel[0] < err_angular[0] && err_pixel[1] < err_angular[1],
         "angular {err_angular:?}, pixel {err_pixel:?}"
+    );
+}
+
+#[test]
+fn ransac_error_is_bounded_with_noise_for_every_solver_and_0_to_90_percent_outliers() {
+    let solvers = [
+        MinimalSolver::P3p,
+        MinimalSolver::Epnp { sample_size: 4 },
+        MinimalSolver::Epnp { sample_size: 5 },
+        MinimalSolver::Epnp { sample_size: 6 },
+    ];
+    for (s, solver) in solvers.into_iter().enumerate() {
+        for (k, outliers) in [0.0, 0.3, 0.5, 0.7, 0.9].into_iter().enumerate() {
+            // At 90% outliers an all-inlier sample of s points has probability
+            // 0.1^s: 10^5 samples for 99.99% confidence with EPnP(5), 10^6-10^7
+            // with EPnP(6), too slow for a unit test; EPnP(4) (10^4.96) and P3P
+            // run it with adaptive stopping under a large cap.
+            if outliers > 0.8
+                && matches!(solver, MinimalSolver::Epnp { sample_size } if sample_size > 4)
+            {
+                continue;
+            }
+            let n = if outliers > 0.8 { 1000 } else { 400 };
+            let spec = ProblemSpec {
+                n,
+                outlier_ratio: outliers,
+                noise_deg: 0.05,
+                ..ProblemSpec::default()
+            };
+            let problem = generate(&spec, 9000 + 10 * s as u64 + k as u64);
+            let result = estimate_absolute_pose(
+                &problem.bearings,
+                &problem.points,
+                &options(solver, 300_000),
+            )
+            .unwrap();
+            let rot = result.pose.rotation_error_deg(&problem.pose);
+            let pos = result.pose.position_error(&problem.pose);
+            // 100-400 inliers with 0.05° noise at 2-50 m: hundredths of a
+            // degree and centimetres at worst.
+            assert!(
+                rot < 0.03 && pos < 0.03,
+                "{solver:?} {outliers}: rot {rot}° pos {pos}"
+            );
+            let truth = problem.is_inlier.iter().filter(|&&b| b).count();
+            assert!(
+                result.num_inliers >= truth * 97 / 100,
+                "{solver:?} {outliers}: {} inliers of {truth}",
+                result.num_inliers
+            );
+        }
+    }
+}
+
+#[test]
+fn ransac_with_epnp4_is_exact_at_90_percent_outliers() {
+    // One problem: ~10^5 EPnP samples take seconds.
+    for seed in 0..1u64 {
+        let spec = ProblemSpec {
+            n: 1000,
+            outlier_ratio: 0.9,
+            ..ProblemSpec::default()
+        };
+        let problem = generate(&spec, 9500 + seed);
+        // 0.1^4: ~10^5 samples for 99.99% confidence; adaptive stopping ends it.
+        let result = estimate_absolute_pose(
+            &problem.bearings,
+            &problem.points,
+            &options(MinimalSolver::Epnp { sample_size: 4 }, 300_000),
+        )
+        .unwrap();
+        let rot = result.pose.rotation_error_deg(&problem.pose);
+        let pos = result.pose.position_error(&problem.pose);
+        assert!(rot < 1e-6 && pos < 1e-6, "rot {rot} pos {pos}");
+        assert!(result.iterations < 300_000, "adaptive stopping must end it");
+        for (found, truth) in result.inliers.iter().zip(&problem.is_inlier) {
+            assert!(!truth || *found, "a true inlier was rejected");
+        }
+    }
+}
+
+/// Every solution of Grunert's distance equations for a P3P problem, found
+/// independently of Lambda Twist: `|d_i y_i - d_j y_j|² = |X_i - X_j|²`.
+/// `d2` and `d3` follow from `d1` through the (1,2) and (1,3) equations (two
+/// branches each); a dense scan of `d1` over each of the four branch pairs
+/// finds the sign changes of the (2,3) equation, refined by bisection.
+/// `None` when a root is too close to another or to a branch end (or a near
+/// double root) for the scan to count it with certainty.
+fn grunert_depths(y: &[Vector3<f64>; 3], x: &[Vector3<f64>; 3]) -> Option<Vec<[f64; 3]>> {
+    let (c12, c13) = (y[0].dot(&y[1]), y[0].dot(&y[2]));
+    let (d12, d13, d23) = (
+        (x[0] - x[1]).norm_squared(),
+        (x[0] - x[2]).norm_squared(),
+        (x[1] - x[2]).norm_squared(),
+    );
+    // Real d2 needs d1² (1 - c12²) <= d12, likewise for d3.
+    let d1_max = (d12 / (1.0 - c12 * c12))
+        .min(d13 / (1.0 - c13 * c13))
+        .sqrt();
+    let depths = |d1: f64, s2: f64, s3: f64| -> [f64; 3] {
+        let r2 = (d12 - d1 * d1 * (1.0 - c12 * c12)).max(0.0).sqrt();
+        let r3 = (d13 - d1 * d1 * (1.0 - c13 * c13)).max(0.0).sqrt();
+        [d1, d1 * c12 + s2 * r2, d1 * c13 + s3 * r3]
+    };
+    let f = |d: [f64; 3]| (y[1] * d[1] - y[2] * d[2]).norm_squared() - d23;
+    let steps = 20_000;
+    let mut roots = Vec::new();
+    for s2 in [1.0, -1.0] {
+        for s3 in [1.0, -1.0] {
+            let at = |i: usize| d1_max * i as f64 / steps as f64;
+            let mut prev = f(depths(at(0), s2, s3));
+            for i in 1..=steps {
+                let value = f(depths(at(i), s2, s3));
+                if prev.signum() != value.signum() {
+                    let (mut lo, mut hi) = (at(i - 1), at(i));
+                    for _ in 0..200 {
+                        let mid = 0.5 * (lo + hi);
+                        if f(depths(mid, s2, s3)).signum() == prev.signum() {
+                            lo = mid;
+                        } else {
+                            hi = mid;
+                        }
+                    }
+                    let d = depths(0.5 * (lo + hi), s2, s3);
+                    if i <= 2 || i + 2 >= steps {
+                        return None; // At a branch end: ambiguous.
+                    }
+                    if d.iter().all(|&v| v > 1e-9) {
+                        roots.push(d);
+                    }
+                } else if i >= 2 {
+                    // A near-tangency the scan could miss: refuse the configuration.
+                    let scale = d23.max(1e-12);
+                    if value.abs() < 1e-6 * scale && prev.abs() < 1e-6 * scale {
+                        return None;
+                    }
+                }
+                prev = value;
+            }
+        }
+    }
+    Some(roots)
+}
+
+#[test]
+fn p3p_returns_every_real_solution() {
+    let mut counts = [0usize; 5];
+    let mut checked = 0;
+    for seed in 0..600u64 {
+        let mut rng = Rng::new(20_000 + seed);
+        // A narrow cone of three points (where P3P has several solutions
+        // most often), or the whole sphere, at random depths.
+        let narrow = seed % 2 == 0;
+        let axis = random_unit_vector(&mut rng);
+        let y: [Vector3<f64>; 3] = std::array::from_fn(|_| {
+            if narrow {
+                (axis + random_unit_vector(&mut rng) * 0.3).normalize()
+            } else {
+                random_unit_vector(&mut rng)
+            }
+        });
+        let truth = Pose::from_centre(
+            random_rotation(&mut rng),
+            random_unit_vector(&mut rng) * 5.0,
+        );
+        let world_from_camera = truth.inverse();
+        let x: [Vector3<f64>; 3] = std::array::from_fn(|i| {
+            world_from_camera.transform_point(&(y[i] * (2.0 + 20.0 * rng.unit_f64())))
+        });
+        let Some(expected) = grunert_depths(&y, &x) else {
+            continue;
+        };
+        let mut solutions = Vec::new();
+        p3p(&y, &x, &mut solutions);
+        // Every returned solution maps all three points onto their bearings.
+        for pose in &solutions {
+            for i in 0..3 {
+                let q = pose.transform_point(&x[i]);
+                let angle = y[i].cross(&q).norm().atan2(y[i].dot(&q));
+                assert!(angle < 1e-9, "seed {seed}: residual {angle} rad");
+            }
+        }
+        // And every solution of the distance equations is among them.
+        assert_eq!(
+            solutions.len(),
+            expected.len(),
+            "seed {seed}: P3P returned {} solutions, Grunert's equations have {}",
+            solutions.len(),
+            expected.len()
+        );
+        for d in &expected {
+            assert!(
+                solutions.iter().any(|pose| (0..3).all(|i| {
+                    (pose.transform_point(&x[i]).norm() - d[i]).abs() < 1e-6 * d[i].max(1.0)
+                })),
+                "seed {seed}: the solution with depths {d:?} is missing"
+            );
+        }
+        counts[expected.len()] += 1;
+        checked += 1;
+    }
+    assert!(
+        checked >= 500,
+        "only {checked} configurations were unambiguous"
+    );
+    assert!(
+        counts[3] + counts[4] >= 10 && counts[4] >= 1,
+        "too few configurations with 3 or 4 solutions: {counts:?}"
+    );
+}
+
+#[test]
+fn refinement_with_gross_outliers_in_its_input_stays_accurate() {
+    let spec = ProblemSpec {
+        n: 300,
+        noise_deg: 0.05,
+        ..ProblemSpec::default()
+    };
+    let problem = generate(&spec, 31);
+    let mut rng = Rng::new(32);
+    let mut bearings = problem.bearings.clone();
+    // 20 of the 300 "inliers" are gross outliers: random bearings.
+    for b in bearings.iter_mut().take(20) {
+        *b = random_unit_vector(&mut rng);
+    }
+    // Start 0.5° and 20 cm away from the truth.
+    let start = Pose::new(
+        nalgebra::Rotation3::from_scaled_axis(
+            Vector3::new(0.3, -0.2, 0.4).normalize() * 0.5f64.to_radians(),
+        ) * problem.pose.rotation,
+        problem.pose.translation + Vector3::new(0.1, -0.15, 0.07),
+    );
+    let cauchy = refine_pose(
+        &start,
+        &bearings,
+        &problem.points,
+        &RefineOptions::default(),
+    );
+    let rot = cauchy.pose.rotation_error_deg(&problem.pose);
+    let pos = cauchy.pose.position_error(&problem.pose);
+    assert!(
+        rot < 0.01 && pos < 0.01,
+        "Cauchy loss: rot {rot}° pos {pos}"
+    );
+    // The same with a loss so wide it is quadratic: the outliers pull it off,
+    // which is what the robust loss prevents.
+    let quadratic = refine_pose(
+        &start,
+        &bearings,
+        &problem.points,
+        &RefineOptions {
+            loss_scale_deg: 1e4,
+            ..RefineOptions::default()
+        },
+    );
+    let rot_q = quadratic.pose.rotation_error_deg(&problem.pose);
+    assert!(
+        rot_q > 5.0 * rot.max(1e-3),
+        "quadratic loss: rot {rot_q}° vs Cauchy {rot}°"
     );
 }
