@@ -406,10 +406,11 @@ fn validate(
 }
 
 /// Estimates `camera_from_world` from bearings and world points: RANSAC with
-/// a minimal solver and local optimisation (EPnP on the inliers, then a few
-/// Levenberg-Marquardt steps), the EPnP refit on all inliers of the best
-/// model, then Levenberg-Marquardt refinement on the inliers with a robust
-/// loss. [`AbsolutePoseOptions::paper`] runs what the paper describes.
+/// a minimal solver and local optimisation (EPnP on the inliers when their
+/// number grew, then a few Levenberg-Marquardt steps), an EPnP refit on the
+/// inliers of the best model, then Levenberg-Marquardt refinement on the
+/// inliers with a robust loss. Without LM (`refine.enabled = false`) the EPnP
+/// refit on all inliers is the result. [`AbsolutePoseOptions::paper`] runs what the paper describes.
 ///
 /// ```
 /// use gucr_core::pose::{estimate_absolute_pose, AbsolutePoseOptions};
@@ -446,13 +447,21 @@ pub fn estimate_absolute_pose(
     let mut refine_iterations = 0;
     let mut hessian_and_residuals = None;
 
-    // The refit: EPnP on all inliers of the best model (one O(N) solve).
-    // Before LM it is a starting point, kept when its MSAC cost over all data
-    // is lower. Without LM it is the final estimate, as in classic RANSAC
+    // The refit: EPnP on the inliers of the best model (one O(N) solve).
+    // Before LM it is a starting point, fitted on at most LO_MAX_DATA random
+    // inliers and kept when its MSAC cost over all data is lower. Without LM it is the final estimate, as in classic RANSAC
     // (and the paper): the best sample's pose wins MSAC by selection among
     // many, but the refit on hundreds of inliers is the more accurate one.
-    let idx = estimator.inlier_indices(&model);
-    if idx.len() >= EPNP_MIN_POINTS {
+    let mut idx = estimator.inlier_indices(&model);
+    // Local optimisation already started LM from an EPnP fit on this many
+    // inliers or more: a refit on the same support adds nothing before LM.
+    let fitted =
+        options.refine.enabled && estimator.epnp_support.load(Ordering::Relaxed) >= idx.len();
+    if options.refine.enabled {
+        // A starting point for LM needs no more than LO's random subset.
+        idx.truncate(LO_MAX_DATA);
+    }
+    if !fitted && idx.len() >= EPNP_MIN_POINTS {
         let (b, x) = estimator.gather(&idx);
         if let Ok(fit) = epnp(&b, &x)
             && let Some(fit_score) = estimator.score(&fit, &ScoreBound::NONE)

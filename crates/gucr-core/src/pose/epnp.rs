@@ -187,6 +187,7 @@ fn general(
 
     let l = distance_matrix(&v);
     let rho = control_distances(&controls);
+    let weights = Weights::new(&alphas);
 
     let candidates = [
         betas_one(&l, &rho),
@@ -199,7 +200,10 @@ fn general(
         .flatten()
         .filter_map(|betas| {
             let betas = gauss_newton_betas(&l, &rho, betas);
-            pose_from_betas(&v, &betas, &alphas, bearings, points)
+            let x = v[0] * betas[0] + v[1] * betas[1] + v[2] * betas[2] + v[3] * betas[3];
+            let controls_cam: [Vector3<f64>; 4] =
+                std::array::from_fn(|j| x.fixed_rows::<3>(3 * j).into_owned());
+            weights.signed_alignment(&controls, &controls_cam, bearings, points)
         })
         .collect()
 }
@@ -232,11 +236,9 @@ fn planar(
             Vector3::new(1.0 - a1 - a2, a1, a2)
         })
         .collect();
-    // The world points the weights describe (on the plane).
-    let in_plane: Vec<Vector3<f64>> = alphas
-        .iter()
-        .map(|a| controls[0] * a[0] + controls[1] * a[1] + controls[2] * a[2])
-        .collect();
+    // The alignment is of the points the weights describe: the world points
+    // projected onto their plane.
+    let weights = Weights::new(&alphas);
 
     // Normal matrix Σ (α αᵀ) ⊗ (I - y yᵀ), 9x9.
     let mut mtm = Matrix9::zeros();
@@ -327,11 +329,7 @@ fn planar(
             let x = v[0] * betas[0] + v[1] * betas[1] + v[2] * betas[2];
             let controls_cam: [Vector3<f64>; 3] =
                 std::array::from_fn(|j| x.fixed_rows::<3>(3 * j).into_owned());
-            let points_cam: Vec<Vector3<f64>> = alphas
-                .iter()
-                .map(|a| controls_cam[0] * a[0] + controls_cam[1] * a[1] + controls_cam[2] * a[2])
-                .collect();
-            signed_alignment(&in_plane, points_cam, bearings, points)
+            weights.signed_alignment(&controls, &controls_cam, bearings, points)
         })
         .collect()
 }
@@ -522,62 +520,71 @@ fn gauss_newton_betas(l: &Matrix6x10, rho: &Vector6<f64>, mut betas: Vector4<f64
     betas
 }
 
-/// Camera-frame control points from betas, then the pose by alignment.
-fn pose_from_betas(
-    v: &[Vector12; 4],
-    betas: &Vector4<f64>,
-    alphas: &[Vector4<f64>],
-    bearings: &[Vector3<f64>],
-    points: &[Vector3<f64>],
-) -> Option<Pose> {
-    let x = v[0] * betas[0] + v[1] * betas[1] + v[2] * betas[2] + v[3] * betas[3];
-    let controls_cam: [Vector3<f64>; 4] =
-        std::array::from_fn(|j| x.fixed_rows::<3>(3 * j).into_owned());
-    let points_cam: Vec<Vector3<f64>> = alphas
-        .iter()
-        .map(|a| controls_cam.iter().zip(a.iter()).map(|(c, w)| c * *w).sum())
-        .collect();
-    signed_alignment(points, points_cam, bearings, points)
+/// The second moments of the barycentric weights, `G = Σ α αᵀ` and their
+/// mean: with them the least-squares alignment of all points, `Σ α_i C_j`
+/// in both frames, costs O(1) per candidate instead of O(N).
+struct Weights<const K: usize> {
+    /// `Σ_i α_i α_iᵀ - N ᾱ ᾱᵀ` (the centred second moments).
+    centred: SMatrix<f64, K, K>,
+    /// `ᾱ`.
+    mean: SVector<f64, K>,
 }
 
-/// The pose aligning `world` with `points_cam` or with its negation, whichever
-/// puts the points along their bearings (scored on `points`).
-fn signed_alignment(
-    world: &[Vector3<f64>],
-    points_cam: Vec<Vector3<f64>>,
-    bearings: &[Vector3<f64>],
-    points: &[Vector3<f64>],
-) -> Option<Pose> {
-    // Depths must be positive along the bearings. The null-space solution is
-    // defined up to sign: with few points both signs can put some points
-    // behind, so both are aligned and the one with the smaller error is kept.
-    let flipped: Vec<Vector3<f64>> = points_cam.iter().map(|p| -p).collect();
-    [points_cam, flipped]
-        .iter()
-        .filter_map(|cam| align(world, cam))
-        .map(|pose| (mean_angular_error(&pose, bearings, points), pose))
-        .filter(|(e, _)| e.is_finite())
-        .min_by(|a, b| a.0.total_cmp(&b.0))
-        .map(|(_, pose)| pose)
-}
+impl<const K: usize> Weights<K> {
+    fn new(alphas: &[SVector<f64, K>]) -> Self {
+        let n = alphas.len() as f64;
+        let mut second = SMatrix::<f64, K, K>::zeros();
+        let mut sum = SVector::<f64, K>::zeros();
+        for a in alphas {
+            second += a * a.transpose();
+            sum += a;
+        }
+        let mean = sum / n;
+        Self {
+            centred: second - mean * mean.transpose() * n,
+            mean,
+        }
+    }
 
-/// The rigid transform (no scale) taking `world` to `camera` in least squares
-/// (Kabsch / Umeyama without scale).
-pub(crate) fn align(world: &[Vector3<f64>], camera: &[Vector3<f64>]) -> Option<Pose> {
-    let n = world.len() as f64;
-    let cw = world.iter().sum::<Vector3<f64>>() / n;
-    let cc = camera.iter().sum::<Vector3<f64>>() / n;
-    let mut cov = Matrix3::zeros();
-    for (w, c) in world.iter().zip(camera) {
-        cov += (c - cc) * (w - cw).transpose();
+    /// The rigid transform (no scale) taking the points `Σ α_i C^w` to
+    /// `Σ α_i C^c` in least squares (Kabsch), from the control points only.
+    fn align(&self, world: &[Vector3<f64>; K], camera: &[Vector3<f64>; K]) -> Option<Pose> {
+        let mut cov = Matrix3::zeros();
+        for (j, c) in camera.iter().enumerate() {
+            for (k, w) in world.iter().enumerate() {
+                cov += c * w.transpose() * self.centred[(j, k)];
+            }
+        }
+        if !cov.iter().all(|v| v.is_finite()) {
+            return None;
+        }
+        let cc: Vector3<f64> = (0..K).map(|j| camera[j] * self.mean[j]).sum();
+        let cw: Vector3<f64> = (0..K).map(|j| world[j] * self.mean[j]).sum();
+        let r = nearest_rotation(&cov);
+        let pose = Pose::new(r, cc - r * cw);
+        pose.is_finite().then_some(pose)
     }
-    if !cov.iter().all(|v| v.is_finite()) {
-        return None;
+
+    /// The pose from camera-frame control points or their negation, whichever
+    /// puts the points along their bearings (scored on `points`). The
+    /// null-space solution is defined up to sign, and with few points both
+    /// signs can put some points behind, so both are aligned.
+    fn signed_alignment(
+        &self,
+        world: &[Vector3<f64>; K],
+        camera: &[Vector3<f64>; K],
+        bearings: &[Vector3<f64>],
+        points: &[Vector3<f64>],
+    ) -> Option<Pose> {
+        let flipped = camera.map(|c| -c);
+        [camera, &flipped]
+            .into_iter()
+            .filter_map(|cam| self.align(world, cam))
+            .map(|pose| (mean_angular_error(&pose, bearings, points), pose))
+            .filter(|(e, _)| e.is_finite())
+            .min_by(|a, b| a.0.total_cmp(&b.0))
+            .map(|(_, pose)| pose)
     }
-    let r = nearest_rotation(&cov);
-    let t = cc - r * cw;
-    let pose = Pose::new(r, t);
-    pose.is_finite().then_some(pose)
 }
 
 /// Points over which candidate poses are compared at most.
