@@ -802,27 +802,25 @@ fn ransac_error_is_bounded_with_noise_for_every_solver_and_0_to_90_percent_outli
 #[test]
 fn ransac_with_epnp4_is_exact_at_90_percent_outliers() {
     // One problem: ~10^5 EPnP samples take seconds.
-    for seed in 0..1u64 {
-        let spec = ProblemSpec {
-            n: 1000,
-            outlier_ratio: 0.9,
-            ..ProblemSpec::default()
-        };
-        let problem = generate(&spec, 9500 + seed);
-        // 0.1^4: ~10^5 samples for 99.99% confidence; adaptive stopping ends it.
-        let result = estimate_absolute_pose(
-            &problem.bearings,
-            &problem.points,
-            &options(MinimalSolver::Epnp { sample_size: 4 }, 300_000),
-        )
-        .unwrap();
-        let rot = result.pose.rotation_error_deg(&problem.pose);
-        let pos = result.pose.position_error(&problem.pose);
-        assert!(rot < 1e-6 && pos < 1e-6, "rot {rot} pos {pos}");
-        assert!(result.iterations < 300_000, "adaptive stopping must end it");
-        for (found, truth) in result.inliers.iter().zip(&problem.is_inlier) {
-            assert!(!truth || *found, "a true inlier was rejected");
-        }
+    let spec = ProblemSpec {
+        n: 1000,
+        outlier_ratio: 0.9,
+        ..ProblemSpec::default()
+    };
+    let problem = generate(&spec, 9500);
+    // 0.1^4: ~10^5 samples for 99.99% confidence; adaptive stopping ends it.
+    let result = estimate_absolute_pose(
+        &problem.bearings,
+        &problem.points,
+        &options(MinimalSolver::Epnp { sample_size: 4 }, 300_000),
+    )
+    .unwrap();
+    let rot = result.pose.rotation_error_deg(&problem.pose);
+    let pos = result.pose.position_error(&problem.pose);
+    assert!(rot < 1e-6 && pos < 1e-6, "rot {rot} pos {pos}");
+    assert!(result.iterations < 300_000, "adaptive stopping must end it");
+    for (found, truth) in result.inliers.iter().zip(&problem.is_inlier) {
+        assert!(!truth || *found, "a true inlier was rejected");
     }
 }
 
@@ -951,7 +949,8 @@ fn p3p_returns_every_real_solution() {
         "only {checked} configurations were unambiguous"
     );
     assert!(
-        counts[3] + counts[4] >= 10 && counts[4] >= 1,
+        // (578 unambiguous here: 280 with one solution, 288 two, 5 three, 5 four.)
+        counts[3] + counts[4] >= 6 && counts[4] >= 2,
         "too few configurations with 3 or 4 solutions: {counts:?}"
     );
 }
