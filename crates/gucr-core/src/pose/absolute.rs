@@ -119,7 +119,7 @@ pub struct AbsolutePoseEstimator {
     solver: MinimalSolver,
     refine: RefineOptions,
     /// The most inliers local optimisation has fitted EPnP on so far: EPnP
-    /// runs again only when a model's support has grown past it (RANSAC
+    /// runs again only when a new best model's support has grown past it (RANSAC
     /// calls local optimisation in a fixed order, so this stays
     /// deterministic and independent of the thread count).
     epnp_support: AtomicUsize,
@@ -321,7 +321,7 @@ impl Estimator for AbsolutePoseEstimator {
         Some(Score { inliers, cost })
     }
 
-    fn refine(&self, model: &Pose) -> Option<Pose> {
+    fn refine(&self, model: &Pose, step: usize) -> Option<Pose> {
         let mut idx = self.inlier_indices(model);
         if idx.len() < 6 {
             return None;
@@ -331,11 +331,12 @@ impl Estimator for AbsolutePoseEstimator {
         // enough to improve the model, at a bounded cost on huge images.
         idx.truncate(LO_MAX_DATA);
         let (b, x) = self.gather(&idx);
-        // EPnP on the inliers (the paper's non-minimal fit), when the support
-        // has grown since the last fit (a fit on the same inliers changes
-        // little and costs more than the LM steps), kept when its MSAC cost on
-        // them beats the model's; then LM from the better one.
-        let grown = self.epnp_support.fetch_max(support, Ordering::Relaxed) < support;
+        // EPnP on the inliers (the paper's non-minimal fit), on the first
+        // step of a local optimisation whose support has grown past every
+        // earlier fit (a refit on nearly the same inliers changes little and
+        // costs more than the LM steps), kept when its MSAC cost on them
+        // beats the model's; then LM from the better one.
+        let grown = step == 0 && self.epnp_support.fetch_max(support, Ordering::Relaxed) < support;
         let start = match grown.then(|| epnp(&b, &x)) {
             Some(Ok(fit)) if self.subset_cost(&fit, &b, &x) < self.subset_cost(model, &b, &x) => {
                 fit

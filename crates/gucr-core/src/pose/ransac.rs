@@ -80,7 +80,10 @@ pub trait Estimator: Sync {
     fn score(&self, model: &Self::Model, bound: &ScoreBound) -> Option<Score>;
 
     /// Local optimisation: a better model from this model's inliers, or `None`.
-    fn refine(&self, model: &Self::Model) -> Option<Self::Model>;
+    /// `step` counts the refinements of one new best model: 0 for the first,
+    /// then 1, 2, ... while each improves on the last (an estimator may run
+    /// its costlier non-minimal fit on the first step only).
+    fn refine(&self, model: &Self::Model, step: usize) -> Option<Self::Model>;
 }
 
 /// RANSAC settings. Defaults are the paper's (1000 iterations, 0.22°) with
@@ -336,8 +339,8 @@ fn local_optimisation<E: Estimator>(
     iteration: usize,
     mut model: E::Model,
 ) -> (Score, usize, E::Model) {
-    for _ in 0..3 {
-        let Some(candidate) = estimator.refine(&model) else {
+    for step in 0..3 {
+        let Some(candidate) = estimator.refine(&model, step) else {
             break;
         };
         let Some(new_score) = estimator.score(&candidate, &ScoreBound::NONE) else {
@@ -435,7 +438,7 @@ mod tests {
             }
             Some(score)
         }
-        fn refine(&self, _: &(f64, f64)) -> Option<(f64, f64)> {
+        fn refine(&self, _: &(f64, f64), _: usize) -> Option<(f64, f64)> {
             None
         }
     }
