@@ -1,10 +1,12 @@
 //! The absolute-pose estimator for RANSAC, and the facade that composes
 //! validation, RANSAC, refinement and the quality figures.
 
+use std::sync::atomic::{AtomicUsize, Ordering};
+
 use nalgebra::{Matrix3, Matrix3x6, SymmetricEigen, Vector3};
 use serde::{Deserialize, Serialize};
 
-use super::epnp::epnp;
+use super::epnp::{EPNP_MIN_POINTS, epnp};
 use super::p3p::p3p;
 use super::ransac::{
     Estimator, MinimalSolver, PREFIX_LEN, RansacOptions, Score, ScoreBound, ransac,
@@ -22,6 +24,24 @@ pub struct AbsolutePoseOptions {
     pub ransac: RansacOptions,
     /// Final refinement on the inliers.
     pub refine: RefineOptions,
+}
+
+impl AbsolutePoseOptions {
+    /// What the paper describes: RANSAC with EPnP on 6-point samples, exactly
+    /// 1000 iterations, inliers under 0.22°, no local optimisation
+    /// ([`RansacOptions::paper`]), and no Levenberg-Marquardt refinement: the
+    /// final pose is the EPnP refit on all inliers of the best model.
+    /// gucr's defaults add P3P sampling, local optimisation and LM, and are
+    /// more accurate.
+    pub fn paper() -> Self {
+        Self {
+            ransac: RansacOptions::paper(),
+            refine: RefineOptions {
+                enabled: false,
+                ..RefineOptions::default()
+            },
+        }
+    }
 }
 
 /// Figures that let a caller decide whether to trust a pose.
@@ -87,7 +107,7 @@ impl Soa {
 /// World points are stored relative to their centroid so that scoring in
 /// far-from-origin coordinates (UTM, say) keeps its precision; models are
 /// poses of the centred frame and are shifted back at the end.
-#[derive(Debug, Clone)]
+#[derive(Debug)]
 pub struct AbsolutePoseEstimator {
     bearings: Soa,
     points: Soa,
@@ -98,6 +118,11 @@ pub struct AbsolutePoseEstimator {
     threshold_sin2: f64,
     solver: MinimalSolver,
     refine: RefineOptions,
+    /// The most inliers local optimisation has fitted EPnP on so far: EPnP
+    /// runs again only when a new best model's support has grown past it (RANSAC
+    /// calls local optimisation in a fixed order, so this stays
+    /// deterministic and independent of the thread count).
+    epnp_support: AtomicUsize,
 }
 
 impl AbsolutePoseEstimator {
@@ -128,6 +153,7 @@ impl AbsolutePoseEstimator {
                 max_iterations: 5,
                 ..options.refine.clone()
             },
+            epnp_support: AtomicUsize::new(0),
         }
     }
 
@@ -158,6 +184,24 @@ impl AbsolutePoseEstimator {
             indices.iter().map(|&i| self.bearings.get(i)).collect(),
             indices.iter().map(|&i| self.points.get(i)).collect(),
         )
+    }
+
+    /// MSAC cost (`Σ min(sin² error, sin² threshold)`, the cost of
+    /// [`Estimator::score`]) of a model over the given correspondences.
+    fn subset_cost(&self, model: &Pose, bearings: &[Vector3<f64>], points: &[Vector3<f64>]) -> f64 {
+        bearings
+            .iter()
+            .zip(points)
+            .map(|(b, p)| {
+                let q = model.transform_point(p);
+                let norm2 = q.norm_squared();
+                if b.dot(&q) > 0.0 && norm2 > 0.0 {
+                    (b.cross(&q).norm_squared() / norm2).min(self.threshold_sin2)
+                } else {
+                    self.threshold_sin2
+                }
+            })
+            .sum()
     }
 
     /// Converts a pose of the centred frame back to the input frame.
@@ -277,16 +321,29 @@ impl Estimator for AbsolutePoseEstimator {
         Some(Score { inliers, cost })
     }
 
-    fn refine(&self, model: &Pose) -> Option<Pose> {
+    fn refine(&self, model: &Pose, step: usize) -> Option<Pose> {
         let mut idx = self.inlier_indices(model);
         if idx.len() < 6 {
             return None;
         }
+        let support = idx.len();
         // Data are in random order, so the first inliers are a random subset:
         // enough to improve the model, at a bounded cost on huge images.
         idx.truncate(LO_MAX_DATA);
         let (b, x) = self.gather(&idx);
-        let refined = refine_pose(model, &b, &x, &self.refine);
+        // EPnP on the inliers (the paper's non-minimal fit), on the first
+        // step of a local optimisation whose support has grown past every
+        // earlier fit (a refit on nearly the same inliers changes little and
+        // costs more than the LM steps), kept when its MSAC cost on them
+        // beats the model's; then LM from the better one.
+        let grown = step == 0 && self.epnp_support.fetch_max(support, Ordering::Relaxed) < support;
+        let start = match grown.then(|| epnp(&b, &x)) {
+            Some(Ok(fit)) if self.subset_cost(&fit, &b, &x) < self.subset_cost(model, &b, &x) => {
+                fit
+            }
+            _ => *model,
+        };
+        let refined = refine_pose(&start, &b, &x, &self.refine);
         refined.pose.is_finite().then_some(refined.pose)
     }
 }
@@ -350,8 +407,11 @@ fn validate(
 }
 
 /// Estimates `camera_from_world` from bearings and world points: RANSAC with
-/// a minimal solver, local optimisation, then Levenberg-Marquardt refinement
-/// on the inliers with a robust loss.
+/// a minimal solver and local optimisation (EPnP on the inliers when their
+/// number grew, then a few Levenberg-Marquardt steps), an EPnP refit on the
+/// inliers of the best model, then Levenberg-Marquardt refinement on the
+/// inliers with a robust loss. Without LM (`refine.enabled = false`) the EPnP
+/// refit on all inliers is the result. [`AbsolutePoseOptions::paper`] runs what the paper describes.
 ///
 /// ```
 /// use gucr_core::pose::{estimate_absolute_pose, AbsolutePoseOptions};
@@ -387,6 +447,32 @@ pub fn estimate_absolute_pose(
     let mut score = found.score;
     let mut refine_iterations = 0;
     let mut hessian_and_residuals = None;
+
+    // The refit: EPnP on the inliers of the best model (one O(N) solve).
+    // Before LM it is a starting point, fitted on at most LO_MAX_DATA random
+    // inliers and kept when its MSAC cost over all data is lower. Without LM it is the final estimate, as in classic RANSAC
+    // (and the paper): the best sample's pose wins MSAC by selection among
+    // many, but the refit on hundreds of inliers is the more accurate one.
+    let mut idx = estimator.inlier_indices(&model);
+    // Local optimisation already started LM from an EPnP fit on this many
+    // inliers or more: a refit on the same support adds nothing before LM.
+    let fitted =
+        options.refine.enabled && estimator.epnp_support.load(Ordering::Relaxed) >= idx.len();
+    if options.refine.enabled {
+        // A starting point for LM needs no more than LO's random subset.
+        idx.truncate(LO_MAX_DATA);
+    }
+    if !fitted && idx.len() >= EPNP_MIN_POINTS {
+        let (b, x) = estimator.gather(&idx);
+        if let Ok(fit) = epnp(&b, &x)
+            && let Some(fit_score) = estimator.score(&fit, &ScoreBound::NONE)
+            && (fit_score.cost < score.cost
+                || !options.refine.enabled && fit_score.inliers >= options.ransac.min_inliers)
+        {
+            model = fit;
+            score = fit_score;
+        }
+    }
 
     if options.refine.enabled {
         let idx = estimator.inlier_indices(&model);

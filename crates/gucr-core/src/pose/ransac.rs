@@ -80,7 +80,10 @@ pub trait Estimator: Sync {
     fn score(&self, model: &Self::Model, bound: &ScoreBound) -> Option<Score>;
 
     /// Local optimisation: a better model from this model's inliers, or `None`.
-    fn refine(&self, model: &Self::Model) -> Option<Self::Model>;
+    /// `step` counts the refinements of one new best model: 0 for the first,
+    /// then 1, 2, ... while each improves on the last (an estimator may run
+    /// its costlier non-minimal fit on the first step only).
+    fn refine(&self, model: &Self::Model, step: usize) -> Option<Self::Model>;
 }
 
 /// RANSAC settings. Defaults are the paper's (1000 iterations, 0.22°) with
@@ -128,10 +131,18 @@ impl Default for RansacOptions {
 }
 
 impl RansacOptions {
-    /// The paper's setting: exactly 1000 iterations, no adaptive stopping.
+    /// The paper's RANSAC: EPnP on 6-point samples, exactly 1000 iterations,
+    /// inliers under 0.22°, no adaptive stopping and no local optimisation.
+    /// See [`AbsolutePoseOptions::paper`](super::AbsolutePoseOptions::paper)
+    /// for the whole pipeline (no LM refinement either); gucr's defaults add
+    /// P3P sampling, adaptive stopping, local optimisation and LM.
     pub fn paper() -> Self {
         Self {
+            max_iterations: 1000,
+            threshold_deg: 0.22,
+            solver: MinimalSolver::Epnp { sample_size: 6 },
             adaptive: false,
+            local_optimisation: false,
             ..Self::default()
         }
     }
@@ -141,6 +152,16 @@ impl RansacOptions {
         let bad = |name, reason: String| Err(GeometryError::InvalidOption { name, reason });
         if self.max_iterations == 0 {
             return bad("max_iterations", "must be at least 1".into());
+        }
+        if self.min_iterations > self.max_iterations {
+            return bad(
+                "min_iterations",
+                format!(
+                    "must not exceed max_iterations: min_iterations {} > max_iterations {}; \
+                     lower min_iterations or raise max_iterations",
+                    self.min_iterations, self.max_iterations
+                ),
+            );
         }
         if !(self.threshold_deg.is_finite()
             && self.threshold_deg > 0.0
@@ -249,7 +270,11 @@ pub fn ransac<E: Estimator>(
             && let Some((score, _, _)) = &best
         {
             let needed = adaptive_iterations(score.inliers, n, s, options.confidence);
-            required = needed.clamp(options.min_iterations.max(1), options.max_iterations);
+            // max(min).min(max) rather than clamp: never panics, and the
+            // upper bound wins should the options not have been validated.
+            required = needed
+                .max(options.min_iterations.max(1))
+                .min(options.max_iterations.max(1));
         }
     }
     best.map(|(score, _, model)| RansacOutput {
@@ -314,8 +339,8 @@ fn local_optimisation<E: Estimator>(
     iteration: usize,
     mut model: E::Model,
 ) -> (Score, usize, E::Model) {
-    for _ in 0..3 {
-        let Some(candidate) = estimator.refine(&model) else {
+    for step in 0..3 {
+        let Some(candidate) = estimator.refine(&model, step) else {
             break;
         };
         let Some(new_score) = estimator.score(&candidate, &ScoreBound::NONE) else {
@@ -413,7 +438,7 @@ mod tests {
             }
             Some(score)
         }
-        fn refine(&self, _: &(f64, f64)) -> Option<(f64, f64)> {
+        fn refine(&self, _: &(f64, f64), _: usize) -> Option<(f64, f64)> {
             None
         }
     }
@@ -511,5 +536,30 @@ mod tests {
             ..RansacOptions::default()
         };
         assert!(bad.validate().is_err());
+        let bad = RansacOptions {
+            max_iterations: 100,
+            min_iterations: 2000,
+            ..RansacOptions::default()
+        };
+        let Err(GeometryError::InvalidOption { name, reason }) = bad.validate() else {
+            panic!("min_iterations > max_iterations must be rejected");
+        };
+        assert_eq!(name, "min_iterations");
+        assert!(
+            reason.contains("2000") && reason.contains("100"),
+            "{reason}"
+        );
+    }
+
+    #[test]
+    fn unvalidated_min_above_max_does_not_panic() {
+        let est = line_problem();
+        let opts = RansacOptions {
+            max_iterations: 50,
+            min_iterations: 500,
+            ..RansacOptions::default()
+        };
+        let out = ransac(&est, &opts).unwrap();
+        assert!(out.iterations <= 64, "{}", out.iterations);
     }
 }
