@@ -1,5 +1,5 @@
 //! A training dataset whose targets come from a cuboid map (the paper's
-//! approximate maps): `gucr targets` and `gucr.cuboid_target_dataset`.
+//! approximate maps), behind `gucr targets` (per image: `gucr.cuboid_targets`).
 //!
 //! The new dataset has the layout of its source (see [`crate::dataset`]):
 //! the same `camera.json`, `labels.json`, `poses.json`, RGB and label images

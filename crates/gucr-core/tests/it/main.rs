@@ -22,6 +22,7 @@ mod model_ortlib;
 mod model_pipeline;
 mod model_preprocess;
 mod pose_engine;
+mod pose_properties;
 mod synth_render;
 mod targets_bench;
 mod targets_projection;
