@@ -29,10 +29,8 @@ use nalgebra::{
 use crate::error::GeometryError;
 use crate::rigid::{Pose, nearest_rotation};
 
-type Matrix12 = SMatrix<f64, 12, 12>;
 type Vector12 = SVector<f64, 12>;
 type Matrix6x10 = SMatrix<f64, 6, 10>;
-type Matrix9 = SMatrix<f64, 9, 9>;
 type Vector9 = SVector<f64, 9>;
 
 /// Minimum number of correspondences.
@@ -160,24 +158,7 @@ fn general(
         })
         .collect();
 
-    // Normal matrix Σ (α αᵀ) ⊗ (I - y yᵀ).
-    let mut mtm = Matrix12::zeros();
-    for (alpha, y) in alphas.iter().zip(bearings) {
-        let projector = Matrix3::identity() - y * y.transpose();
-        for j in 0..4 {
-            for k in j..4 {
-                let block = projector * (alpha[j] * alpha[k]);
-                let mut view = mtm.fixed_view_mut::<3, 3>(3 * j, 3 * k);
-                view += block;
-            }
-        }
-    }
-    for j in 0..4 {
-        for k in 0..j {
-            let block = mtm.fixed_view::<3, 3>(3 * k, 3 * j).transpose();
-            mtm.fixed_view_mut::<3, 3>(3 * j, 3 * k).copy_from(&block);
-        }
-    }
+    let mtm = normal_matrix::<4, 12>(&alphas, bearings);
     let eig12 = SymmetricEigen::new(mtm);
     let mut order: Vec<usize> = (0..12).collect();
     order.sort_by(|&a, &b| eig12.eigenvalues[a].total_cmp(&eig12.eigenvalues[b]));
@@ -240,24 +221,7 @@ fn planar(
     // projected onto their plane.
     let weights = Weights::new(&alphas);
 
-    // Normal matrix Σ (α αᵀ) ⊗ (I - y yᵀ), 9x9.
-    let mut mtm = Matrix9::zeros();
-    for (alpha, y) in alphas.iter().zip(bearings) {
-        let projector = Matrix3::identity() - y * y.transpose();
-        for j in 0..3 {
-            for k in j..3 {
-                let block = projector * (alpha[j] * alpha[k]);
-                let mut view = mtm.fixed_view_mut::<3, 3>(3 * j, 3 * k);
-                view += block;
-            }
-        }
-    }
-    for j in 0..3 {
-        for k in 0..j {
-            let block = mtm.fixed_view::<3, 3>(3 * k, 3 * j).transpose();
-            mtm.fixed_view_mut::<3, 3>(3 * j, 3 * k).copy_from(&block);
-        }
-    }
+    let mtm = normal_matrix::<3, 9>(&alphas, bearings);
     let eig9 = SymmetricEigen::new(mtm);
     let mut order: Vec<usize> = (0..9).collect();
     order.sort_by(|&a, &b| eig9.eigenvalues[a].total_cmp(&eig9.eigenvalues[b]));
@@ -609,4 +573,32 @@ fn mean_angular_error(pose: &Pose, bearings: &[Vector3<f64>], points: &[Vector3<
                 (sum + (1.0 - cos), count + 1)
             });
     sum / count as f64
+}
+
+/// The normal matrix `Σ (α αᵀ) ⊗ (I - y yᵀ)` of the projection equations
+/// `[y]_× Σ α_j C_j = 0` for `C` control points (`D = 3 C` unknowns),
+/// accumulated in `O(N)`.
+fn normal_matrix<const C: usize, const D: usize>(
+    alphas: &[SVector<f64, C>],
+    bearings: &[Vector3<f64>],
+) -> SMatrix<f64, D, D> {
+    debug_assert_eq!(D, 3 * C);
+    let mut mtm = SMatrix::<f64, D, D>::zeros();
+    for (alpha, y) in alphas.iter().zip(bearings) {
+        let projector = Matrix3::identity() - y * y.transpose();
+        for j in 0..C {
+            for k in j..C {
+                let block = projector * (alpha[j] * alpha[k]);
+                let mut view = mtm.fixed_view_mut::<3, 3>(3 * j, 3 * k);
+                view += block;
+            }
+        }
+    }
+    for j in 0..C {
+        for k in 0..j {
+            let block = mtm.fixed_view::<3, 3>(3 * k, 3 * j).transpose();
+            mtm.fixed_view_mut::<3, 3>(3 * j, 3 * k).copy_from(&block);
+        }
+    }
+    mtm
 }
