@@ -314,17 +314,7 @@ fn gauss_newton_planar(
                 jac[(p, k)] = 2.0 * d.dot(&dv[p][k]);
             }
         }
-        let jtj = jac.transpose() * jac;
-        let jtr = jac.transpose() * residual;
-        let Some(step) = jtj.cholesky().map(|c| c.solve(&jtr)) else {
-            break;
-        };
-        let next = betas - step;
-        if !next.iter().all(|v| v.is_finite()) {
-            break;
-        }
-        betas = next;
-        if step.norm() <= 1e-13 * betas.norm() {
+        if !gauss_newton_step(&jac, &residual, &mut betas) {
             break;
         }
     }
@@ -467,17 +457,7 @@ fn gauss_newton_betas(l: &Matrix6x10, rho: &Vector6<f64>, mut betas: Vector4<f64
             jac[(row, 2)] = r[3] * b1 + r[4] * b2 + 2.0 * r[5] * b3 + r[8] * b4;
             jac[(row, 3)] = r[6] * b1 + r[7] * b2 + r[8] * b3 + 2.0 * r[9] * b4;
         }
-        let jtj = jac.transpose() * jac;
-        let jtr = jac.transpose() * residual;
-        let Some(step) = jtj.cholesky().map(|c| c.solve(&jtr)) else {
-            break;
-        };
-        let next = betas - step;
-        if !next.iter().all(|v| v.is_finite()) {
-            break;
-        }
-        betas = next;
-        if step.norm() <= 1e-13 * betas.norm() {
+        if !gauss_newton_step(&jac, &residual, &mut betas) {
             break;
         }
     }
@@ -601,4 +581,25 @@ fn normal_matrix<const C: usize, const D: usize>(
         }
     }
     mtm
+}
+
+/// One Gauss-Newton step on the betas, `β ← β - (JᵀJ)⁻¹ Jᵀ r`. Returns
+/// whether to go on: `false` when the normal matrix is singular, the step
+/// is not finite (β is then left as it was) or it has converged.
+fn gauss_newton_step<const R: usize, const K: usize>(
+    jac: &SMatrix<f64, R, K>,
+    residual: &SVector<f64, R>,
+    betas: &mut SVector<f64, K>,
+) -> bool {
+    let jtj = jac.transpose() * jac;
+    let jtr = jac.transpose() * residual;
+    let Some(step) = jtj.cholesky().map(|c| c.solve(&jtr)) else {
+        return false;
+    };
+    let next = *betas - step;
+    if !next.iter().all(|v| v.is_finite()) {
+        return false;
+    }
+    *betas = next;
+    step.norm() > 1e-13 * betas.norm()
 }
