@@ -254,6 +254,25 @@ pub fn pnp_ransac(
     PoseResult::from_core(py, result)
 }
 
+/// `label_image` checked as the `(H, W)` uint16 label image of `camera`,
+/// with `H` and `W`.
+fn label_image_of<'py>(
+    camera: &Camera,
+    label_image: &Bound<'py, PyAny>,
+) -> PyResult<(arrays::Checked<'py, u16>, usize, usize)> {
+    let (h, w) = (
+        camera.inner.height() as usize,
+        camera.inner.width() as usize,
+    );
+    let checked = arrays::exact::<u16>(
+        label_image,
+        "label_image",
+        "uint16",
+        &[Dim::Fixed(h), Dim::Fixed(w)],
+    )?;
+    Ok((checked, h, w))
+}
+
 /// A core point cloud from arrays (no colours).
 fn cloud(positions: &Bound<'_, PyAny>, labels: &Bound<'_, PyAny>) -> PyResult<CoreCloud> {
     let p = arrays::float64(positions, "positions", &[Dim::Any("P"), Dim::Fixed(3)])?;
@@ -375,16 +394,7 @@ pub fn project_targets<'py>(
     is_instance: &Bound<'py, PyAny>,
     splat_radius: u32,
 ) -> PyResult<Bound<'py, PyDict>> {
-    let (h, w) = (
-        camera.inner.height() as usize,
-        camera.inner.width() as usize,
-    );
-    let label_image = arrays::exact::<u16>(
-        label_image,
-        "label_image",
-        "uint16",
-        &[Dim::Fixed(h), Dim::Fixed(w)],
-    )?;
+    let (label_image, h, w) = label_image_of(&camera, label_image)?;
     let cloud = cloud(points, point_labels)?;
     let mask: Vec<bool> = if let Ok(table) = is_instance.cast::<LabelTable>() {
         table.get().inner.instance_mask()
@@ -499,16 +509,7 @@ pub fn cuboid_targets<'py>(
     label_image: &Bound<'py, PyAny>,
     cuboids: &Bound<'py, PyAny>,
 ) -> PyResult<Bound<'py, PyDict>> {
-    let (h, w) = (
-        camera.inner.height() as usize,
-        camera.inner.width() as usize,
-    );
-    let label_image = arrays::exact::<u16>(
-        label_image,
-        "label_image",
-        "uint16",
-        &[Dim::Fixed(h), Dim::Fixed(w)],
-    )?;
+    let (label_image, h, w) = label_image_of(&camera, label_image)?;
     let cuboids = cuboid_list(cuboids)?;
     let li = label_image.slice();
     let targets = py
