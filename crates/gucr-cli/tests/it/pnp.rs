@@ -261,6 +261,26 @@ fn pixels_with_a_pinhole_camera_in_float32_give_the_true_pose() {
         5
     );
     assert_eq!(report["threads"], 2);
+    // Pinhole pixels are refined on their pixel reprojection error...
+    assert_eq!(
+        report["options"]["refine"]["residual"],
+        serde_json::json!({"kind": "pinhole", "fx": 500.0, "fy": 500.0}),
+        "{report}"
+    );
+    // ... unless the angle is asked for.
+    let angular = gucr_json(&[
+        "pnp",
+        "--pixels",
+        path_str(&pixels_path),
+        "--camera",
+        path_str(&camera_path),
+        "--points",
+        path_str(&points_path),
+        "--residual",
+        "angular",
+    ]);
+    assert_eq!(angular["options"]["refine"]["residual"]["kind"], "angular");
+    assert!(printed_pose(&angular).rotation_error_deg(&problem.pose) < 0.05);
 }
 
 #[test]
@@ -502,4 +522,21 @@ fn a_bad_camera_or_option_is_reported() {
         "stderr: {stderr}"
     );
     assert!(!stderr.contains("panicked"), "stderr: {stderr}");
+
+    // A pixel residual needs pinhole pixels.
+    let out = gucr(&[
+        "pnp",
+        "--bearings",
+        path_str(&f.bearings),
+        "--points",
+        path_str(&f.points),
+        "--residual",
+        "pixel",
+    ]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "stderr: {stderr}");
+    assert!(
+        stderr.contains("--residual pixel") && stderr.contains("pinhole"),
+        "stderr: {stderr}"
+    );
 }
