@@ -32,7 +32,7 @@ pub enum Command {
     /// from its poses.jsonl and a ground truth.
     Eval(crate::cmd::eval::EvalArgs),
     /// Generate a SceneCity-like synthetic city: a database and three query
-    /// sets (track, missing, othercam) as dataset folders.
+    /// sets (track, missing, othercam, yaw) as dataset folders.
     Synth(crate::cmd::synth::SynthArgs),
     /// Write a dataset folder as an OpenSfM or COLMAP reconstruction with
     /// its images, label PNGs and label table.

@@ -10,11 +10,12 @@ use pyo3::prelude::*;
 use crate::errors;
 
 /// The dataset folders `gucr synth` writes under its output folder.
-const SETS: [&str; 4] = [
+const SETS: [&str; 5] = [
     "database",
     "queries/track",
     "queries/missing",
     "queries/othercam",
+    "queries/yaw",
 ];
 
 fn remove_old(out: &Path) -> PyResult<()> {
@@ -33,7 +34,7 @@ fn remove_old(out: &Path) -> PyResult<()> {
 }
 
 /// Generates a SceneCity-like synthetic city and writes its datasets under
-/// `out`: `database/` and `queries/{track,missing,othercam}/`, as
+/// `out`: `database/` and `queries/{track,missing,othercam,yaw}/`, as
 /// `gucr synth` does (same options, same bytes for the same seed).
 ///
 /// `preset`: `"tiny"` (tests), `"small"` or `"large"`; `width`/`height`,

@@ -211,7 +211,7 @@ def test_map_build_equals_gucr_map_build(city: Path, tmp_path: Path) -> None:
 
 def test_synth_writes_the_same_bytes_as_gucr_synth(city: Path, tmp_path: Path) -> None:
     summary = gucr.synth(tmp_path, preset="tiny", seed=11, database_frames=6, query_frames=2)
-    assert [s["name"] for s in summary["sets"]] == ["database", "track", "missing", "othercam"]
+    assert [s["name"] for s in summary["sets"]] == ["database", "track", "missing", "othercam", "yaw"]
     for rel in ("database/poses.json", "database/labels.json", "queries/othercam/camera.json"):
         assert (tmp_path / rel).read_bytes() == (city / rel).read_bytes(), rel
     names = json.loads((tmp_path / "database/poses.json").read_text())["frames"]

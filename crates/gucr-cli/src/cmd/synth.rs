@@ -18,7 +18,7 @@ pub struct SynthArgs {
     /// Random seed: the same seed gives the same bytes.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// Output folder: gets `database/` and `queries/{track,missing,othercam}/`.
+    /// Output folder: gets `database/` and `queries/{track,missing,othercam,yaw}/`.
     #[arg(long)]
     pub out: PathBuf,
     /// Panorama width (default from the preset; the other camera scales with it).
@@ -47,11 +47,12 @@ pub struct SynthArgs {
     pub quiet: bool,
 }
 
-const SETS: [&str; 4] = [
+const SETS: [&str; 5] = [
     "database",
     "queries/track",
     "queries/missing",
     "queries/othercam",
+    "queries/yaw",
 ];
 
 /// Removes earlier datasets (folders with a `dataset.json` or an `images/`).

@@ -40,7 +40,7 @@ fn tiny_preset_writes_database_and_three_query_sets() {
             .unwrap()
             .is_some_and(|c| !c.is_empty())
     );
-    for set in ["track", "missing", "othercam"] {
+    for set in ["track", "missing", "othercam", "yaw"] {
         let q = Dataset::open(out.join("queries").join(set)).unwrap();
         assert_eq!(q.len(), 12, "{set}");
         assert!(

@@ -12,8 +12,11 @@
 //! [`generate`] writes a database and three query sets as in the paper:
 //! `track` (poses between database frames), `missing` (the same poses with
 //! 20% of the buildings removed) and `othercam` (another camera: lateral and
-//! height offsets, another resolution, a colour/exposure shift). Query sets
-//! see other parked cars than the database. Everything follows from the seed:
+//! height offsets, another resolution, a colour/exposure shift), and a fourth,
+//! `yaw`: the track poses turned about the vertical by a uniformly random
+//! angle, so that a network that leans on the driving direction (the column
+//! of the panorama the road runs along) shows it. Query sets see other parked
+//! cars than the database. Everything follows from the seed:
 //! the same seed gives the same bytes.
 
 pub mod city;
@@ -242,7 +245,7 @@ pub fn removed_buildings(city: &City, fraction: f64, seed: u64) -> Vec<LabelId> 
     out
 }
 
-/// The poses of every set: database, track, othercam (missing = track).
+/// The poses of every set: database, track, othercam, yaw (missing = track).
 #[derive(Debug, Clone)]
 pub struct Poses {
     /// Database frames.
@@ -251,6 +254,8 @@ pub struct Poses {
     pub track: Vec<Pose>,
     /// `othercam` queries.
     pub othercam: Vec<Pose>,
+    /// `yaw` queries: the track stations with a uniformly random heading.
+    pub yaw: Vec<Pose>,
 }
 
 /// The route and all poses for a city (deterministic in `seed`).
@@ -280,12 +285,22 @@ pub fn plan_poses(city: &City, config: &SynthConfig, seed: u64) -> (Route, Poses
             trajectory::pose_at(&route, s, rig, &jitter, lateral, height, yaw)
         })
         .collect();
+    // Its own generator, so that the other sets stay byte for byte what they were.
+    let mut rng = Rng::fork(seed, 6);
+    let yaw = stations
+        .iter()
+        .map(|&s| {
+            let turn = std::f64::consts::PI * (2.0 * rng.unit_f64() - 1.0);
+            trajectory::pose_at(&route, s, rig, &jitter, 0.0, 0.0, turn)
+        })
+        .collect();
     (
         route,
         Poses {
             database,
             track,
             othercam,
+            yaw,
         },
     )
 }
@@ -379,6 +394,17 @@ pub fn generate(
             render: config.othercam.render,
             description: "another camera: lateral and height offsets, another resolution, \
                           a colour and exposure shift"
+                .into(),
+            removed: &[],
+        });
+        jobs.push(SetJob {
+            name: "yaw",
+            path: q.join("yaw"),
+            scene: track_scene,
+            camera,
+            poses: &poses.yaw,
+            render: RenderOptions::default(),
+            description: "the track queries turned about the vertical by a uniformly random angle"
                 .into(),
             removed: &[],
         });

@@ -263,6 +263,7 @@ fn database_drive_covers_every_road_and_stays_on_it() {
     assert_eq!(poses.database.len(), config.database_frames);
     assert_eq!(poses.track.len(), config.query_frames);
     assert_eq!(poses.othercam.len(), config.query_frames);
+    assert_eq!(poses.yaw.len(), config.query_frames);
     assert!(route.length() >= city.roads.total_length() - 1e-6);
     let hw = city.roads.half_width();
     for pose in &poses.database {
@@ -290,6 +291,26 @@ fn database_drive_covers_every_road_and_stays_on_it() {
                 && lateral <= config.othercam.lateral_m[1] + 1e-6
         );
     }
+}
+
+#[test]
+fn yaw_queries_are_the_track_stations_turned_about_the_vertical() {
+    let (config, city) = tiny();
+    let (_, poses) = synth::plan_poses(&city, &config, 7);
+    let mut turns = Vec::new();
+    for (t, y) in poses.track.iter().zip(&poses.yaw) {
+        assert!((y.centre_in_world() - t.centre_in_world()).norm() < 1e-9);
+        // The same down axis (a turn about the world vertical), another forward axis.
+        let down_t = t.rotation.inverse() * Vector3::y();
+        let down_y = y.rotation.inverse() * Vector3::y();
+        assert!((down_t - down_y).norm() < 1e-9);
+        let fwd_t = t.rotation.inverse() * Vector3::z();
+        let fwd_y = y.rotation.inverse() * Vector3::z();
+        turns.push(fwd_t.dot(&fwd_y).clamp(-1.0, 1.0).acos().to_degrees());
+    }
+    // Uniform over the circle: the turns are spread, not all near zero.
+    assert!(turns.iter().any(|&a| a > 90.0), "{turns:?}");
+    assert!(turns.iter().any(|&a| a < 90.0), "{turns:?}");
 }
 
 fn tempdir(name: &str) -> std::path::PathBuf {
