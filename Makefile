@@ -12,7 +12,7 @@ export PATH := $(HOME)/.cargo/bin:$(PATH)
 export XDG_RUNTIME_DIR ?= /tmp/gucr-runtime-$(shell id -u)
 _xdg := $(shell mkdir -p -m 700 $(XDG_RUNTIME_DIR))
 
-.PHONY: all setup build demo demo-pose test test-rust test-python test-web py-wheel lint check-deps bench bench-pnp bench-pnp-quick bench-pipeline help train-default
+.PHONY: all setup build demo demo-pose test test-rust test-python test-web py-wheel lint check-deps bench bench-pnp bench-pnp-quick bench-pipeline bench-mapping help train-default map
 
 all: build
 
@@ -22,7 +22,10 @@ help:
 	@echo "make test       every test: fmt, clippy, layering, cargo tests, pytest"
 	@echo "make test-web   the web viewer (wasm32) served by gucr view --serve with a tiny city's trail, ground truth and panoramas, checked in headless Chromium"
 	@echo "make bench      criterion benchmarks of the pose engine"
-	@echo "make train-default  retrain maps/default.gmap on the demo city (CPU, ~35 min)"
+	@echo "make map DATA=<database folder> OUT=<map.gmap> [MINUTES=30] [ARGS='trainer options']"
+	@echo "                map a city: statistics, training for MINUTES, export, calibration (python -m gucr_train.map)"
+	@echo "make train-default  retrain maps/default.gmap on the demo city with make map (CPU, ~35 min)"
+	@echo "make bench-mapping  the mapping recipe on a city of another seed: pixel and pose targets, curve against minutes"
 	@echo "make bench-pnp  gucr against OpenCV, PoseLib and pycolmap on the same problems (--quick: make bench-pnp-quick)"
 	@echo "make bench-pipeline  gucr localise against a Python reference pipeline (onnxruntime + numpy + PoseLib)"
 
@@ -36,7 +39,8 @@ build: setup
 # The main job on built-in data: a SceneCity-like city (small preset: 100
 # buildings, 1,146 database panoramas, 3 x 300 queries), its map, and oracle
 # localisation of every query set with 0.3 m coordinate noise and 10% wrong
-# labels (the network lands with the trainer).
+# labels. It also installs the Python bindings into .venv, so that the
+# trainer's commands (train/README.md) run there afterwards.
 DEMO_CITY := out/city
 DEMO_OUT := out/demo
 DEFAULT_MAP := maps/default.gmap
@@ -45,7 +49,7 @@ DEFAULT_MAP := maps/default.gmap
 # paper's 0.22 keeps only the luckiest correspondences: 7.4 cm instead of 6 mm).
 ORACLE := --oracle --noise-m 0.3 --label-error 0.1 --threshold-deg 2 --quiet
 
-demo: build
+demo: build py-wheel
 	@if [ -f $(DEMO_CITY)/database/dataset.json ] && [ -f $(DEMO_CITY)/queries/othercam/dataset.json ]; then \
 	  echo "[demo] reusing the city in $(DEMO_CITY)"; \
 	else \
@@ -75,19 +79,31 @@ demo: build
 demo-pose: build
 	@$(CARGO) run --release -q -p gucr-core --example pose_demo
 
-# The committed default map: the trainer's CPU configuration (train/README.md)
-# on the demo city's database, then gucr localise on its track queries.
+# Maps a city: whitening statistics, training for MINUTES of wall time on
+# every core (the fast recipe, train/README.md), ONNX export, calibration of
+# the RANSAC threshold; any dataset folder (synthetic or imported).
+MINUTES ?= 30
+ARGS ?=
+map: build py-wheel
+	@if [ -z "$(DATA)" ] || [ -z "$(OUT)" ]; then \
+	  echo "usage: make map DATA=<database folder> OUT=<map.gmap> [MINUTES=30] [ARGS='trainer options']" >&2; exit 2; fi
+	@echo "[map] python -m gucr_train.map $(DATA) $(OUT) --minutes $(MINUTES) $(ARGS)"
+	@PYTHONPATH=train $(PY) -m gucr_train.map $(DATA) $(OUT) --minutes $(MINUTES) --overwrite $(ARGS)
+
+# The committed default map: make map on the demo city's database (30
+# minutes), then gucr localise on its track queries.
 TRAIN_DEFAULT := out/train-default
-train-default: demo py-wheel
-	@echo "[train-default] python -m gucr_train (CPU configuration) -> $(TRAIN_DEFAULT)"
-	@$(GUCR) map build $(DEMO_CITY)/database --out $(DEMO_CITY)/city-nopoints.gmap --no-points --overwrite
-	@PYTHONPATH=train $(PY) -m gucr_train --data $(DEMO_CITY)/database --map $(DEMO_CITY)/city-nopoints.gmap \
-	  --out $(TRAIN_DEFAULT) --epochs 100 --time-budget-s 1800 --threads 0 --export-map $(TRAIN_DEFAULT)/default.gmap
+train-default: demo
+	@$(MAKE) --no-print-directory map DATA=$(DEMO_CITY)/database OUT=$(TRAIN_DEFAULT)/default.gmap MINUTES=30
 	@mkdir -p maps && cp $(TRAIN_DEFAULT)/default.gmap maps/default.gmap
-	@PYTHONPATH=train $(PY) -m gucr_train.plot $(TRAIN_DEFAULT)/log.csv $(TRAIN_DEFAULT)/log.png
 	@$(GUCR) localise --map maps/default.gmap $(DEMO_CITY)/queries/track --out out/default \
 	  --gt $(DEMO_CITY)/queries/track --quiet || [ $$? -eq 2 ]
 	@cat out/default/metrics.json
+
+# The mapping recipe measured on a city nobody tuned on (bench/mapping.py):
+# SEED (default 23), the budgets in MINUTES_LIST, every query set.
+bench-mapping: build py-wheel
+	@$(PY) bench/mapping.py $(BENCH_MAPPING_ARGS)
 
 lint:
 	@echo "[test] cargo fmt --check"

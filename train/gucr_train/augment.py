@@ -71,3 +71,12 @@ def lr_factor(step: int, max_steps: int) -> float:
         return 1.0
     frac = min(max(step / max_steps, 0.0), 1.0)
     return ((1.0 - frac) ** 0.9) ** 2
+
+
+def onecycle_factor(progress: float, warmup: float) -> float:
+    """One cycle: linear from 0 to 1 over the first ``warmup`` of the training, then a cosine down to 0 at the end."""
+    p = min(max(progress, 0.0), 1.0)
+    if warmup > 0 and p < warmup:
+        return max(p / warmup, 0.02)
+    rest = (p - warmup) / max(1.0 - warmup, 1e-9)
+    return 0.5 * (1.0 + math.cos(math.pi * rest))

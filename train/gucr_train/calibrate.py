@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .data import DataError, _gucr
+from .data import DataError, _gucr, holdout_mask
 
 #: The threshold is kept in this range (degrees): the paper's value at the
 #: bottom, and a cap beyond which RANSAC no longer separates anything.
@@ -34,11 +34,9 @@ MAX_THRESHOLD_DEG = 20.0
 
 
 def holdout_frames(n: int, every: int) -> np.ndarray:
-    """The frames the trainer holds out (``i % every == every // 2``); all frames when ``every <= 1``."""
-    idx = np.arange(n)
-    if every > 1 and n >= 2 * every:
-        return idx[idx % every == every // 2]
-    return idx
+    """The frames the trainer holds out (:func:`gucr_train.data.holdout_mask`); all frames when it holds out none."""
+    held = holdout_mask(n, every)
+    return np.flatnonzero(held) if held.any() else np.arange(n)
 
 
 def angular_errors(map_path: str | Path, dataset: str | Path, frames: np.ndarray | None = None) -> np.ndarray:

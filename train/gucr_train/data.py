@@ -119,12 +119,28 @@ def area_resize(image: np.ndarray, width: int, height: int) -> np.ndarray:
         return w / w.sum(axis=1, keepdims=True)
 
     wy, wx = weights(src_h, height), weights(src_w, width)
-    return np.einsum("ij,jkc,lk->ilc", wy, img, wx)
+    # Two matrix products (optimize=True): without it numpy runs one nested loop, 100x slower on images.
+    return np.einsum("ij,jkc,lk->ilc", wy, img, wx, optimize=True).astype(np.float32)
 
 
 def centre_indices(n_src: int, n_out: int) -> np.ndarray:
     """Source index under each output cell's centre, as gucr's ``truth_at_output``."""
     return np.minimum((2 * np.arange(n_out) + 1) * n_src // (2 * n_out), n_src - 1)
+
+
+def holdout_mask(n: int, every: int) -> np.ndarray:
+    """Which of ``n`` frames are held out for the per-epoch check: ``i % every == every // 2``.
+
+    A dataset of fewer than ``2 * every`` frames would hold out at most one:
+    it holds out every ``max(3, n // 2)``-th frame instead (1 or 2 frames), and
+    none below 3 frames (``every <= 1``: none).
+    """
+    idx = np.arange(n)
+    if every <= 1 or n < 3:
+        return np.zeros(n, bool)
+    if n < 2 * every:
+        every = max(3, n // 2)
+    return idx % every == every // 2
 
 
 # --------------------------------------------------------------------------

@@ -92,9 +92,38 @@ def local_l2(pred: torch.Tensor, local_gt: torch.Tensor, num_labels: int) -> tor
     return l2_rec(_coords(pred, num_labels), local_gt)
 
 
-def l5_lrec_lab(pred, labels, local_gt, num_labels: int, weight: float = 0.5, class_weights=None) -> torch.Tensor:
-    """L5-LRec-Lab (the method): cross entropy + ``weight`` x L2 on local whitened coordinates."""
-    return cross_entropy(pred, labels, num_labels, class_weights) + weight * local_l2(pred, local_gt, num_labels)
+def local_metres(pred: torch.Tensor, labels: torch.Tensor, local_gt: torch.Tensor, num_labels: int,
+                 label_to_instance: torch.Tensor, unwhitening: torch.Tensor) -> torch.Tensor:
+    """Mean Euclidean error in metres, ``|W_l (C_pred - C_gt)|``, over instance pixels with a target.
+
+    The whitened units stretch each building by its own extent (a 40 m facade's
+    long axis is ~12 m per unit, its depth ~2 m): the error in metres weighs the
+    axes as the metrics (and RANSAC) do. ``l`` is the pixel's true label.
+    """
+    ok = torch.isfinite(local_gt).all(dim=-1) & (labels >= 0)
+    if not ok.any():
+        return pred.sum() * 0.0
+    k = label_to_instance[labels[ok]]
+    ok_k = k >= 0
+    if not ok_k.any():
+        return pred.sum() * 0.0
+    diff = (_coords(pred, num_labels)[ok] - local_gt[ok])[ok_k]
+    metres = torch.einsum("nij,nj->ni", unwhitening[k[ok_k]], diff)
+    return metres.norm(dim=-1).mean()
+
+
+def l5_lrec_lab(pred, labels, local_gt, num_labels: int, weight: float = 0.5, class_weights=None,
+                metres: tuple[torch.Tensor, torch.Tensor] | None = None) -> torch.Tensor:
+    """L5-LRec-Lab (the method): cross entropy + ``weight`` x the local-coordinate error.
+
+    The error is the paper's L2 in local whitened units, or with ``metres =
+    (label_to_instance, unwhitening)`` the same error unwhitened, in metres
+    (:func:`local_metres`).
+    """
+    ce = cross_entropy(pred, labels, num_labels, class_weights)
+    if metres is None:
+        return ce + weight * local_l2(pred, local_gt, num_labels)
+    return ce + weight * local_metres(pred, labels, local_gt, num_labels, *metres)
 
 
 def quaternion_to_matrix(q: torch.Tensor) -> torch.Tensor:

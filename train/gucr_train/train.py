@@ -16,9 +16,9 @@ import torch
 import torch.distributed as dist
 
 from . import losses as L
-from .augment import colour_jitter, lr_factor, roll_batch
+from .augment import colour_jitter, lr_factor, onecycle_factor, roll_batch
 from .config import TrainConfig
-from .data import build_cache, load_cache
+from .data import build_cache, holdout_mask, load_cache
 from .model import build_model
 
 #: ImageNet normalisation (torchvision's), written into the network contract.
@@ -58,10 +58,7 @@ class Data:
     def __init__(self, cache: dict[str, np.ndarray], holdout_every: int):
         n = len(cache["rgb"])
         idx = np.arange(n)
-        if holdout_every > 1 and n >= 2 * holdout_every:
-            held = idx % holdout_every == holdout_every // 2
-        else:
-            held = np.zeros(n, bool)
+        held = holdout_mask(n, holdout_every)
         self.train_idx = idx[~held]
         self.holdout_idx = idx[held]
         self.rgb = torch.from_numpy(cache["rgb"])
@@ -138,7 +135,10 @@ def compute_loss(config: TrainConfig, output, batch: dict[str, torch.Tensor], da
             return L.posenet_direct(centre, quat, gt_centre, batch["rotation"], scale)
         return L.posenet_geometric(centre, quat, batch["scene"], bearings)
     if config.loss == "l5-lrec-lab":
-        return L.l5_lrec_lab(output, labels, batch["local"], nl, config.l5_weight, weights)
+        metres = None
+        if config.coord_loss == "metres":
+            metres = (data.label_to_instance.to(output.device), data.instance_unwhitening.to(output.device))
+        return L.l5_lrec_lab(output, labels, batch["local"], nl, config.l5_weight, weights, metres)
     scene = L.scene_from_pred(output, nl, data.coord_mean.to(output.device), data.coord_scale.to(output.device))
     if config.loss == "l1-repr":
         return L.l1_repr(scene, batch["rotation"], batch["translation"], bearings)
@@ -206,6 +206,8 @@ def evaluate(config: TrainConfig, model, data: Data, ids: np.ndarray, device: to
             labelled += batch["labels"].numel()
     model.train()
     pct = (lambda a: 100.0 * a / total) if total else (lambda a: float("nan"))
+    if n == 0:
+        return {k: float("nan") for k in LOG_FIELDS if k.startswith("holdout_")}
     return {
         "holdout_loss": loss_sum / max(n, 1),
         "holdout_pct_within_0_5m": pct(hits05),
@@ -261,14 +263,19 @@ def train(config: TrainConfig, stop_after_epoch: int | None = None) -> dict:
         out.mkdir(parents=True, exist_ok=True)
     cache_path = prepare_cache(config, rank, world)
     data = Data(load_cache(cache_path, config.input_width, config.input_height, config.output_stride), config.holdout_every)
-    model = build_model(data.num_labels, config).to(device)
+    model = build_model(data.num_labels, config)
+    if config.init_from and resume_state is None:
+        loaded = load_matching_weights(model, config.init_from)
+        if rank == 0 and not config.quiet:
+            print(f"--init-from {config.init_from}: {loaded} tensors loaded", flush=True)
+    model = model.to(device)
     wrapped = model
     if distributed:
         wrapped = torch.nn.parallel.DistributedDataParallel(model, device_ids=[device.index] if device.type == "cuda" else None)
     optimiser = torch.optim.Adam(wrapped.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     per_rank = math.ceil(len(data.train_idx) / world)
     steps_per_epoch = max(1, math.ceil(per_rank / config.batch_size))
-    max_steps = config.max_steps or config.epochs * steps_per_epoch
+    max_steps = config.max_steps or config.planned_epochs() * steps_per_epoch
     epochs = math.ceil(max_steps / steps_per_epoch)
     step, first_epoch, elapsed0 = 0, 0, 0.0
     history: list[dict] = []
@@ -288,10 +295,23 @@ def train(config: TrainConfig, stop_after_epoch: int | None = None) -> dict:
     images = 0
     ckpt_path = out / "checkpoint.pt"
     show = rank == 0 and not config.quiet
+    # With a time budget (and no step count) the bar counts seconds of training, not steps.
+    by_time = config.time_budget_s > 0 and not config.max_steps and not config.epochs
     if show:
         from tqdm import tqdm  # noqa: PLC0415
 
-        bar = tqdm(total=max_steps, initial=step, unit="step", desc=f"train {config.loss}")
+        if by_time:
+            bar = tqdm(total=int(config.time_budget_s), initial=int(elapsed0), unit="s", desc=f"train {config.loss}")
+        else:
+            bar = tqdm(total=max_steps, initial=step, unit="step", desc=f"train {config.loss}")
+    if len(data.holdout_idx) == 0 and show:
+        bar.write(f"no held-out frames ({len(data.train_idx)} frames, --holdout-every {config.holdout_every}): "
+                  "the per-epoch check is skipped")
+    per_label = getattr(model, "per_label", False)
+    schedule = (lambda p: onecycle_factor(p, config.warmup)) if config.schedule == "onecycle" else (lambda p: lr_factor(p, 1))
+    if resume_state is None:
+        for group in optimiser.param_groups:
+            group["lr"] = config.lr * schedule(0.0)
     done = step >= max_steps
     for epoch in range(first_epoch, epochs):
         if done:
@@ -311,7 +331,9 @@ def train(config: TrainConfig, stop_after_epoch: int | None = None) -> dict:
                 batch = roll_batch(batch, shifts, config.output_stride)
             batch["image"] = colour_jitter(batch["image"], config.jitter, gen)
             batch = {k: v.to(device, non_blocking=True) for k, v in batch.items()}
-            output = wrapped(normalise(batch["image"]))
+            image = normalise(batch["image"])
+            # The per-label readout learns each label's regressor from that label's pixels (teacher forcing).
+            output = wrapped(image, batch["labels"]) if per_label else wrapped(image)
             progress = step / max_steps
             if config.time_budget_s > 0:
                 progress = max(progress, (elapsed0 + time.time() - started) / config.time_budget_s)
@@ -326,7 +348,7 @@ def train(config: TrainConfig, stop_after_epoch: int | None = None) -> dict:
             progress = step / max_steps
             if config.time_budget_s > 0:
                 progress = max(progress, trained / config.time_budget_s)
-            lr = config.lr * lr_factor(progress, 1)
+            lr = config.lr * schedule(progress)
             for group in optimiser.param_groups:
                 group["lr"] = lr
             done = progress >= 1
@@ -334,8 +356,8 @@ def train(config: TrainConfig, stop_after_epoch: int | None = None) -> dict:
             loss_sum += loss.item()
             loss_n += 1
             if show:
-                bar.update(1)
-                bar.set_postfix(loss=f"{float(loss):.3f}", lr=f"{lr:.2e}", epoch=epoch)
+                bar.update(int(trained) - bar.n if by_time else 1)
+                bar.set_postfix(loss=f"{float(loss):.3f}", lr=f"{lr:.2e}", epoch=epoch, step=step)
         if rank == 0:
             row = {
                 "epoch": epoch,
@@ -350,8 +372,9 @@ def train(config: TrainConfig, stop_after_epoch: int | None = None) -> dict:
             with log_path.open("a", newline="") as f:
                 csv.writer(f).writerow([row[k] for k in LOG_FIELDS])
             if show:
+                total_steps = "" if by_time else f"/{max_steps}"
                 bar.write(
-                    f"epoch {epoch}: step {step}/{max_steps} train loss {row['train_loss']:.4f} held-out "
+                    f"epoch {epoch}: step {step}{total_steps} {row['elapsed_s']:.0f} s, train loss {row['train_loss']:.4f}, held-out "
                     f"{row['holdout_pct_within_0_5m']:.1f}% within 0.5 m, labels {row['holdout_label_accuracy']:.1f}%"
                 )
             save_checkpoint(ckpt_path, model, optimiser, config, step, epoch, row["elapsed_s"], history, data)
@@ -364,6 +387,27 @@ def train(config: TrainConfig, stop_after_epoch: int | None = None) -> dict:
     if own_group:
         dist.destroy_process_group()
     return {"model": model, "data": data, "config": config, "history": history, "checkpoint": ckpt_path}
+
+
+def load_matching_weights(model: torch.nn.Module, checkpoint: str | Path) -> int:
+    """Copies every tensor of ``checkpoint``'s model whose name and shape match ``model``'s; returns how many.
+
+    Layers sized by the label table (the classifier, per-label readouts) differ
+    between cities and keep their fresh initialisation. Raises ``ValueError``
+    when nothing matches (another architecture).
+    """
+    path = Path(checkpoint)
+    if not path.is_file():
+        raise FileNotFoundError(f"--init-from {path} does not exist: pass a checkpoint.pt written by the trainer")
+    state = torch.load(path, map_location="cpu", weights_only=False)
+    source = state.get("model", state)
+    own = model.state_dict()
+    matched = {k: v for k, v in source.items() if k in own and own[k].shape == v.shape}
+    if not matched:
+        raise ValueError(f"--init-from {path}: no tensor matches this network (another --backbone or width?)")
+    own.update(matched)
+    model.load_state_dict(own)
+    return len(matched)
 
 
 def save_checkpoint(path: Path, model, optimiser, config: TrainConfig, step: int, epoch: int, elapsed: float, history, data: Data) -> None:

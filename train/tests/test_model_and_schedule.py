@@ -75,7 +75,7 @@ def test_every_option_is_on_the_command_line_with_its_default():
     text = " ".join(build_parser().format_help().split())
     for f in fields(TrainConfig):
         assert "--" + f.name.replace("_", "-") in text, f.name
-    assert "(default: l5-lrec-lab)" in text and "(default: 0.001)" in text
+    assert "(default: l5-lrec-lab)" in text and "(default: 0.002)" in text and "(default: fast)" in text
     out = subprocess.run([sys.executable, "-m", "gucr_train", "--help"], capture_output=True, text=True, check=True, cwd=Path(__file__).resolve().parents[1]).stdout
     assert "--output-stride" in out and "--resume" in out
 
