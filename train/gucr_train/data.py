@@ -9,7 +9,10 @@ The cache (``.npz``) holds, for ``N`` frames at input ``W x H`` and output
 
 * ``rgb`` ``(N, H, W, 3) uint8``: the panorama resized by area averaging (the
   contract's ``area`` filter, which is what gucr applies at test time);
-* ``labels`` ``(N, h, w) int16``: the label under each output pixel's centre;
+* ``labels`` ``(N, h, w) int16``: the label under each output pixel's centre,
+  ``-1`` (:data:`IGNORED`) where it carries no loss and no score: a label the
+  table flags ``ignore`` (void) or a pixel the dataset's ``mask.png`` masks
+  (docs/dataset.md); such pixels have no scene coordinate either;
 * ``scene`` ``(N, h, w, 3) float32``: world scene coordinates there (NaN: none);
 * ``local`` ``(N, h, w, 3) float32``: local whitened coordinates
   ``C = whitening_l (S - M_l)`` of instance pixels (NaN elsewhere);
@@ -35,8 +38,10 @@ from pathlib import Path
 
 import numpy as np
 
-#: Version of the cache layout (2: targets on the output pixel centres' bearings).
-CACHE_VERSION = 2
+#: Version of the cache layout (2: targets on the output pixel centres' bearings; 3: ignored pixels are -1).
+CACHE_VERSION = 3
+#: The cache's label of a pixel that carries no loss and is not scored (void label or masked).
+IGNORED = -1
 
 
 class DataError(ValueError):
@@ -213,6 +218,11 @@ class _BindingsDataset:
         self.camera_kind = ds.camera.kind
         self.label_names = list(ds.labels.names)
         self.is_instance = np.asarray(ds.labels.is_instance, dtype=bool)
+        # Older bindings know neither ignore labels nor masks: nothing is ignored then.
+        ignore = getattr(ds.labels, "is_ignore", None)
+        self.is_ignore = np.zeros(len(self.label_names), bool) if ignore is None else np.asarray(ignore, dtype=bool)
+        mask = ds.mask() if hasattr(ds, "mask") else None
+        self.mask = None if mask is None else np.asarray(mask, dtype=bool)
 
     def __len__(self) -> int:
         return len(self.ds)
@@ -240,7 +250,7 @@ class _BindingsDataset:
 
 def local_coordinates(labels: np.ndarray, scene: np.ndarray, stats: MapStats) -> np.ndarray:
     """``C = whitening_l (S - M_l)`` for pixels whose label has statistics; NaN elsewhere."""
-    index = np.full(stats.num_labels, -1, np.int64)
+    index = np.full(stats.num_labels + 1, -1, np.int64)  # the last entry: ignored pixels (label -1)
     index[stats.instance_labels] = np.arange(len(stats.instance_labels))
     k = index[labels.astype(np.int64)]
     out = np.full(scene.shape, np.nan, np.float32)
@@ -290,6 +300,9 @@ def build_cache(
     trans = np.zeros((n, 3), np.float64)
     rows, cols = centre_indices(ds.height, h), centre_indices(ds.width, w)
     bearings = equirect_bearings(w, h)
+    is_ignore = getattr(ds, "is_ignore", np.zeros(stats.num_labels, bool))
+    mask = getattr(ds, "mask", None)
+    kept = np.ones((h, w), bool) if mask is None else mask[np.ix_(rows, cols)]
     if getattr(ds, "camera_kind", "equirectangular") != "equirectangular":
         raise DataError(
             f"the dataset {dataset_root} has a {ds.camera_kind} camera: the trainer learns from 360-degree "
@@ -306,9 +319,13 @@ def build_cache(
         lab = ds.load_labels(i)
         if lab.max(initial=0) >= stats.num_labels:
             raise DataError(f"{dataset_root} frame {ds.names[i]}: label {lab.max()} outside the map's {stats.num_labels} labels")
-        labels[i] = lab[np.ix_(rows, cols)]
+        out_lab = lab[np.ix_(rows, cols)].astype(np.int16)
+        ignored = ~kept | is_ignore[out_lab]
         rot[i], trans[i] = ds.camera_from_world(i)
         scene[i] = scene_at_output(ds.load_depth(i)[np.ix_(rows, cols)], rot[i], trans[i], bearings)
+        scene[i][ignored] = np.nan
+        out_lab[ignored] = IGNORED
+        labels[i] = out_lab
     local = local_coordinates(labels, scene, stats)
     out_path = Path(out_path)
     out_path.parent.mkdir(parents=True, exist_ok=True)

@@ -62,14 +62,18 @@ class Data:
         self.train_idx = idx[~held]
         self.holdout_idx = idx[held]
         self.rgb = torch.from_numpy(cache["rgb"])
-        self.labels = torch.from_numpy(cache["labels"].astype(np.int64))
+        labels = cache["labels"].astype(np.int64)
+        # Void and masked pixels (-1 in the cache) carry no loss: the cross entropy's ignore index.
+        labels[labels < 0] = L.IGNORE
+        self.labels = torch.from_numpy(labels)
         self.scene = torch.from_numpy(cache["scene"].astype(np.float32))
         self.local = torch.from_numpy(cache["local"].astype(np.float32))
         self.rotation = torch.from_numpy(cache["rotation"].astype(np.float32))
         self.translation = torch.from_numpy(cache["translation"].astype(np.float32))
         self.bearings = torch.from_numpy(cache["bearings"].astype(np.float32))
         self.num_labels = int(cache["num_labels"])
-        self.label_counts = torch.bincount(self.labels[self.train_idx].flatten(), minlength=self.num_labels)
+        counted = self.labels[self.train_idx].flatten()
+        self.label_counts = torch.bincount(counted[counted >= 0], minlength=self.num_labels)
         self.is_instance = torch.from_numpy(cache["is_instance"].astype(bool))
         lab2inst = np.full(self.num_labels, -1, np.int64)
         lab2inst[cache["instance_labels"]] = np.arange(len(cache["instance_labels"]))
@@ -166,7 +170,7 @@ def predicted_scene(config: TrainConfig, output: torch.Tensor, batch, data: Data
         local = output[:, nl : nl + 3].permute(0, 2, 3, 1)
         return L.unwhiten(lab, local, data.label_to_instance.to(dev), data.instance_mean.to(dev), data.instance_unwhitening.to(dev))
     scene = L.scene_from_pred(output, nl, data.coord_mean.to(dev), data.coord_scale.to(dev))
-    return scene, data.label_to_instance.to(dev)[lab] >= 0
+    return scene, (data.label_to_instance.to(dev)[lab.clamp(min=0)] >= 0) & (lab >= 0)
 
 
 def rotation_error_deg(r_pred: torch.Tensor, r_gt: torch.Tensor) -> torch.Tensor:
@@ -198,12 +202,14 @@ def evaluate(config: TrainConfig, model, data: Data, ids: np.ndarray, device: to
             rot_err += rotation_error_deg(L.quaternion_to_matrix(quat), batch["rotation"]).tolist()
             continue
         scene, keep = predicted_scene(config, out, batch, data)
+        keep = keep & (batch["labels"] >= 0)  # void and masked pixels are not scored
         h, t = L.within(scene, batch["scene"], keep, 0.5)
         h1, _ = L.within(scene, batch["scene"], keep, 1.0)
         hits05, hits1, total = hits05 + h, hits1 + h1, total + t
         if config.loss in ("l5-lrec-lab", "l4-rec-lab"):
-            correct += int((out[:, : data.num_labels].argmax(1) == batch["labels"]).sum())
-            labelled += batch["labels"].numel()
+            scored = batch["labels"] >= 0
+            correct += int(((out[:, : data.num_labels].argmax(1) == batch["labels"]) & scored).sum())
+            labelled += int(scored.sum())
     model.train()
     pct = (lambda a: 100.0 * a / total) if total else (lambda a: float("nan"))
     if n == 0:

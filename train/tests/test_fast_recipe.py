@@ -149,3 +149,27 @@ def test_init_from_copies_the_shared_layers_and_leaves_the_label_layers_fresh(tm
     with pytest.raises(ValueError, match="no tensor matches"):
         torch.save({"model": {"x": torch.zeros(1)}}, path)
         load_matching_weights(model, path)
+
+
+def test_void_and_masked_pixels_carry_no_loss_and_are_not_scored(tmp_path):
+    from gucr_train.data import IGNORED
+    from gucr_train.train import Data
+
+    n, h, w, nl = 4, 2, 4, 3
+    labels = np.full((n, h, w), 2, np.int16)
+    labels[:, 0, 0] = IGNORED
+    scene = np.ones((n, h, w, 3), np.float32)
+    scene[:, 0, 0] = np.nan
+    cache = {
+        "rgb": np.zeros((n, 8, 16, 3), np.uint8), "labels": labels, "scene": scene, "local": scene.copy(),
+        "rotation": np.tile(np.eye(3), (n, 1, 1)), "translation": np.zeros((n, 3)), "bearings": np.zeros((h, w, 3), np.float32),
+        "num_labels": np.int64(nl), "is_instance": np.array([False, False, True]), "instance_labels": np.array([2]),
+        "instance_mean": np.zeros((1, 3)), "instance_unwhitening": np.eye(3)[None], "instance_whitening": np.eye(3)[None],
+    }
+    data = Data(cache, holdout_every=0)
+    assert int(data.labels[0, 0, 0]) == L.IGNORE
+    assert int(data.label_counts.sum()) == n * (h * w - 1)
+    pred = torch.zeros(1, nl + 3, h, w, requires_grad=True)
+    loss = L.cross_entropy(pred, data.labels[:1], nl)
+    loss.backward()
+    assert torch.all(pred.grad[0, :, 0, 0] == 0) and torch.any(pred.grad[0, :, 0, 1] != 0)
