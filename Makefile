@@ -12,7 +12,7 @@ export PATH := $(HOME)/.cargo/bin:$(PATH)
 export XDG_RUNTIME_DIR ?= /tmp/gucr-runtime-$(shell id -u)
 _xdg := $(shell mkdir -p -m 700 $(XDG_RUNTIME_DIR))
 
-.PHONY: all setup build demo demo-pose test test-rust test-python test-web py-wheel lint check-deps bench bench-pnp bench-pnp-quick bench-pipeline help train-default
+.PHONY: all setup build demo demo-pose test test-rust test-python test-web py-wheel lint check-deps check-docs bench bench-pnp bench-pnp-quick bench-pipeline help train-default
 
 all: build
 
@@ -98,6 +98,13 @@ lint:
 check-deps:
 	@scripts/check-deps.sh
 
+# The docs say what is true: every repository path and every `gucr`
+# subcommand named in the Markdown files exists.
+check-docs:
+	@echo "[test] check-docs (paths and gucr subcommands named in the Markdown files)"
+	@$(CARGO) build -q -p gucr-cli
+	@python3 scripts/check-docs.py --gucr target/debug/gucr
+
 test-rust:
 	@echo "[test] cargo test --workspace"
 	@$(CARGO) test --workspace
@@ -121,7 +128,7 @@ test-python: py-wheel
 	@echo "[test] pytest (end to end through the binary, gmap reader, Python bindings, peer-benchmark helpers, trainer)"
 	@GUCR_BIN=target/debug/gucr $(PY) -m pytest -q tests crates/gucr-py/tests bench train/tests
 
-test: setup lint check-deps test-rust test-python
+test: setup lint check-deps test-rust check-docs test-python
 	@echo "[test] all passed"
 
 # The web viewer in headless Chromium (not in `make test`: needs chromium and
