@@ -27,7 +27,7 @@ use foxglove::messages::{
 use foxglove::{Context, McapWriteOptions, PartialMetadata};
 use gucr_core::Pose;
 
-use crate::results::{QueryInfo, QueryPoints, QueryRecord, partial_path};
+use gucr_core::results::{QueryInfo, QueryPoints, QueryRecord, partial_path};
 
 /// The world frame's name.
 pub const WORLD_FRAME: &str = "world";

@@ -20,6 +20,9 @@
 //! * [`synth`]: a `SceneCity`-like synthetic city, its ray-casting renderer
 //!   and trajectories; [`dataset`]: the dataset folder; [`ply`]: labelled
 //!   point clouds as binary PLY.
+//! * [`results`]: the results folder of `gucr localise` (`poses.jsonl`,
+//!   `run.json`, `metrics.json`): its record types, the journal that
+//!   `--resume` continues, and the reader every front end uses.
 //!
 //! No UI, no Python, no argument parsing lives here.
 #![warn(missing_docs)]
@@ -37,6 +40,7 @@ pub mod oracle;
 pub mod ply;
 pub mod pointcloud;
 pub mod pose;
+pub mod results;
 pub mod rigid;
 pub mod rng;
 pub mod synth;

@@ -17,6 +17,7 @@ pub mod json;
 pub mod labels;
 pub mod localiser;
 pub mod map;
+pub mod results;
 pub mod synth;
 
 use pyo3::prelude::*;
@@ -46,6 +47,7 @@ fn gucr_native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<compute::PoseResult>()?;
     m.add_class::<localiser::Localiser>()?;
     m.add_class::<localiser::LocaliseResult>()?;
+    m.add_class::<results::Results>()?;
     m.add_function(wrap_pyfunction!(compute::unwhiten, m)?)?;
     m.add_function(wrap_pyfunction!(compute::pnp_ransac, m)?)?;
     m.add_function(wrap_pyfunction!(compute::instance_stats, m)?)?;

@@ -4,14 +4,12 @@
 //! pose is taken as it is).
 
 use std::path::PathBuf;
-use std::sync::Mutex;
 
 use gucr_core::localise::LocaliseOptions;
 use gucr_core::map::GMap;
-use gucr_core::model::pipeline::{ImageInput, ImageLocaliseOptions, localise_image, scene_points};
-use gucr_core::model::{Network, NetworkOptions, OutputLayout, RgbImage};
+use gucr_core::model::pipeline::{ImageInput, ImageLocaliseOptions, scene_points};
+use gucr_core::model::{MapLocaliser, MapLocaliserError, MapLocaliserOptions, RgbImage};
 use gucr_core::pose::AbsolutePoseOptions;
-use gucr_core::unwhiten::InstanceTable;
 use pyo3::prelude::*;
 use pyo3::types::{PyBytes, PyDict};
 
@@ -23,11 +21,8 @@ use crate::geometry::Camera;
 /// A loaded map with its network, ready to localise images.
 #[pyclass(name = "Localiser", module = "gucr._gucr", frozen)]
 pub struct Localiser {
-    network: Mutex<Network>,
-    table: InstanceTable,
+    inner: MapLocaliser,
     options: ImageLocaliseOptions,
-    map_camera: gucr_core::Camera,
-    layout: OutputLayout,
     path: PathBuf,
 }
 
@@ -106,39 +101,25 @@ impl Localiser {
     ) -> PyResult<Self> {
         py.detach(move || {
             let map = GMap::open(&map_path).map_err(|e| errors::map(&e))?;
-            let (Some(onnx), Some(contract)) = (map.network_onnx(), map.network_contract()) else {
-                return Err(errors::ModelError::new_err(format!(
-                    "the map {} has no network; add one with gucr.Map.add_network (or \
-                     `gucr map add-network`)",
-                    map_path.display()
-                )));
-            };
-            let network = Network::from_bytes(
-                onnx,
-                &map_path.display().to_string(),
-                contract.clone(),
-                &NetworkOptions {
+            let localiser = MapLocaliser::open(
+                &map,
+                &MapLocaliserOptions {
+                    min_probability,
                     intra_threads: intra_threads.unwrap_or(0),
+                    sessions: 1,
                 },
             )
-            .map_err(|e| {
-                errors::ModelError::new_err(format!(
-                    "loading the network of {}: {e}",
-                    map_path.display()
-                ))
+            .map_err(|e| match &e {
+                MapLocaliserError::NoNetwork { .. } => {
+                    errors::ModelError::new_err(format!("{e} (from Python: gucr.Map.add_network)"))
+                }
+                MapLocaliserError::NoLabelProbabilities {
+                    min_probability: p, ..
+                } => errors::value(format!("min_probability={p}: {e}")),
+                MapLocaliserError::Map(m) => errors::map(m),
+                MapLocaliserError::Network { .. } => errors::ModelError::new_err(e.to_string()),
             })?;
-            let layout = contract.output_layout;
-            if let Some(p) = min_probability
-                && !layout.has_labels()
-            {
-                return Err(errors::value(format!(
-                    "min_probability={p}: the network of {} has output layout {layout} ({}), \
-                     which has no label probabilities to filter; leave it None",
-                    map_path.display(),
-                    layout.describe(contract.num_labels)
-                )));
-            }
-            let mut ransac = map.ransac_options().map_err(|e| errors::map(&e))?;
+            let mut ransac = localiser.ransac().clone();
             if let Some(seed) = seed {
                 ransac.seed = seed;
             }
@@ -146,22 +127,16 @@ impl Localiser {
                 ransac.adaptive = adaptive;
             }
             ransac.validate().map_err(|e| errors::geometry(&e))?;
-            let options = ImageLocaliseOptions {
-                localise: LocaliseOptions {
-                    pose: AbsolutePoseOptions {
-                        ransac,
-                        ..AbsolutePoseOptions::default()
-                    },
-                    max_correspondences,
+            let options = localiser.image_options(LocaliseOptions {
+                pose: AbsolutePoseOptions {
+                    ransac,
+                    ..AbsolutePoseOptions::default()
                 },
-                min_probability,
-            };
+                max_correspondences,
+            });
             Ok(Self {
-                network: Mutex::new(network),
-                table: map.instance_table(),
+                inner: localiser,
                 options,
-                map_camera: *map.camera(),
-                layout,
                 path: map_path,
             })
         })
@@ -171,7 +146,7 @@ impl Localiser {
     #[getter]
     fn map_camera(&self) -> Camera {
         Camera {
-            inner: self.map_camera,
+            inner: *self.inner.map_camera(),
         }
     }
 
@@ -179,7 +154,7 @@ impl Localiser {
     /// `"pose_nc"`).
     #[getter]
     fn layout(&self) -> &'static str {
-        self.layout.name()
+        self.inner.layout().name()
     }
 
     /// Localises one image: a path (str or os.PathLike), encoded PNG/JPEG
@@ -227,17 +202,7 @@ impl Localiser {
                     },
                     Owned::Decoded(img) => ImageInput::Decoded(img),
                 };
-                let mut network = self
-                    .network
-                    .lock()
-                    .unwrap_or_else(std::sync::PoisonError::into_inner);
-                localise_image(
-                    &mut network,
-                    input,
-                    camera.as_ref(),
-                    &self.table,
-                    &self.options,
-                )
+                self.inner.localise(input, camera.as_ref(), &self.options)
             })
             .map_err(|e| {
                 errors::ModelError::new_err(format!("localising with the map {name}: {e}"))
@@ -247,7 +212,7 @@ impl Localiser {
         // Scene coordinates of every pixel the layout's rule picks, whether
         // or not the pose was found.
         let mut coords = vec![f32::NAN; w * h * 3];
-        let points = scene_points(p, None, &self.table).map_err(|e| errors::geometry(&e))?;
+        let points = scene_points(p, None, self.inner.table()).map_err(|e| errors::geometry(&e))?;
         for s in &points {
             let o = &mut coords[3 * s.pixel_index..3 * s.pixel_index + 3];
             o[0] = s.point_in_world.x as f32;

@@ -628,14 +628,17 @@ impl ViewerApp {
                     .map_or("-".into(), |e| format!("{e:.3}"))
             ));
         });
-        if let Some(quality) = q.quality.as_ref().and_then(|v| v.as_object()) {
-            let text: Vec<String> = quality
-                .iter()
-                .map(|(k, v)| match v.as_f64() {
-                    Some(x) => format!("{k} {x:.4}"),
-                    None => format!("{k} {v}"),
-                })
-                .collect();
+        if let Some(quality) = &q.quality {
+            let text: Vec<String> = [
+                ("inlier_ratio", quality.inlier_ratio),
+                ("mean_inlier_error_deg", quality.mean_inlier_error_deg),
+                ("position_sigma_m", quality.position_sigma_m),
+                ("rotation_sigma_deg", quality.rotation_sigma_deg),
+            ]
+            .iter()
+            .filter(|(_, x)| !x.is_nan())
+            .map(|(k, x)| format!("{k} {x:.4}"))
+            .collect();
             ui.label(format!("quality: {}", text.join(", ")));
         }
         let fly = ui

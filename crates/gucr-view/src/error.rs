@@ -40,6 +40,10 @@ pub enum ViewError {
         /// What is wrong, and the fix.
         message: String,
     },
+    /// A results file could not be read by the core's reader (a line
+    /// that is not a query record names its line).
+    #[error("{0}; is this a results folder of `gucr localise --out`?")]
+    Results(#[from] gucr_core::results::ResultsError),
     /// The results were not made with this map.
     #[error(
         "{path} was not made with the map {map}: {reason}; pass the map that `gucr localise --map` used"

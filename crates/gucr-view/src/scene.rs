@@ -22,6 +22,8 @@ use gucr_core::dataset::Dataset;
 use gucr_core::map::gmap::section;
 use gucr_core::map::{Cuboid, GMap};
 use gucr_core::nalgebra::Vector3;
+use gucr_core::pose::Quality;
+use gucr_core::results::{POSES_JSONL, QueryRecord, parse_records};
 use gucr_core::{Camera, LabelId, LabelTable, Pose};
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
@@ -110,8 +112,9 @@ pub struct QueryView {
     pub num_inliers: Option<u64>,
     /// Inlier ratio.
     pub inlier_ratio: Option<f64>,
-    /// The quality figures, as written by `gucr localise`.
-    pub quality: Option<Value>,
+    /// The quality figures, as written by `gucr localise` (a figure the
+    /// file leaves out is NaN).
+    pub quality: Option<Quality>,
     /// Position error, metres (from the results, else from `truth`).
     pub position_error_m: Option<f64>,
     /// Rotation error, degrees.
@@ -240,7 +243,7 @@ impl Scene {
         scene.apply_database(data);
         if let Some(r) = results {
             let dir = Path::new(&r.source);
-            let poses_path = dir.join("poses.jsonl");
+            let poses_path = dir.join(POSES_JSONL);
             scene.parse_poses(&r.poses_jsonl, &poses_path)?;
             scene.apply_ground_truth(data, &poses_path);
             scene.check_poses_in_map(&poses_path, &scene.map_path)?;
@@ -356,7 +359,7 @@ impl Scene {
         results: &Path,
         data: &SceneData,
     ) -> Result<(), ViewError> {
-        let poses_path = results.join("poses.jsonl");
+        let poses_path = results.join(POSES_JSONL);
         let text = std::fs::read_to_string(&poses_path).map_err(|source| ViewError::Io {
             path: poses_path.clone(),
             source,
@@ -388,24 +391,11 @@ impl Scene {
         Ok(())
     }
 
-    /// Reads `poses.jsonl` (named `poses_path` in messages) into the queries.
+    /// Reads `poses.jsonl` (named `poses_path` in messages) into the
+    /// queries, with the core's reader of the results folder.
     fn parse_poses(&mut self, text: &str, poses_path: &Path) -> Result<(), ViewError> {
-        for (line_no, line) in text.lines().enumerate() {
-            if line.trim().is_empty() {
-                continue;
-            }
-            let bad = |message: String| ViewError::BadResults {
-                path: poses_path.to_path_buf(),
-                message: format!("line {}: {message}", line_no + 1),
-            };
-            let v: Value = serde_json::from_str(line).map_err(|e| {
-                bad(format!(
-                    "not JSON ({e}); is this a poses.jsonl of `gucr localise --out`?"
-                ))
-            })?;
-            self.queries
-                .push(parse_query(&v, self.queries.len()).map_err(bad)?);
-        }
+        let records = parse_records(text, poses_path)?;
+        self.queries.extend(records.into_iter().map(query_view));
         if self.queries.is_empty() {
             return Err(ViewError::BadResults {
                 path: poses_path.to_path_buf(),
@@ -719,45 +709,22 @@ fn to_f32(v: &Vector3<f64>) -> [f32; 3] {
     [v.x as f32, v.y as f32, v.z as f32]
 }
 
-fn parse_query(v: &Value, position: usize) -> Result<QueryView, String> {
-    let index = v
-        .get("index")
-        .and_then(Value::as_u64)
-        .map_or(position, |i| i as usize);
-    let name = v
-        .get("name")
-        .and_then(Value::as_str)
-        .ok_or("no `name`")?
-        .to_owned();
-    let status = v
-        .get("status")
-        .and_then(Value::as_str)
-        .ok_or("no `status`")?;
-    let ok = status == "ok";
-    let estimate = match v.get("camera_from_world") {
-        Some(p) if !p.is_null() => Some(
-            serde_json::from_value::<Pose>(p.clone())
-                .map_err(|e| format!("bad camera_from_world: {e}"))?,
-        ),
-        _ => None,
-    };
-    if ok && estimate.is_none() {
-        return Err("status ok but no camera_from_world".into());
-    }
-    let f = |key: &str| v.get(key).and_then(Value::as_f64);
-    Ok(QueryView {
-        index,
-        name,
+/// What the viewer shows of a record (a failed query has no inliers).
+fn query_view(r: QueryRecord) -> QueryView {
+    let ok = r.ok();
+    QueryView {
+        index: r.index,
         ok,
-        reason: v.get("reason").and_then(Value::as_str).map(str::to_owned),
-        estimate,
+        reason: r.reason,
+        estimate: r.camera_from_world,
         truth: None,
-        num_inliers: v.get("num_inliers").and_then(Value::as_u64),
-        inlier_ratio: f("inlier_ratio"),
-        quality: v.get("quality").filter(|q| !q.is_null()).cloned(),
-        position_error_m: f("position_error_m"),
-        rotation_error_deg: f("rotation_error_deg"),
-    })
+        num_inliers: ok.then_some(r.num_inliers as u64),
+        inlier_ratio: ok.then_some(r.inlier_ratio),
+        quality: r.quality,
+        position_error_m: r.position_error_m,
+        rotation_error_deg: r.rotation_error_deg,
+        name: r.name,
+    }
 }
 
 /// The display colour of a label: fixed colours for the stuff classes, a

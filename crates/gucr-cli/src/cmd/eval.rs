@@ -9,10 +9,12 @@ use clap::Args;
 use gucr_core::dataset::Dataset;
 
 use super::Outcome;
-use crate::results::{
-    MetricsFile, POSES_JSONL, QueryInfo, RunManifest, compute_metrics, median_stages,
-    print_summary, read_jsonl_prefix, write_atomic,
+use gucr_core::results::{
+    METRICS_JSON, MetricsFile, POSES_JSONL, QueryInfo, RUN_JSON, RunManifest, compute_metrics,
+    median_stages, read_records, write_atomic,
 };
+
+use crate::results::print_summary;
 
 /// `gucr eval`: metrics from existing outputs.
 #[derive(Debug, Args)]
@@ -36,7 +38,7 @@ pub fn run(args: &EvalArgs) -> Result<Outcome> {
     let dir = &args.results;
     let manifest = RunManifest::read(dir)?;
     let jsonl = dir.join(POSES_JSONL);
-    let records = read_jsonl_prefix(&jsonl, false)?;
+    let records = read_records(&jsonl, false)?;
     let n = manifest.query_names.len();
     let mut present = vec![false; n];
     for r in &records {
@@ -49,7 +51,7 @@ pub fn run(args: &EvalArgs) -> Result<Outcome> {
                 r.index,
                 r.name,
                 r.index,
-                dir.join(crate::results::RUN_JSON).display()
+                dir.join(RUN_JSON).display()
             ),
         }
     }
@@ -124,9 +126,9 @@ pub fn run(args: &EvalArgs) -> Result<Outcome> {
     let mut records = records;
     records.sort_by_key(|r| r.index);
     let (poses, scene) = compute_metrics(&records, &infos);
-    let metrics_path = args.out.clone().unwrap_or_else(|| dir.join("metrics.json"));
+    let metrics_path = args.out.clone().unwrap_or_else(|| dir.join(METRICS_JSON));
     // The rate is a property of the run, not of the evaluation: keep it.
-    let old: Option<serde_json::Value> = std::fs::read_to_string(dir.join("metrics.json"))
+    let old: Option<serde_json::Value> = std::fs::read_to_string(dir.join(METRICS_JSON))
         .ok()
         .and_then(|t| serde_json::from_str(&t).ok());
     let queries_per_s = old

@@ -26,9 +26,10 @@ use rayon::prelude::*;
 
 use super::Outcome;
 use crate::cli::LocaliseArgs;
-use crate::results::{
-    Extras, Journal, MetricsFile, POINTS_PLY, QueryInfo, QueryPoints, QueryRecord, RunManifest,
-    Timing, compute_metrics, finalise, median_stages,
+use crate::results::{Extras, finalise};
+use gucr_core::results::{
+    Journal, MetricsFile, POINTS_PLY, QueryInfo, QueryPoints, QueryRecord, RunManifest, Timing,
+    compute_metrics, median_stages,
 };
 
 /// The output folder (required for a batch).
@@ -161,7 +162,7 @@ impl Batch {
                 self.error
                     .lock()
                     .unwrap_or_else(std::sync::PoisonError::into_inner)
-                    .get_or_insert(e);
+                    .get_or_insert(e.into());
             }
         }
         self.progress.inc(1);

@@ -2,7 +2,7 @@
 //! pre-processing of queries on a pool of threads, [`Network`] inference on
 //! one thread per session, unwhitening, RANSAC and scoring on another pool,
 //! with bounded queues between the stages (see [`run_pipeline`]). A single
-//! image goes through [`localise_image`] and its pose is printed.
+//! image goes through [`MapLocaliser::localise`] and its pose is printed.
 //!
 //! Every output layout of the network contract runs: the coordinate layouts
 //! give correspondences to RANSAC as L5 does (world coordinates without
@@ -20,9 +20,12 @@ use gucr_core::map::GMap;
 use gucr_core::metrics::SceneCoordAccumulator;
 use gucr_core::model::pipeline::{
     ImageInput, ImageLocalisation, ImageLocaliseOptions, InferredImage, PreparedImage, infer_image,
-    localise_image, localise_inferred, prepare_image,
+    localise_inferred, prepare_image,
 };
-use gucr_core::model::{Network, NetworkContract, NetworkOptions, OutputLayout, read_image};
+use gucr_core::model::{
+    MapLocaliser, MapLocaliserError, MapLocaliserOptions, Network, NetworkContract, OutputLayout,
+    read_image,
+};
 use gucr_core::oracle::score_scene_points;
 use gucr_core::{Camera, InstanceTable};
 use rayon::prelude::*;
@@ -30,7 +33,7 @@ use rayon::prelude::*;
 use super::Outcome;
 use super::localise::{Batch, conclude, localise_options, manifest, ms, out_dir};
 use crate::cli::LocaliseArgs;
-use crate::results::{QueryInfo, QueryPoints, QueryRecord, Timing};
+use gucr_core::results::{QueryInfo, QueryPoints, QueryRecord, Timing};
 
 /// One query image.
 struct Query {
@@ -143,7 +146,7 @@ fn finish_query(
     let gt = truth.map(|(d, i)| d.frames()[i].camera_from_world);
     record.localised(loc, gt.as_ref());
     if out.layout == OutputLayout::PoseNc {
-        direct_pose_record(&mut record);
+        record.direct_pose();
         record.timing_ms.output = Some(ms(started));
         return (record, QueryPoints::default());
     }
@@ -178,41 +181,14 @@ fn finish_query(
     (record, points)
 }
 
-/// A direct pose (`pose_nc`) has no RANSAC behind it: no correspondences,
-/// inliers or iterations, and no quality figures.
-fn direct_pose_record(record: &mut QueryRecord) {
-    record.num_correspondences = 0;
-    record.num_inliers = 0;
-    record.inlier_ratio = 0.0;
-    record.iterations = 0;
-    record.quality = None;
-}
-
-/// The map's network and contract, or an error saying how to add one.
-/// `--min-probability` is refused for a layout without labels (it would
-/// have nothing to filter).
-fn map_network(args: &LocaliseArgs, map: &GMap) -> Result<(Vec<u8>, NetworkContract)> {
-    let (Some(onnx), Some(contract)) = (map.network_onnx(), map.network_contract()) else {
-        bail!(
-            "{} holds no network; add the trained one with `gucr map add-network {} --onnx model.onnx \
-             --contract contract.json --out WITH_NETWORK.gmap` and localise against that map, \
-             or check the map without a network with `gucr localise --oracle`",
-            args.map.display(),
-            args.map.display()
-        );
-    };
-    let layout = contract.output_layout;
-    if let Some(p) = args.min_probability
-        && !layout.has_labels()
-    {
-        bail!(
-            "--min-probability {p}: the network of {} has output layout {layout} ({}), which has no \
-             label probabilities to filter; leave the option out for this map",
-            args.map.display(),
-            layout.describe(contract.num_labels)
-        );
+/// The CLI's words for the core's refusals: the flag `--min-probability`.
+fn open_error(err: MapLocaliserError) -> anyhow::Error {
+    match &err {
+        MapLocaliserError::NoLabelProbabilities {
+            min_probability, ..
+        } => anyhow::anyhow!("--min-probability {min_probability}: {err}"),
+        _ => err.into(),
     }
-    Ok((onnx.to_vec(), contract.clone()))
 }
 
 /// A query on its way through the pipeline.
@@ -364,7 +340,7 @@ fn prepare(
 /// Runs `gucr localise` without `--oracle`.
 pub(super) fn run(args: &LocaliseArgs) -> Result<Outcome> {
     let map = GMap::open(&args.map)?;
-    let (onnx, contract) = map_network(args, &map)?;
+    MapLocaliser::check(&map, args.min_probability).map_err(open_error)?;
     let out_dir = out_dir(args)?;
     let Queries { queries, truth } = open_queries(&args.queries, args.gt.as_deref())?;
     if let Some((name, d)) = &truth
@@ -390,19 +366,16 @@ pub(super) fn run(args: &LocaliseArgs) -> Result<Outcome> {
     } else {
         args.intra_threads
     };
-    let source = args.map.display().to_string();
-    let networks = (0..workers)
-        .map(|_| {
-            Network::from_bytes(
-                &onnx,
-                &source,
-                contract.clone(),
-                &NetworkOptions { intra_threads },
-            )
-            .map(Mutex::new)
-        })
-        .collect::<Result<Vec<_>, _>>()
-        .with_context(|| format!("loading the network of {}", args.map.display()))?;
+    let localiser = MapLocaliser::open(
+        &map,
+        &MapLocaliserOptions {
+            min_probability: args.min_probability,
+            intra_threads,
+            sessions: workers,
+        },
+    )
+    .map_err(open_error)?;
+    let contract = localiser.contract();
     let pool = |threads: usize, what: &str| {
         rayon::ThreadPoolBuilder::new()
             .num_threads(threads)
@@ -437,10 +410,9 @@ pub(super) fn run(args: &LocaliseArgs) -> Result<Outcome> {
                 .map(|((_, d), i)| d.frames()[i].camera_from_world),
         })
         .collect();
-    let table = map.instance_table();
     let cx = Shared {
-        map_camera: map.camera(),
-        table: &table,
+        map_camera: localiser.map_camera(),
+        table: localiser.table(),
         truth: truth.as_ref().map(|(_, d)| d),
         options: &options,
         points_per_query: args.points_per_query,
@@ -449,7 +421,7 @@ pub(super) fn run(args: &LocaliseArgs) -> Result<Outcome> {
     run_pipeline(
         &batch,
         &queries,
-        &networks,
+        localiser.sessions(),
         &cx,
         &decode_pool,
         &post_pool,
@@ -479,37 +451,31 @@ pub(super) fn run_single(args: &LocaliseArgs) -> Result<Outcome> {
         );
     }
     let map = GMap::open(&args.map)?;
-    let (onnx, contract) = map_network(args, &map)?;
     let cores = std::thread::available_parallelism().map_or(1, std::num::NonZero::get);
     let intra_threads = if args.intra_threads == 0 {
         cores
     } else {
         args.intra_threads
     };
-    let mut network = Network::from_bytes(
-        &onnx,
-        &args.map.display().to_string(),
-        contract,
-        &NetworkOptions { intra_threads },
+    let localiser = MapLocaliser::open(
+        &map,
+        &MapLocaliserOptions {
+            min_probability: args.min_probability,
+            intra_threads,
+            sessions: 1,
+        },
     )
-    .with_context(|| format!("loading the network of {}", args.map.display()))?;
+    .map_err(open_error)?;
     let (_, localise) = localise_options(args, &map)?;
-    let options = ImageLocaliseOptions {
-        localise,
-        min_probability: args.min_probability,
-    };
+    let options = localiser.image_options(localise);
     let path = &args.queries;
     let image = read_image(path)?;
-    let camera = map.camera().resized(image.width(), image.height());
-    let table = map.instance_table();
-    let out = localise_image(
-        &mut network,
-        ImageInput::Decoded(&image),
-        Some(&camera),
-        &table,
-        &options,
-    )
-    .with_context(|| format!("localising {}", path.display()))?;
+    let camera = localiser
+        .map_camera()
+        .resized(image.width(), image.height());
+    let out = localiser
+        .localise(ImageInput::Decoded(&image), Some(&camera), &options)
+        .with_context(|| format!("localising {}", path.display()))?;
     let name = path
         .file_stem()
         .map_or_else(String::new, |s| s.to_string_lossy().into_owned());
@@ -527,7 +493,7 @@ pub(super) fn run_single(args: &LocaliseArgs) -> Result<Outcome> {
         Ok(loc) => {
             record.localised(loc, None);
             if direct {
-                direct_pose_record(&mut record);
+                record.direct_pose();
             }
         }
         Err(e) => record.fail(e.to_string()),

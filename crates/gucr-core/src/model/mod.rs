@@ -9,7 +9,8 @@
 //! * turns images into network input ([`preprocess`]) and network output into
 //!   labels, probabilities and coordinates ([`postprocess`](mod@postprocess)),
 //! * runs a [`Network`] on a batch, and chains it all into one localisation
-//!   per image ([`pipeline`]).
+//!   per image ([`pipeline`]);
+//! * opens a map with its network ([`MapLocaliser`](map_localiser::MapLocaliser)).
 //!
 //! ```no_run
 //! use gucr_core::model::{Network, NetworkContract, NetworkOptions, pipeline};
@@ -28,6 +29,8 @@
 //! ```
 
 pub mod contract;
+#[cfg(feature = "onnx")]
+pub mod map_localiser;
 pub mod ortlib;
 #[cfg(feature = "onnx")]
 pub mod pipeline;
@@ -51,6 +54,8 @@ pub use contract::{
     ChannelOrder, ModelShape, NetworkContract, OutputLayout, POSE_OUTPUTS, ResizeFilter,
     TensorInfo, check_model,
 };
+#[cfg(feature = "onnx")]
+pub use map_localiser::{MapLocaliser, MapLocaliserError, MapLocaliserOptions};
 #[cfg(feature = "onnx")]
 pub use ortlib::runtime;
 pub use ortlib::{FoundLibrary, LibraryError, LibrarySource};

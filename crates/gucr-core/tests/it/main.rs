@@ -23,6 +23,7 @@ mod model_pipeline;
 mod model_preprocess;
 mod pose_engine;
 mod pose_properties;
+mod results_folder;
 mod synth_render;
 mod targets_bench;
 mod targets_projection;

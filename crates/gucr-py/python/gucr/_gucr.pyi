@@ -312,6 +312,46 @@ class Localiser:
         self, image: Union[_PathLike, bytes, npt.NDArray[np.uint8]], camera: Optional[Camera] = None
     ) -> LocaliseResult: ...
 
+class Results:
+    """A results folder of ``gucr localise --out``, one row per query in batch order."""
+
+    def __init__(self, path: _PathLike) -> None: ...
+    def __len__(self) -> int: ...
+    @property
+    def names(self) -> list[str]: ...
+    @property
+    def index(self) -> npt.NDArray[np.int64]:
+        """Batch index of each query, ``(N,)``."""
+    @property
+    def ok(self) -> npt.NDArray[np.bool_]:
+        """Whether each query localised, ``(N,)``."""
+    @property
+    def reasons(self) -> list[Optional[str]]:
+        """Why each query failed (``None`` where it did not)."""
+    @property
+    def camera_from_world(self) -> npt.NDArray[np.float64]:
+        """The estimates, ``(N, 4, 4)``; NaN for failed queries."""
+    @property
+    def camera_centre(self) -> npt.NDArray[np.float64]:
+        """Estimated camera centres in the world, ``(N, 3)`` metres; NaN for failed queries."""
+    @property
+    def position_error_m(self) -> npt.NDArray[np.float64]:
+        """Distance to the true centre, ``(N,)``; NaN where failed or without ground truth."""
+    @property
+    def rotation_error_deg(self) -> npt.NDArray[np.float64]:
+        """Angle to the true rotation, ``(N,)``; NaN where failed or without ground truth."""
+    @property
+    def num_inliers(self) -> npt.NDArray[np.int64]:
+        """RANSAC inliers per query, ``(N,)``."""
+    @property
+    def manifest(self) -> Optional[dict[str, Any]]:
+        """``run.json`` (``None``: a folder from before run manifests)."""
+    @property
+    def metrics(self) -> Optional[dict[str, Any]]:
+        """``metrics.json``, when present."""
+    def records(self) -> list[dict[str, Any]]:
+        """Each query's ``poses.jsonl`` record as a dict."""
+
 def unwhiten(
     labels: npt.NDArray[np.uint16],
     coords: npt.NDArray[np.float32],

@@ -1,0 +1,126 @@
+//! `metrics.json`: the paper's figures of a batch, pooled from its records.
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+
+use serde::Serialize;
+
+use super::QueryRecord;
+use crate::Pose;
+use crate::metrics::{
+    PoseMetrics, SceneCoordAccumulator, SceneCoordMetrics, percentile, pose_metrics,
+};
+use crate::pose::RansacOptions;
+
+/// What is known of one query besides its record.
+#[derive(Debug, Clone)]
+pub struct QueryInfo {
+    /// The query image (for the MCAP log).
+    pub image: Option<PathBuf>,
+    /// The true camera_from_world, when the ground truth has the query.
+    pub truth: Option<Pose>,
+}
+
+/// `metrics.json`.
+#[derive(Debug, Serialize)]
+pub struct MetricsFile {
+    /// `oracle`, `network` or `eval`.
+    pub mode: String,
+    /// The map.
+    pub map: String,
+    /// The queries.
+    pub queries: String,
+    /// Where the ground truth came from (`None`: no ground truth, the pose
+    /// errors are null).
+    pub ground_truth: Option<String>,
+    /// Pose accuracy.
+    #[serde(flatten)]
+    pub poses: PoseMetrics,
+    /// Scene-coordinate accuracy (non-finite figures are written as null).
+    #[serde(flatten)]
+    pub scene: SceneCoordMetrics,
+    /// Queries localised per second of wall time (this session's queries
+    /// over this session's time when resumed; null from `gucr eval`).
+    pub queries_per_s: Option<f64>,
+    /// Median milliseconds per stage over the queries.
+    pub median_stage_ms: BTreeMap<String, f64>,
+    /// Network mode: wall time per query (times the sessions) over the
+    /// median inference time, minus one, in percent: what everything but
+    /// inference adds to it (0 when decode and RANSAC hide entirely behind
+    /// inference).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub non_inference_pct_of_inference: Option<f64>,
+    /// The oracle's noise.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub oracle_noise: Option<serde_json::Value>,
+    /// RANSAC settings.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub ransac: Option<RansacOptions>,
+}
+
+/// Pose and scene-coordinate metrics of `records` (`infos` is indexed by
+/// their `index`).
+pub fn compute_metrics(
+    records: &[QueryRecord],
+    infos: &[QueryInfo],
+) -> (PoseMetrics, SceneCoordMetrics) {
+    let mut acc = SceneCoordAccumulator::default();
+    let (mut estimates, mut truth) = (Vec::new(), Vec::new());
+    // In index order: the pooled sums then do not depend on which query
+    // finished first.
+    let mut sorted: Vec<&QueryRecord> = records.iter().collect();
+    sorted.sort_by_key(|r| r.index);
+    for r in sorted {
+        if let Some(c) = &r.scene_coordinates {
+            acc.merge(&SceneCoordAccumulator::from_counts(c));
+        }
+        if let Some(t) = infos.get(r.index).and_then(|i| i.truth) {
+            estimates.push(if r.ok() { r.camera_from_world } else { None });
+            truth.push(t);
+        }
+    }
+    let n_failed = records.iter().filter(|r| !r.ok()).count();
+    let poses = if truth.is_empty() {
+        PoseMetrics {
+            n_queries: records.len(),
+            n_failed,
+            median_position_error_m: f64::NAN,
+            median_rotation_error_deg: f64::NAN,
+            p95_position_error_m: f64::NAN,
+            p95_rotation_error_deg: f64::NAN,
+        }
+    } else {
+        PoseMetrics {
+            n_queries: records.len(),
+            n_failed,
+            ..pose_metrics(&estimates, &truth)
+        }
+    };
+    (poses, acc.summary())
+}
+
+/// Median milliseconds per stage.
+pub fn median_stages(records: &[QueryRecord]) -> BTreeMap<String, f64> {
+    let mut stages: BTreeMap<String, Vec<f64>> = BTreeMap::new();
+    for r in records {
+        let t = &r.timing_ms;
+        let mut add = |name: &str, v: Option<f64>| {
+            if let Some(v) = v {
+                stages.entry(name.into()).or_default().push(v);
+            }
+        };
+        add("load", t.load);
+        add("predict", t.predict);
+        add("decode", t.decode);
+        add("resize", t.resize);
+        add("wait", t.wait);
+        add("inference", t.inference);
+        add("postprocess", t.postprocess);
+        add("localise", Some(t.localise));
+        add("output", t.output);
+    }
+    stages
+        .into_iter()
+        .map(|(k, v)| (k, percentile(&v, 50.0)))
+        .collect()
+}
