@@ -40,6 +40,11 @@ pub enum Command {
     /// Import an OpenSfM or COLMAP reconstruction with label PNGs as a
     /// dataset folder: points labelled by voting, targets by projection.
     Import(crate::cmd::import::ImportArgs),
+    /// Label images: convert colour-coded labels (CamVid, Cityscapes, a
+    /// palette JSON) to gucr's 16-bit id PNGs and label table.
+    Labels(crate::cmd::labels::LabelsArgs),
+    /// Dataset folders: split one into a database and a query set.
+    Dataset(crate::cmd::dataset::DatasetArgs),
     /// Write a copy of a dataset whose training targets (its depth) are ray
     /// cast from a cuboid map's cuboids instead of the point cloud: the
     /// paper's approximate maps.

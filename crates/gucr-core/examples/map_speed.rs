@@ -34,6 +34,7 @@ fn main() -> Result<(), Box<dyn Error>> {
                     "building".into()
                 },
                 is_instance: id >= classes,
+                ignore: false,
             })
             .collect(),
     };

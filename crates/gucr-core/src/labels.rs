@@ -4,6 +4,15 @@
 //! [`LabelTable`]; a label is either a *class* (road, sky, car, ...) or an
 //! *instance* of a static object (a building) with its own globally unique id.
 //! Only instance labels carry scene coordinates.
+//!
+//! # Ignore (void) labels
+//! A label with [`Label::ignore`] set (`"ignore": true` in `labels.json`) is
+//! *void*: "unlabelled", "don't care", the ego vehicle in a colour palette.
+//! Its pixels are kept in the label images (the id is an ordinary dense id,
+//! so every reader and check works unchanged) but they never vote for a
+//! point's label, never get a training target, carry no loss and are not
+//! scored. An ignore label is never an instance. Files without the field
+//! read as `false`, so older tables mean what they meant.
 
 use serde::{Deserialize, Serialize};
 
@@ -21,6 +30,10 @@ pub struct Label {
     pub class: String,
     /// Whether this label is a unique instance with scene coordinates.
     pub is_instance: bool,
+    /// Whether this label is void (see the module docs): no vote, no
+    /// target, no loss, not scored. Written only when true.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub ignore: bool,
 }
 
 /// All labels of a dataset or map, indexed by id.
@@ -59,6 +72,45 @@ impl LabelTable {
             mask[usize::from(l.id)] = l.is_instance;
         }
         mask
+    }
+
+    /// A dense lookup `id -> ignore`, sized to the largest id + 1.
+    pub fn ignore_mask(&self) -> Vec<bool> {
+        let size = self
+            .labels
+            .iter()
+            .map(|l| usize::from(l.id) + 1)
+            .max()
+            .unwrap_or(0);
+        let mut mask = vec![false; size];
+        for l in &self.labels {
+            mask[usize::from(l.id)] = l.ignore;
+        }
+        mask
+    }
+
+    /// Ids of the ignore (void) labels, ascending.
+    pub fn ignore_ids(&self) -> Vec<LabelId> {
+        let mut ids: Vec<_> = self
+            .labels
+            .iter()
+            .filter(|l| l.ignore)
+            .map(|l| l.id)
+            .collect();
+        ids.sort_unstable();
+        ids
+    }
+
+    /// The first label whose name or class is `name` (ASCII case-insensitive).
+    pub fn find(&self, name: &str) -> Option<&Label> {
+        self.labels
+            .iter()
+            .find(|l| l.name.eq_ignore_ascii_case(name))
+            .or_else(|| {
+                self.labels
+                    .iter()
+                    .find(|l| l.class.eq_ignore_ascii_case(name))
+            })
     }
 
     /// Ids of all instance labels, ascending.

@@ -34,6 +34,7 @@ pub mod map;
 pub mod metrics;
 pub mod model;
 pub mod oracle;
+pub mod palette;
 pub mod ply;
 pub mod pointcloud;
 pub mod pose;

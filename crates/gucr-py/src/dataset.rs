@@ -160,6 +160,21 @@ impl Dataset {
         })
     }
 
+    /// The dataset's mask (`mask.png`): `(H, W)` bool, True where a pixel
+    /// is kept, False where masked (no target, no loss, not scored); `None`
+    /// without a mask.
+    fn mask<'py>(&self, py: Python<'py>) -> PyResult<Option<Bound<'py, PyAny>>> {
+        let mask = py
+            .detach(|| self.inner.load_mask())
+            .map_err(|e| errors::dataset(&e))?;
+        mask.map(|m| {
+            let (w, h) = (m.width as usize, m.height as usize);
+            let keep: Vec<bool> = m.data.iter().map(|&v| v != 0).collect();
+            arrays::to_numpy(py, keep, &[h, w])
+        })
+        .transpose()
+    }
+
     /// The dataset's labelled point cloud (`points.ply`), or `None`.
     fn point_cloud(&self, py: Python<'_>) -> PyResult<Option<PointCloud>> {
         let cloud = py

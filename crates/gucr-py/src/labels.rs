@@ -21,6 +21,9 @@ pub struct Label {
     pub class_name: String,
     /// Whether this label is a unique instance with scene coordinates.
     pub is_instance: bool,
+    /// Whether pixels of this label are void (unlabelled, "don't care"):
+    /// they get no training target, no loss and are not scored.
+    pub ignore: bool,
 }
 
 impl From<&CoreLabel> for Label {
@@ -30,13 +33,15 @@ impl From<&CoreLabel> for Label {
             name: l.name.clone(),
             class_name: l.class.clone(),
             is_instance: l.is_instance,
+            ignore: l.ignore,
         }
     }
 }
 
 #[pymethods]
 impl Label {
-    /// `{"id", "name", "class", "is_instance"}` as in `labels.json`.
+    /// `{"id", "name", "class", "is_instance"}` (and `"ignore": true` for a
+    /// void label) as in `labels.json`.
     fn to_dict<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
         crate::json::to_python(
             py,
@@ -45,17 +50,19 @@ impl Label {
                 name: self.name.clone(),
                 class: self.class_name.clone(),
                 is_instance: self.is_instance,
+                ignore: self.ignore,
             },
         )
     }
 
     fn __repr__(&self) -> String {
         format!(
-            "Label(id={}, name={:?}, class_name={:?}, is_instance={})",
+            "Label(id={}, name={:?}, class_name={:?}, is_instance={}{})",
             self.id,
             self.name,
             self.class_name,
-            if self.is_instance { "True" } else { "False" }
+            if self.is_instance { "True" } else { "False" },
+            if self.ignore { ", ignore=True" } else { "" }
         )
     }
 }
@@ -120,6 +127,15 @@ impl LabelTable {
     #[getter]
     fn is_instance<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
         let mask = self.inner.instance_mask();
+        let n = mask.len();
+        arrays::to_numpy(py, mask, &[n])
+    }
+
+    /// `is_ignore[id]`: `(L,)` numpy bool, true for void labels (no target,
+    /// no loss, not scored; see docs/dataset.md).
+    #[getter]
+    fn is_ignore<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        let mask = self.inner.ignore_mask();
         let n = mask.len();
         arrays::to_numpy(py, mask, &[n])
     }

@@ -2,9 +2,12 @@
 
 use std::path::PathBuf;
 
-use anyhow::{Context, Result};
+use anyhow::{Context, Result, bail};
 use clap::Args;
-use gucr_core::import::dataset::{ImportOptions, import_dataset};
+use gucr_core::dataset::split::{QuerySelection, split_dataset};
+use gucr_core::dataset::{Dataset, read_mask};
+use gucr_core::import::dataset::{ImportOptions, ImportSummary, import_dataset};
+use gucr_core::import::scale::{ScaleFrom, parse_similarity};
 use gucr_core::import::{self};
 use gucr_core::labels::{LabelId, LabelTable};
 use gucr_core::targets::TargetOptions;
@@ -29,12 +32,102 @@ pub struct ImportArgs {
     /// Without --label-table: the first label id that is a building instance.
     #[arg(long)]
     pub first_instance: Option<LabelId>,
-    /// Each point also competes for the pixels within this many pixels.
-    #[arg(long, default_value_t = 0)]
-    pub splat_radius: u32,
-    /// Output dataset folder.
+    /// Each point also competes for the pixels within this many pixels (0:
+    /// the paper's one-pixel rule). Without it the radius is chosen from the
+    /// cloud's density: the smallest of 0, 1, 2, 3, 4, 6, 8 whose targets
+    /// cover 75% of the instance pixels of 8 sample frames (8 if none does);
+    /// the added error bound is printed.
+    #[arg(long)]
+    pub splat_radius: Option<u32>,
+    /// A mask of the frame size (grey PNG, 0 = masked: the ego vehicle,
+    /// always-wrong pixels). Masked pixels do not vote and get no target;
+    /// the mask is stored in the dataset (`mask.png`).
+    #[arg(long)]
+    pub mask: Option<PathBuf>,
+    /// Accept label images of another size with the frames' aspect ratio,
+    /// upsampled by nearest neighbour (e.g. 480x240 labels of 1920x960
+    /// frames).
+    #[arg(long)]
+    pub resize_labels: bool,
+    /// Put the dataset in metres with z up: `camera-height=METRES` (a plane
+    /// fitted to the ground-labelled points), `distance=FRAME_A,FRAME_B,METRES`
+    /// (two camera centres) or `similarity=FILE.json` (a known similarity,
+    /// see docs/import.md). Recorded in the dataset's provenance.
+    #[arg(long)]
+    pub scale_from: Option<String>,
+    /// The label (name or class) of the ground points for
+    /// `--scale-from camera-height` (and for z up with `distance`).
+    #[arg(long, default_value = "road")]
+    pub ground_label: String,
+    /// Also split: write OUT/database and OUT/queries (with ground-truth
+    /// poses) instead of one dataset. `every=N` (every N-th frame in name
+    /// order), `names=A,B,...` or a file with one name a line.
+    #[arg(long)]
+    pub queries: Option<String>,
+    /// Output dataset folder (with --queries: the folder of database/ and
+    /// queries/).
     #[arg(long)]
     pub out: PathBuf,
+}
+
+/// Parses `--scale-from` (reading a similarity file).
+fn scale_from(text: &str) -> Result<ScaleFrom> {
+    if let Some(path) = text.strip_prefix("similarity=") {
+        let body = std::fs::read_to_string(path)
+            .with_context(|| format!("{path}: cannot read the similarity (--scale-from)"))?;
+        let similarity = parse_similarity(&body)
+            .map_err(|e| anyhow::anyhow!("{path}: not a similarity: {e}"))?;
+        return Ok(ScaleFrom::Similarity(similarity));
+    }
+    ScaleFrom::parse(text).map_err(|e| anyhow::anyhow!("--scale-from {e}"))
+}
+
+fn print_summary(s: &ImportSummary, out: &std::path::Path) {
+    println!(
+        "{} frames, {} points: {} labelled, {} unseen, {} ambiguous",
+        s.frames, s.points, s.labelled_points, s.unseen_points, s.ambiguous_points
+    );
+    println!(
+        "targets on {} of {} instance pixels; label table {} ({} labels); {} bytes in {}",
+        s.target_pixels,
+        s.instance_pixels,
+        if s.label_table_built {
+            "built from the ids found"
+        } else {
+            "given"
+        },
+        s.label_table.len(),
+        s.bytes,
+        out.display()
+    );
+    let measured: Vec<String> = s
+        .splat
+        .measured
+        .iter()
+        .map(|(r, c)| format!("r={r}: {:.1}%", 100.0 * c))
+        .collect();
+    println!(
+        "splat radius {} px ({}); added target error <= {:.3}% of the distance ({:.1} cm at 10 m)",
+        s.splat.radius,
+        if s.splat.auto {
+            format!("chosen from the cloud's density: {}", measured.join(", "))
+        } else {
+            "given".to_string()
+        },
+        100.0 * s.splat.error_bound_rel,
+        1000.0 * s.splat.error_bound_rel
+    );
+    if s.ignore_pixels > 0 || s.masked_pixels > 0 || s.labels_resized > 0 {
+        println!(
+            "{} void (ignore) pixels and {} masked pixels without targets; {} label images \
+             upsampled to the frame size",
+            s.ignore_pixels, s.masked_pixels, s.labels_resized
+        );
+    }
+    match &s.scale {
+        Some(report) => println!("scale: {}", report.describe()),
+        None => println!("scale: as the reconstruction (not metric unless the SfM was)"),
+    }
 }
 
 /// Runs `gucr import`.
@@ -63,44 +156,103 @@ pub fn run(args: &ImportArgs) -> Result<()> {
         }
         None => None,
     };
+    let mask = match &args.mask {
+        Some(path) => {
+            let camera = reconstruction
+                .shots
+                .first()
+                .and_then(|shot| reconstruction.camera_of(shot))
+                .context("the reconstruction has no registered images")?;
+            Some(
+                read_mask(path, camera.width(), camera.height()).with_context(|| {
+                    format!(
+                        "{}: the mask must be a grey PNG of the frame size ({}x{}), 0 = masked",
+                        path.display(),
+                        camera.width(),
+                        camera.height()
+                    )
+                })?,
+            )
+        }
+        None => None,
+    };
+    let scale = match &args.scale_from {
+        Some(text) => Some((scale_from(text)?, text.clone())),
+        None => None,
+    };
+    let selection = match &args.queries {
+        Some(text) => {
+            Some(QuerySelection::parse(text).map_err(|e| anyhow::anyhow!("--queries {e}"))?)
+        }
+        None => None,
+    };
     let options = ImportOptions {
         label_table,
         first_instance: args.first_instance,
         targets: TargetOptions {
-            splat_radius: args.splat_radius,
+            splat_radius: args.splat_radius.unwrap_or(0),
         },
+        auto_splat: args.splat_radius.is_none(),
+        mask,
+        resize_labels: args.resize_labels,
+        scale,
+        ground_label: Some(args.ground_label.clone()),
         generator: serde_json::json!({
             "generator": "gucr import",
             "gucr_version": env!("CARGO_PKG_VERSION"),
             "reconstruction": args.reconstruction.display().to_string(),
             "splat_radius": args.splat_radius,
+            "mask": args.mask.as_ref().map(|p| p.display().to_string()),
+            "scale_from": args.scale_from,
+            "queries": args.queries,
         }),
         ..ImportOptions::default()
     };
+    let Some(selection) = selection else {
+        let s = import_dataset(
+            &reconstruction,
+            &args.reconstruction,
+            &args.labels,
+            &images,
+            &args.out,
+            &options,
+        )?;
+        print_summary(&s, &args.out);
+        return Ok(());
+    };
+    // Import everything, then split by hard links.
+    for part in ["database", "queries"] {
+        if args.out.join(part).join("dataset.json").exists() {
+            bail!(
+                "{}: a dataset already exists here; delete it or choose another --out",
+                args.out.join(part).display()
+            );
+        }
+    }
+    let all = args.out.join(".import-all");
+    if all.exists() {
+        std::fs::remove_dir_all(&all)
+            .with_context(|| format!("{}: cannot remove a left-over import", all.display()))?;
+    }
     let s = import_dataset(
         &reconstruction,
         &args.reconstruction,
         &args.labels,
         &images,
-        &args.out,
+        &all,
         &options,
     )?;
+    print_summary(&s, &args.out);
+    let dataset = Dataset::open(&all)?;
+    let split = split_dataset(&dataset, &selection, &args.out, &|| {})?;
+    std::fs::remove_dir_all(&all)
+        .with_context(|| format!("{}: cannot remove the staging folder", all.display()))?;
     println!(
-        "{} frames, {} points: {} labelled, {} unseen, {} ambiguous",
-        s.frames, s.points, s.labelled_points, s.unseen_points, s.ambiguous_points
-    );
-    println!(
-        "targets on {} of {} instance pixels; label table {} ({} labels); {} bytes in {}",
-        s.target_pixels,
-        s.instance_pixels,
-        if s.label_table_built {
-            "built from the ids found"
-        } else {
-            "given"
-        },
-        s.label_table.len(),
-        s.bytes,
-        args.out.display()
+        "split: {} database frames in {}, {} queries with ground truth in {}",
+        split.database_frames,
+        split.database.display(),
+        split.query_frames,
+        split.queries.display()
     );
     Ok(())
 }

@@ -239,6 +239,35 @@ fn describe_camera(camera: &Camera) -> String {
     }
 }
 
+/// How the dataset the map was built from got its scale: the importer's
+/// `scale` report (`dataset.json` `generator.scale`, copied by `gucr map
+/// build` as `dataset_generator`).
+fn describe_scale(provenance: &serde_json::Value) -> String {
+    let generator = &provenance["dataset_generator"];
+    let scale = &generator["scale"];
+    if scale.is_object() {
+        let request = scale["request"].as_str().unwrap_or("?");
+        let factor = scale["similarity"]["scale"].as_f64().unwrap_or(f64::NAN);
+        let gravity = if scale["gravity"].as_bool() == Some(true) {
+            "z up"
+        } else {
+            "gravity not set"
+        };
+        let mut s =
+            format!("metres, set by --scale-from {request} (factor {factor:.6}, {gravity})");
+        if let Some(h) = scale["camera_height_m"].as_f64() {
+            s.push_str(&format!("; cameras {h:.3} m above the ground plane"));
+        }
+        s
+    } else if generator.get("scale").is_some() {
+        "as the imported reconstruction (no --scale-from: not metric unless the SfM was)".into()
+    } else if generator["generator"].as_str() == Some("gucr synth") {
+        "metres (synthetic city)".into()
+    } else {
+        "not recorded".into()
+    }
+}
+
 /// The text form of `gucr map info`.
 fn render(info: &MapInfo) -> String {
     let mut out = String::new();
@@ -291,6 +320,7 @@ fn render(info: &MapInfo) -> String {
     };
     let _ = writeln!(out, "network     {network}");
     let _ = writeln!(out, "ransac      {}", info.ransac);
+    let _ = writeln!(out, "scale       {}", describe_scale(&info.provenance));
     let _ = writeln!(out, "provenance  {}", info.provenance);
     let _ = writeln!(out, "sections    {}", info.sections.len());
     let name_width = info

@@ -4,9 +4,11 @@ use anyhow::Result;
 
 use crate::cli::{Cli, Command};
 
+pub mod dataset;
 pub mod eval;
 pub mod export;
 pub mod import;
+pub mod labels;
 mod localise;
 mod localise_net;
 mod map;
@@ -45,6 +47,14 @@ pub fn run(cli: Cli) -> Result<Outcome> {
         }
         Command::Import(args) => {
             import::run(&args)?;
+            Ok(Outcome::Success)
+        }
+        Command::Labels(args) => {
+            labels::run(&args)?;
+            Ok(Outcome::Success)
+        }
+        Command::Dataset(args) => {
+            dataset::run(&args)?;
             Ok(Outcome::Success)
         }
         Command::Synth(args) => {

@@ -68,6 +68,7 @@ pub(crate) fn labels() -> LabelTable {
                 name: (*n).into(),
                 class: n.split('_').next().unwrap_or(n).into(),
                 is_instance: i > 0,
+                ignore: false,
             })
             .collect(),
     }
@@ -549,6 +550,7 @@ fn conv_map(dir: &Path) -> PathBuf {
                 name: (*n).into(),
                 class: n.split('_').next().unwrap_or(n).into(),
                 is_instance: i > 0,
+                ignore: false,
             })
             .collect(),
     };

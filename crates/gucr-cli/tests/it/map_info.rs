@@ -27,6 +27,7 @@ fn write_map(name: &str) -> PathBuf {
                 name: (*n).into(),
                 class: n.split('_').next().unwrap_or(n).into(),
                 is_instance: i >= 2,
+                ignore: false,
             })
             .collect(),
     };

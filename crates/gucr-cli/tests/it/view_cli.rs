@@ -34,6 +34,7 @@ fn write_map(dir: &Path) -> PathBuf {
                 name: (*n).into(),
                 class: n.split('_').next().unwrap_or(n).into(),
                 is_instance: i == 1,
+                ignore: false,
             })
             .collect(),
     };

@@ -12,7 +12,12 @@
 //!   labels/<name>.png       16-bit grey PNG of label ids
 //!   depth/<name>.png        16-bit grey PNG, log-encoded distance along the ray
 //!   points.ply       optional labelled point cloud (binary PLY, see crate::ply)
+//!   mask.png         optional 8-bit grey mask of the frame size: 0 = masked
+//!                    (ego vehicle, always-wrong pixels), anything else = kept
 //! ```
+//!
+//! Masked pixels (see [`Dataset::load_mask`]) get no training target, no
+//! loss and are not scored; void labels ([`crate::labels`]) likewise.
 //!
 //! Scene coordinates are not stored: [`scene_coordinates`] derives them from
 //! depth, camera and pose. [`Dataset::open`] checks every metadata file (a
@@ -23,6 +28,7 @@
 //! file and says what is wrong.
 
 mod planes;
+pub mod split;
 
 use std::fs;
 use std::io::Cursor;
@@ -42,7 +48,10 @@ use crate::ply::{self, PlyError};
 use crate::pointcloud::PointCloud;
 use crate::rigid::Pose;
 
-pub use planes::{DepthImage, LabelImage, NO_DEPTH, Plane, RgbImage, SceneCoordinateImage};
+pub use planes::{
+    DepthImage, LabelImage, NO_DEPTH, Plane, RgbImage, SceneCoordinateImage, rgb_from_dynamic,
+};
+pub(crate) use planes::{LabelPngFailure, decode_label_png};
 
 /// The `format` string of `dataset.json`.
 pub const DATASET_FORMAT: &str = "gucr-dataset";
@@ -54,6 +63,8 @@ const CAMERA_FILE: &str = "camera.json";
 const LABELS_FILE: &str = "labels.json";
 const POSES_FILE: &str = "poses.json";
 const POINTS_FILE: &str = "points.ply";
+/// The mask file of a dataset (see the module docs).
+pub const MASK_FILE: &str = "mask.png";
 const IMAGES_DIR: &str = "images";
 const LABELS_DIR: &str = "labels";
 const DEPTH_DIR: &str = "depth";
@@ -295,6 +306,58 @@ pub struct DatasetInfo {
     /// Free-form provenance (generator, preset, seed, ...).
     #[serde(default)]
     pub generator: serde_json::Value,
+    /// The mask file, relative to the root ([`MASK_FILE`]), if any.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mask: Option<String>,
+}
+
+/// A mask: one byte per pixel, 0 = masked (no target, no loss, not scored),
+/// anything else = kept.
+pub type MaskImage = Plane<u8>;
+
+/// Reads a mask PNG (any single-channel or colour PNG: a pixel is masked
+/// where its grey value is 0) and checks it is `width x height`.
+///
+/// # Errors
+/// [`DatasetError::Missing`], [`DatasetError::Decode`] or
+/// [`DatasetError::WrongSize`], naming the file.
+pub fn read_mask(path: &Path, width: u32, height: u32) -> Result<MaskImage, DatasetError> {
+    let img = image::ImageReader::open(path)
+        .map_err(|source| {
+            if source.kind() == std::io::ErrorKind::NotFound {
+                DatasetError::Missing {
+                    path: path.to_path_buf(),
+                    what: "mask image (8-bit grey PNG of the frame size, 0 = masked)".into(),
+                }
+            } else {
+                DatasetError::Io {
+                    path: path.to_path_buf(),
+                    source,
+                }
+            }
+        })?
+        .with_guessed_format()
+        .map_err(io_err(path))?
+        .decode()
+        .map_err(|source| DatasetError::Decode {
+            path: path.to_path_buf(),
+            source,
+        })?;
+    if (img.width(), img.height()) != (width, height) {
+        return Err(DatasetError::WrongSize {
+            path: path.to_path_buf(),
+            expected_width: width,
+            expected_height: height,
+            actual_width: img.width(),
+            actual_height: img.height(),
+        });
+    }
+    let grey = img.to_luma8();
+    Ok(MaskImage {
+        width,
+        height,
+        data: grey.into_raw(),
+    })
 }
 
 /// One frame: its name (the file stem of its images) and pose.
@@ -367,6 +430,16 @@ fn check_labels(table: &LabelTable, path: &Path) -> Result<(), DatasetError> {
         });
     }
     for (i, l) in table.labels.iter().enumerate() {
+        if l.ignore && l.is_instance {
+            return Err(DatasetError::Invalid {
+                path: path.to_path_buf(),
+                reason: format!(
+                    "label {} ({}) is both an instance and ignore (void); a void label has no \
+                     scene coordinates: set one of the two to false",
+                    l.id, l.name
+                ),
+            });
+        }
         if usize::from(l.id) != i {
             return Err(DatasetError::Invalid {
                 path: path.to_path_buf(),
@@ -380,6 +453,28 @@ fn check_labels(table: &LabelTable, path: &Path) -> Result<(), DatasetError> {
         }
     }
     Ok(())
+}
+
+/// The frame name of an image name: without its extension, every character
+/// outside `[A-Za-z0-9_.-]` (a `/` of a sub-folder, say) replaced by `_`.
+pub fn frame_name(image_name: &str) -> String {
+    let stem = Path::new(image_name).with_extension("");
+    let mut name: String = stem
+        .to_string_lossy()
+        .chars()
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || matches!(c, '_' | '-' | '.') {
+                c
+            } else {
+                '_'
+            }
+        })
+        .collect();
+    if name.is_empty() || name.starts_with('.') {
+        name.insert(0, '_');
+    }
+    name.truncate(200);
+    name
 }
 
 fn check_name(name: &str) -> Result<(), String> {
@@ -525,6 +620,15 @@ impl Dataset {
                 });
             }
         }
+        if let Some(rel) = &dataset.info.mask {
+            let path = dataset.root.join(rel);
+            if !path.is_file() {
+                return Err(DatasetError::Missing {
+                    path,
+                    what: "mask listed in dataset.json".into(),
+                });
+            }
+        }
         Ok(dataset)
     }
 
@@ -658,24 +762,14 @@ impl Dataset {
     pub fn load_rgb(&self, index: usize) -> Result<RgbImage, DatasetError> {
         let path = self.rgb_path(index);
         let img = self.decode(index, &path, "RGB image")?;
-        let DynamicImage::ImageRgb8(buf) = img else {
+        if !matches!(img, DynamicImage::ImageRgb8(_)) {
             return Err(DatasetError::WrongPixelFormat {
                 path,
                 expected: "8-bit RGB",
                 actual: format!("{:?}", img.color()),
             });
-        };
-        let (w, h) = buf.dimensions();
-        let data = buf
-            .into_raw()
-            .chunks_exact(3)
-            .map(|c| [c[0], c[1], c[2]])
-            .collect();
-        Ok(RgbImage {
-            width: w,
-            height: h,
-            data,
-        })
+        }
+        Ok(rgb_from_dynamic(img))
     }
 
     fn load_u16(&self, index: usize, path: &Path, what: &str) -> Result<Plane<u16>, DatasetError> {
@@ -696,12 +790,11 @@ impl Dataset {
     }
 
     /// Loads frame `index`'s label image (a single-channel 16- or 8-bit
-    /// PNG, decoded by the one label reader of [`crate::import::labels`]);
-    /// checks its format, size and that every id is in the label table.
+    /// PNG, decoded by the one label PNG decoder of [`planes`]); checks its
+    /// format, size and that every id is in the label table.
     pub fn load_labels(&self, index: usize) -> Result<LabelImage, DatasetError> {
-        use crate::import::labels::{LabelImage as LabelPng, LabelPngFailure};
         let path = self.labels_path(index);
-        let image = LabelPng::decode_png(&path).map_err(|failure| match failure {
+        let plane = decode_label_png(&path).map_err(|failure| match failure {
             LabelPngFailure::Open(source) if source.kind() == std::io::ErrorKind::NotFound => {
                 self.missing_frame_file(index, path.clone(), "label image")
             }
@@ -725,7 +818,7 @@ impl Dataset {
                 reason,
             },
         })?;
-        let (w, h) = (image.width(), image.height());
+        let (w, h) = (plane.width, plane.height);
         if (w, h) != (self.camera.width(), self.camera.height()) {
             return Err(DatasetError::WrongSize {
                 path,
@@ -735,11 +828,6 @@ impl Dataset {
                 actual_height: h,
             });
         }
-        let plane = Plane {
-            width: w,
-            height: h,
-            data: image.into_labels(),
-        };
         let n = self.labels.len();
         if let Some(at) = plane.data.iter().position(|&id| usize::from(id) >= n) {
             return Err(DatasetError::LabelNotInTable {
@@ -751,6 +839,20 @@ impl Dataset {
             });
         }
         Ok(plane)
+    }
+
+    /// The dataset's mask ([`MaskImage`], 0 = masked), if `dataset.json`
+    /// lists one; checks its size against the camera.
+    pub fn load_mask(&self) -> Result<Option<MaskImage>, DatasetError> {
+        match &self.info.mask {
+            None => Ok(None),
+            Some(rel) => read_mask(
+                &self.root.join(rel),
+                self.camera.width(),
+                self.camera.height(),
+            )
+            .map(Some),
+        }
     }
 
     /// Loads frame `index`'s depth (metres along each ray, [`NO_DEPTH`] for
@@ -958,6 +1060,7 @@ pub struct DatasetSpec {
 pub struct DatasetWriter {
     root: PathBuf,
     spec: DatasetSpec,
+    mask: bool,
 }
 
 impl DatasetWriter {
@@ -984,12 +1087,86 @@ impl DatasetWriter {
             let d = root.join(dir);
             fs::create_dir_all(&d).map_err(io_err(&d))?;
         }
-        Ok(Self { root, spec })
+        Ok(Self {
+            root,
+            spec,
+            mask: false,
+        })
     }
 
     /// The folder being written.
     pub fn root(&self) -> &Path {
         &self.root
+    }
+
+    /// Writes the dataset's mask (`mask.png`, 0 = masked) and lists it in
+    /// `dataset.json`; returns the bytes written.
+    ///
+    /// # Errors
+    /// [`DatasetError::BadFrame`] for a mask of another size than the
+    /// camera, [`DatasetError::Io`] when it cannot be written.
+    pub fn write_mask(&mut self, mask: &MaskImage) -> Result<u64, DatasetError> {
+        let (w, h) = (self.spec.camera.width(), self.spec.camera.height());
+        if (mask.width, mask.height) != (w, h) || mask.data.len() != w as usize * h as usize {
+            return Err(DatasetError::BadFrame {
+                frame: MASK_FILE.into(),
+                reason: format!(
+                    "the mask is {}x{}, the camera {w}x{h}: a mask has the frame size",
+                    mask.width, mask.height
+                ),
+            });
+        }
+        let bytes = encode_png(&mask.data, w, h, ExtendedColorType::L8);
+        let path = self.root.join(MASK_FILE);
+        fs::write(&path, &bytes).map_err(io_err(&path))?;
+        self.mask = true;
+        Ok(bytes.len() as u64)
+    }
+
+    /// Hard-links (or copies) all three images of frame `index` of `source`
+    /// unchanged; `source` must have this writer's camera, image format,
+    /// label table and depth encoding. Returns 0 (no bytes encoded). Safe
+    /// to call from several threads at once.
+    ///
+    /// # Errors
+    /// [`DatasetError::BadFrame`] for a source of another kind, and the
+    /// errors of linking.
+    pub fn link_frame(&self, source: &Dataset, index: usize) -> Result<u64, DatasetError> {
+        let name = &source.frames()[index].name;
+        if source.camera() != &self.spec.camera
+            || source.info().image_format != self.spec.image_format
+            || source.labels() != &self.spec.labels
+            || source.info().depth_encoding != self.spec.depth_encoding
+        {
+            return Err(DatasetError::BadFrame {
+                frame: name.clone(),
+                reason: format!(
+                    "{} has another camera, image format, label table or depth encoding than \
+                     the dataset being written",
+                    source.root().display()
+                ),
+            });
+        }
+        for (from, to, what) in [
+            (
+                source.rgb_path(index),
+                rgb_path(&self.root, name, self.spec.image_format),
+                "RGB image",
+            ),
+            (
+                source.labels_path(index),
+                labels_path(&self.root, name),
+                "label image",
+            ),
+            (
+                source.depth_path(index),
+                depth_path(&self.root, name),
+                "depth image",
+            ),
+        ] {
+            link_or_copy(&from, &to, &format!("{what} of frame {name:?}"))?;
+        }
+        Ok(0)
     }
 
     /// Checks, encodes and writes one frame's three images; returns the bytes
@@ -1122,9 +1299,30 @@ impl DatasetWriter {
         )
     }
 
-    /// As [`finish`](Self::finish), with the point cloud hard-linked (or
-    /// copied) from `source`'s `points.ply` when it has one, unchanged.
+    /// As [`finish`](Self::finish), with the point cloud and the mask
+    /// hard-linked (or copied) from `source` when it has them, unchanged.
     pub fn finish_like(self, frames: &[Frame], source: &Dataset) -> Result<u64, DatasetError> {
+        self.finish_from(frames, source, true)
+    }
+
+    /// As [`finish_like`](Self::finish_like); `with_cloud: false` leaves the
+    /// point cloud out (a query set), the mask still travels.
+    pub fn finish_from(
+        mut self,
+        frames: &[Frame],
+        source: &Dataset,
+        with_cloud: bool,
+    ) -> Result<u64, DatasetError> {
+        if let Some(rel) = &source.info().mask
+            && !self.mask
+        {
+            let to = self.root.join(MASK_FILE);
+            link_or_copy(&source.root().join(rel), &to, "mask listed in dataset.json")?;
+            self.mask = true;
+        }
+        if !with_cloud {
+            return self.finish_with(frames, CloudSource::None);
+        }
         let cloud = source
             .info()
             .point_cloud
@@ -1200,6 +1398,7 @@ impl DatasetWriter {
             frame_count: frames.len(),
             point_cloud: point_cloud_name,
             generator: self.spec.generator.clone(),
+            mask: self.mask.then(|| MASK_FILE.to_string()),
         };
         total += write_json(INFO_FILE, &info)?;
         Ok(total)

@@ -2,7 +2,14 @@
 //!
 //! These are the in-memory forms of a dataset frame; [`super::Dataset`] reads
 //! and [`super::DatasetWriter`] writes them. They carry no colour-space or file
-//! format information, only pixels.
+//! format information, only pixels. There is one type per concept: the
+//! importer ([`crate::import`]) and the label converter use these too, and
+//! the one label PNG decoder ([`decode_label_png`]) lives here, below both
+//! the dataset reader and the importer.
+
+use std::path::Path;
+
+use image::{DynamicImage, ImageFormat, ImageReader};
 
 use crate::error::GeometryError;
 use crate::labels::LabelId;
@@ -83,5 +90,139 @@ impl<T> Plane<T> {
     /// Whether the image has no pixels.
     pub fn is_empty(&self) -> bool {
         self.data.is_empty()
+    }
+}
+
+impl<T: Clone> Plane<T> {
+    /// This image resampled to `width x height` by nearest neighbour: pixel
+    /// `(col, row)` of the result is pixel
+    /// `(floor(col · self.width / width), floor(row · self.height / height))`
+    /// of this one (integer arithmetic, so an exact 4x upsampling repeats
+    /// every pixel in a 4x4 block). The right resampling for label ids and
+    /// masks, which must not be blended.
+    pub fn resized_nearest(&self, width: u32, height: u32) -> Self {
+        if (width, height) == (self.width, self.height) {
+            return self.clone();
+        }
+        let source_col: Vec<usize> = (0..u64::from(width))
+            .map(|c| (c * u64::from(self.width) / u64::from(width.max(1))) as usize)
+            .collect();
+        let mut data = Vec::with_capacity(width as usize * height as usize);
+        for row in 0..u64::from(height) {
+            let r = (row * u64::from(self.height) / u64::from(height.max(1))) as usize;
+            let line = &self.data[r * self.width as usize..(r + 1) * self.width as usize];
+            data.extend(source_col.iter().map(|&c| line[c].clone()));
+        }
+        Self {
+            width,
+            height,
+            data,
+        }
+    }
+}
+
+/// An RGB image from any decoded image (converted to 8-bit RGB).
+pub fn rgb_from_dynamic(image: DynamicImage) -> RgbImage {
+    let rgb = match image {
+        DynamicImage::ImageRgb8(b) => b,
+        other => other.to_rgb8(),
+    };
+    let (width, height) = rgb.dimensions();
+    let data = rgb
+        .into_raw()
+        .chunks_exact(3)
+        .map(|c| [c[0], c[1], c[2]])
+        .collect();
+    RgbImage {
+        width,
+        height,
+        data,
+    }
+}
+
+/// The one label PNG decoder: a single-channel 16-bit (any id) or 8-bit
+/// (ids up to 255) PNG. Shared by [`super::Dataset::load_labels`] and the
+/// importer's readers, each of which maps the failure to its own error type
+/// with the file name.
+pub(crate) fn decode_label_png(path: &Path) -> Result<LabelImage, LabelPngFailure> {
+    let reader = ImageReader::open(path)
+        .and_then(ImageReader::with_guessed_format)
+        .map_err(LabelPngFailure::Open)?;
+    match reader.format() {
+        Some(ImageFormat::Png) => {}
+        other => return Err(LabelPngFailure::NotPng(other)),
+    }
+    let image = reader.decode().map_err(LabelPngFailure::Decode)?;
+    let (width, height) = (image.width(), image.height());
+    let labels = match image {
+        DynamicImage::ImageLuma16(buffer) => buffer.into_raw(),
+        DynamicImage::ImageLuma8(buffer) => {
+            buffer.into_raw().into_iter().map(LabelId::from).collect()
+        }
+        other => return Err(LabelPngFailure::ColourType(other.color())),
+    };
+    if width == 0 || height == 0 {
+        return Err(LabelPngFailure::Shape(format!(
+            "label image is {width}x{height}: it must not be empty"
+        )));
+    }
+    LabelImage::from_vec(width, height, labels).map_err(|e| LabelPngFailure::Shape(e.to_string()))
+}
+
+/// Why [`decode_label_png`] failed; each reader turns it into its own error
+/// type with the file name.
+#[derive(Debug)]
+pub(crate) enum LabelPngFailure {
+    /// The file cannot be opened (`NotFound`: it does not exist).
+    Open(std::io::Error),
+    /// Not a PNG (the format found, if any).
+    NotPng(Option<ImageFormat>),
+    /// The PNG decoder failed (truncated, corrupt).
+    Decode(image::ImageError),
+    /// Not single-channel grey.
+    ColourType(image::ColorType),
+    /// An empty image.
+    Shape(String),
+}
+
+impl LabelPngFailure {
+    /// The reason, with what to do, for messages.
+    pub(crate) fn reason(&self) -> String {
+        match self {
+            Self::Open(e) => e.to_string(),
+            Self::NotPng(Some(other)) => {
+                format!("is {other:?}, not PNG: label images must be lossless single-channel PNGs")
+            }
+            Self::NotPng(None) => "is not an image gucr can read (expected a PNG)".into(),
+            Self::Decode(e) => format!("cannot decode image (truncated or corrupt?): {e}"),
+            Self::ColourType(c) => format!(
+                "has colour type {c:?}; label images must be single-channel (grey) 8- or \
+                 16-bit PNGs holding label ids: convert colour-coded labels to ids first \
+                 (`gucr labels convert`)"
+            ),
+            Self::Shape(r) => r.clone(),
+        }
+    }
+}
+
+#[allow(clippy::unwrap_used)]
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn nearest_upsampling_repeats_blocks_and_downsampling_picks() {
+        let small = Plane::from_vec(3, 2, vec![1u16, 2, 3, 4, 5, 6]).unwrap();
+        let big = small.resized_nearest(12, 8);
+        assert_eq!((big.width, big.height), (12, 8));
+        for row in 0..8 {
+            for col in 0..12 {
+                assert_eq!(*big.get(col, row), *small.get(col / 4, row / 4));
+            }
+        }
+        assert_eq!(big.resized_nearest(3, 2), small);
+        // A non-integer factor: 3 -> 5 columns take 0, 0, 1, 1, 2.
+        let odd = small.resized_nearest(5, 2);
+        assert_eq!(&odd.data[..5], &[1, 1, 2, 2, 3]);
     }
 }

@@ -31,17 +31,19 @@ use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 
-use image::{DynamicImage, ImageReader};
+use image::ImageReader;
 use nalgebra::Vector3;
 use rayon::prelude::*;
 use thiserror::Error;
 
-use super::labels::{LabelImage as LabelPng, LabelVoteOptions, label_path, label_points};
+use super::labels::{LabelVoteOptions, label_path, label_points, read_label_png};
+use super::scale::{ScaleFrom, ScaleReport, similarity_for};
 use super::{ImportError, Point, Reconstruction, Shot, colmap, opensfm};
 use crate::camera::Camera;
+pub use crate::dataset::frame_name;
 use crate::dataset::{
     Dataset, DatasetError, DatasetSpec, DatasetWriter, DepthEncoding, DepthImage, Frame,
-    ImageFormat, NO_DEPTH, Plane, RgbImage,
+    ImageFormat, LabelImage, MaskImage, NO_DEPTH, RgbImage, rgb_from_dynamic,
 };
 use crate::error::GeometryError;
 use crate::labels::{Label, LabelId, LabelTable};
@@ -120,6 +122,10 @@ pub enum ConvertError {
         /// Size of the table.
         table_len: usize,
     },
+    /// The metric scale could not be set (too few ground points, an
+    /// unknown frame name); the message says what to do.
+    #[error(transparent)]
+    Scale(#[from] super::scale::ScaleError),
     /// Projecting the targets failed (a degenerate camera or pose).
     #[error("shot {shot:?}: {source}")]
     Geometry {
@@ -336,9 +342,125 @@ pub struct ImportOptions {
     pub depth_encoding: DepthEncoding,
     /// The dataset's name (`dataset.json`); default `imported`.
     pub name: Option<String>,
-    /// Provenance stored in `dataset.json` (`generator`).
+    /// Provenance stored in `dataset.json` (`generator`); the importer adds
+    /// `scale` (a [`ScaleReport`], or `null`) and `splat`.
     pub generator: serde_json::Value,
+    /// Choose the splat radius from the cloud's density
+    /// ([`choose_splat_radius`]) instead of `targets.splat_radius`.
+    pub auto_splat: bool,
+    /// A mask of the frame size (0 = masked): masked pixels do not vote and
+    /// get no target; stored as the dataset's `mask.png`.
+    pub mask: Option<MaskImage>,
+    /// Accept label images of another size than the frames, with the same
+    /// aspect ratio (within 1%), resampled by nearest neighbour
+    /// ([`crate::dataset::Plane::resized_nearest`]).
+    pub resize_labels: bool,
+    /// Put the dataset in metres with z up ([`super::scale`]); the string is
+    /// the request as the user wrote it (for the provenance).
+    pub scale: Option<(ScaleFrom, String)>,
+    /// The label (name or class) of the ground points for the scale's
+    /// plane; default `road`.
+    pub ground_label: Option<String>,
 }
+
+/// The coverage [`choose_splat_radius`] aims for: the share of instance
+/// pixels with a target.
+pub const AUTO_SPLAT_COVERAGE: f64 = 0.75;
+/// The radii [`choose_splat_radius`] tries, in order.
+pub const AUTO_SPLAT_RADII: [u32; 7] = [0, 1, 2, 3, 4, 6, 8];
+/// The frames [`choose_splat_radius`] measures on (evenly spaced).
+pub const AUTO_SPLAT_FRAMES: usize = 8;
+
+/// How the splat radius was chosen, and its cost.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct SplatChoice {
+    /// The radius used, pixels.
+    pub radius: u32,
+    /// Whether it was chosen from the density (else given).
+    pub auto: bool,
+    /// `(radius, coverage)` measured on the sample frames (auto only).
+    pub measured: Vec<(u32, f64)>,
+    /// The largest target error splatting adds, as a fraction of the
+    /// target's distance: `√2 · r · Δ`, with `Δ` the angle of one pixel
+    /// (`2π / width` equirectangular, `1 / min(fx, fy)` pinhole).
+    pub error_bound_rel: f64,
+}
+
+/// The largest added error of splat radius `radius` as a fraction of the
+/// distance (see [`SplatChoice::error_bound_rel`]).
+pub fn splat_error_bound_rel(camera: &Camera, radius: u32) -> f64 {
+    let pixel = match *camera {
+        Camera::Equirectangular { width, .. } => std::f64::consts::TAU / f64::from(width),
+        Camera::Pinhole { fx, fy, .. } => 1.0 / fx.min(fy),
+    };
+    std::f64::consts::SQRT_2 * f64::from(radius) * pixel
+}
+
+/// The splat radius from the cloud's density: the smallest radius of
+/// [`AUTO_SPLAT_RADII`] whose targets cover at least
+/// [`AUTO_SPLAT_COVERAGE`] of the instance pixels of up to
+/// [`AUTO_SPLAT_FRAMES`] evenly spaced frames (`load(i)` gives frame `i`'s
+/// pose and label image); the largest radius when none does. A dense cloud
+/// gets 0, the paper's rule.
+///
+/// # Errors
+/// Whatever `load` returns, and projection errors.
+pub fn choose_splat_radius<F>(
+    cloud: &TargetCloud,
+    camera: &Camera,
+    frames: usize,
+    mut load: F,
+) -> Result<SplatChoice, ConvertError>
+where
+    F: FnMut(usize) -> Result<(String, crate::rigid::Pose, Vec<LabelId>), ConvertError>,
+{
+    let picks: Vec<usize> = if frames <= AUTO_SPLAT_FRAMES {
+        (0..frames).collect()
+    } else {
+        (0..AUTO_SPLAT_FRAMES)
+            .map(|k| k * (frames - 1) / (AUTO_SPLAT_FRAMES - 1))
+            .collect()
+    };
+    let samples = picks
+        .into_iter()
+        .map(&mut load)
+        .collect::<Result<Vec<_>, _>>()?;
+    let mut measured = Vec::new();
+    let mut radius = *AUTO_SPLAT_RADII.last().unwrap_or(&0);
+    for r in AUTO_SPLAT_RADII {
+        let (mut instance, mut target) = (0usize, 0usize);
+        for (name, pose, labels) in &samples {
+            let t = cloud
+                .project(camera, pose, labels, &TargetOptions { splat_radius: r })
+                .map_err(|source| ConvertError::Geometry {
+                    shot: name.clone(),
+                    source,
+                })?;
+            instance += t.counts.instance_pixels;
+            target += t.counts.target_pixels;
+        }
+        let coverage = if instance == 0 {
+            1.0
+        } else {
+            target as f64 / instance as f64
+        };
+        measured.push((r, coverage));
+        if coverage >= AUTO_SPLAT_COVERAGE {
+            radius = r;
+            break;
+        }
+    }
+    Ok(SplatChoice {
+        radius,
+        auto: true,
+        measured,
+        error_bound_rel: splat_error_bound_rel(camera, radius),
+    })
+}
+
+/// The label value masked pixels get for voting and projection: not in any
+/// table (ids are dense and fewer), so never an instance; it does not vote.
+const MASKED: LabelId = LabelId::MAX;
 
 /// What [`import_dataset`] did.
 #[derive(Debug, Clone, PartialEq)]
@@ -363,28 +485,16 @@ pub struct ImportSummary {
     pub target_pixels: usize,
     /// Bytes written.
     pub bytes: u64,
-}
-
-/// The frame name of an image name: without its extension, every character
-/// outside `[A-Za-z0-9_.-]` (a `/` of a sub-folder, say) replaced by `_`.
-pub fn frame_name(image_name: &str) -> String {
-    let stem = Path::new(image_name).with_extension("");
-    let mut name: String = stem
-        .to_string_lossy()
-        .chars()
-        .map(|c| {
-            if c.is_ascii_alphanumeric() || matches!(c, '_' | '-' | '.') {
-                c
-            } else {
-                '_'
-            }
-        })
-        .collect();
-    if name.is_empty() || name.starts_with('.') {
-        name.insert(0, '_');
-    }
-    name.truncate(200);
-    name
+    /// The splat radius used and how it was chosen.
+    pub splat: SplatChoice,
+    /// Pixels of void (ignore) labels over all frames (no target).
+    pub ignore_pixels: usize,
+    /// Masked pixels over all frames (no target).
+    pub masked_pixels: usize,
+    /// Label images resampled to the frame size.
+    pub labels_resized: usize,
+    /// How the metric frame was set, if it was.
+    pub scale: Option<ScaleReport>,
 }
 
 /// The targets as depth: the distance from the camera centre to each target
@@ -456,31 +566,63 @@ fn read_rgb(path: &Path, shot: &Shot, camera: &Camera) -> Result<RgbImage, Conve
             camera.height()
         )));
     }
-    let rgb = match image {
-        DynamicImage::ImageRgb8(b) => b,
-        other => other.to_rgb8(),
-    };
-    let (width, height) = rgb.dimensions();
-    let data = rgb
-        .into_raw()
-        .chunks_exact(3)
-        .map(|c| [c[0], c[1], c[2]])
-        .collect();
-    Ok(RgbImage {
-        width,
-        height,
-        data,
-    })
+    Ok(rgb_from_dynamic(image))
 }
 
-fn read_labels(labels_dir: &Path, shot: &Shot, camera: &Camera) -> Result<LabelPng, ConvertError> {
+/// Reads a shot's label PNG; with `resize`, one of another size with the
+/// camera's aspect ratio (within 1%) is resampled by nearest neighbour.
+/// Returns the image and whether it was resized.
+fn read_labels(
+    labels_dir: &Path,
+    shot: &Shot,
+    camera: &Camera,
+    resize: bool,
+) -> Result<(LabelImage, bool), ConvertError> {
     let path = label_path(labels_dir, shot);
-    match LabelPng::read_png_for(&path, camera) {
-        Err(ImportError::Missing { .. }) => Err(ConvertError::MissingLabels {
-            path,
-            shot: shot.name.clone(),
-        }),
-        other => Ok(other?),
+    let image = match read_label_png(&path) {
+        Err(ImportError::Missing { .. }) => {
+            return Err(ConvertError::MissingLabels {
+                path,
+                shot: shot.name.clone(),
+            });
+        }
+        other => other?,
+    };
+    let (w, h) = (camera.width(), camera.height());
+    if (image.width, image.height) == (w, h) {
+        return Ok((image, false));
+    }
+    let aspect = |a: u32, b: u32| f64::from(a) / f64::from(b);
+    let same_aspect = (aspect(image.width, image.height) / aspect(w, h) - 1.0).abs() <= 0.01;
+    if resize && same_aspect {
+        return Ok((image.resized_nearest(w, h), true));
+    }
+    Err(ConvertError::Import(ImportError::LabelImage {
+        path,
+        reason: format!(
+            "is {}x{} but its camera is {w}x{h}: label images must have the size of the images \
+             the reconstruction was made from{}",
+            image.width,
+            image.height,
+            if same_aspect {
+                " (pass --resize-labels to upsample it by nearest neighbour, or convert it with \
+                 `gucr labels convert --size WxH`)"
+            } else {
+                " and another aspect ratio cannot be resampled: check that the label image \
+                 belongs to this image"
+            }
+        ),
+    }))
+}
+
+/// Sets masked pixels to [`MASKED`].
+fn apply_mask(labels: &mut [LabelId], mask: Option<&MaskImage>) {
+    if let Some(mask) = mask {
+        for (l, &m) in labels.iter_mut().zip(&mask.data) {
+            if m == 0 {
+                *l = MASKED;
+            }
+        }
     }
 }
 
@@ -503,6 +645,7 @@ pub fn built_label_table(max_id: LabelId, first_instance: Option<LabelId>) -> La
                         format!("class_{id}")
                     },
                     is_instance: instance,
+                    ignore: false,
                 }
             })
             .collect(),
@@ -582,24 +725,45 @@ pub fn import_dataset(
         });
     }
 
+    if let Some(mask) = &options.mask
+        && (mask.width, mask.height) != (camera.width(), camera.height())
+    {
+        return Err(unsupported(format!(
+            "the mask is {}x{} but the camera is {}x{}: a mask has the frame size",
+            mask.width,
+            mask.height,
+            camera.width(),
+            camera.height()
+        )));
+    }
+    let mask = options.mask.as_ref();
+
     // Pass 1: vote, and check (or collect) the label ids.
     let table_len = options.label_table.as_ref().map(LabelTable::len);
+    let mut votes_options = options.votes.clone();
+    votes_options.ignore.push(MASKED);
+    if let Some(table) = &options.label_table {
+        votes_options.ignore.extend(table.ignore_ids());
+    }
     let mut max_id: LabelId = 0;
     let mut load_error = None;
-    let votes = label_points(reconstruction, options.votes.clone(), |_, shot| {
-        let labels = match read_labels(labels_dir, shot, &camera) {
-            Ok(l) => l,
-            Err(e) => {
-                // label_points wants an ImportError: keep ours and stop.
-                let path = label_path(labels_dir, shot);
-                load_error = Some(e);
-                return Err(ImportError::Missing {
-                    path,
-                    expected: "a label PNG",
-                });
-            }
-        };
-        let image_max = labels.labels().iter().copied().max().unwrap_or(0);
+    let mut labels_resized = 0usize;
+    let votes = label_points(reconstruction, votes_options, |_, shot| {
+        let (mut labels, resized) =
+            match read_labels(labels_dir, shot, &camera, options.resize_labels) {
+                Ok(l) => l,
+                Err(e) => {
+                    // label_points wants an ImportError: keep ours and stop.
+                    let path = label_path(labels_dir, shot);
+                    load_error = Some(e);
+                    return Err(ImportError::Missing {
+                        path,
+                        expected: "a label PNG",
+                    });
+                }
+            };
+        labels_resized += usize::from(resized);
+        let image_max = labels.data.iter().copied().max().unwrap_or(0);
         if let Some(n) = table_len
             && usize::from(image_max) >= n
         {
@@ -614,6 +778,7 @@ pub fn import_dataset(
             });
         }
         max_id = max_id.max(image_max);
+        apply_mask(&mut labels.data, mask);
         Ok(Some(labels))
     });
     let votes = match (votes, load_error) {
@@ -624,15 +789,79 @@ pub fn import_dataset(
         Some(t) => (t.clone(), false),
         None => (built_label_table(max_id, options.first_instance), true),
     };
+
+    // Metric scale and gravity.
+    let mut generator = match &options.generator {
+        serde_json::Value::Object(_) => options.generator.clone(),
+        serde_json::Value::Null => serde_json::json!({}),
+        other => serde_json::json!({ "source_generator": other }),
+    };
+    let scaled;
+    let (reconstruction, scale) = match &options.scale {
+        None => (reconstruction, None),
+        Some((scale_from, request)) => {
+            let ground_name = options.ground_label.as_deref().unwrap_or("road");
+            let ground_ids: Vec<LabelId> = table
+                .labels
+                .iter()
+                .filter(|l| {
+                    l.name.eq_ignore_ascii_case(ground_name)
+                        || l.class.eq_ignore_ascii_case(ground_name)
+                })
+                .map(|l| l.id)
+                .collect();
+            if ground_ids.is_empty() && matches!(scale_from, ScaleFrom::CameraHeight { .. }) {
+                return Err(unsupported(format!(
+                    "--scale-from {request}: the label table has no label named {ground_name:?} \
+                     for the ground plane; pass --ground-label with a label's name or class"
+                )));
+            }
+            let ground: Vec<Vector3<f64>> = reconstruction
+                .points
+                .iter()
+                .zip(&votes.labels)
+                .filter(|(_, l)| l.is_some_and(|l| ground_ids.contains(&l)))
+                .map(|(p, _)| p.position)
+                .collect();
+            let report = similarity_for(reconstruction, &ground, scale_from, request)?;
+            scaled = reconstruction.transformed(&report.similarity);
+            (&scaled, Some(report))
+        }
+    };
+    generator["scale"] = serde_json::to_value(&scale).unwrap_or(serde_json::Value::Null);
+    for (frame, shot) in frames.iter_mut().zip(&reconstruction.shots) {
+        frame.camera_from_world = shot.pose;
+    }
+
     let cloud: PointCloud = reconstruction.labelled_point_cloud(&votes.labels);
     let prepared = TargetCloud::new(&cloud.positions, &cloud.labels, &table.instance_mask())
         .map_err(|e| ConvertError::Geometry {
             shot: String::new(),
             source: e,
         })?;
+    let splat = if options.auto_splat {
+        choose_splat_radius(&prepared, &camera, reconstruction.shots.len(), |i| {
+            let shot = &reconstruction.shots[i];
+            let (mut labels, _) = read_labels(labels_dir, shot, &camera, options.resize_labels)?;
+            apply_mask(&mut labels.data, mask);
+            Ok((shot.name.clone(), shot.pose, labels.data))
+        })?
+    } else {
+        SplatChoice {
+            radius: options.targets.splat_radius,
+            auto: false,
+            measured: Vec::new(),
+            error_bound_rel: splat_error_bound_rel(&camera, options.targets.splat_radius),
+        }
+    };
+    generator["splat"] = serde_json::to_value(&splat).unwrap_or(serde_json::Value::Null);
+    let target_options = TargetOptions {
+        splat_radius: splat.radius,
+    };
+    let ignore = table.ignore_mask();
 
     // Pass 2: frames.
-    let writer = DatasetWriter::create(
+    let mut writer = DatasetWriter::create(
         out,
         DatasetSpec {
             name: options.name.clone().unwrap_or_else(|| "imported".into()),
@@ -644,30 +873,44 @@ pub fn import_dataset(
             labels: table.clone(),
             image_format: ImageFormat::Png,
             depth_encoding: options.depth_encoding,
-            generator: options.generator.clone(),
+            generator,
         },
     )?;
+    let mut mask_bytes = 0;
+    if let Some(mask) = mask {
+        mask_bytes = writer.write_mask(mask)?;
+    }
     let bytes = AtomicU64::new(0);
     let instance_pixels = AtomicUsize::new(0);
     let target_pixels = AtomicUsize::new(0);
+    let ignore_pixels = AtomicUsize::new(0);
+    let masked_pixels = AtomicUsize::new(0);
     reconstruction.shots.par_iter().zip(&frames).try_for_each(
         |(shot, frame)| -> Result<(), ConvertError> {
-            let labels = read_labels(labels_dir, shot, &camera)?;
+            let (labels, _) = read_labels(labels_dir, shot, &camera, options.resize_labels)?;
             let rgb = read_rgb(&images_dir.join(&shot.name), shot, &camera)?;
+            let mut masked = labels.data.clone();
+            apply_mask(&mut masked, mask);
             let targets = prepared
-                .project(&camera, &shot.pose, labels.labels(), &options.targets)
+                .project(&camera, &shot.pose, &masked, &target_options)
                 .map_err(|source| ConvertError::Geometry {
                     shot: shot.name.clone(),
                     source,
                 })?;
             instance_pixels.fetch_add(targets.counts.instance_pixels, Ordering::Relaxed);
             target_pixels.fetch_add(targets.counts.target_pixels, Ordering::Relaxed);
+            masked_pixels.fetch_add(
+                masked.iter().filter(|&&l| l == MASKED).count(),
+                Ordering::Relaxed,
+            );
+            ignore_pixels.fetch_add(
+                masked
+                    .iter()
+                    .filter(|&&l| ignore.get(usize::from(l)).copied().unwrap_or(false))
+                    .count(),
+                Ordering::Relaxed,
+            );
             let depth = targets_to_depth(&targets, &shot.pose.centre_in_world());
-            let labels = Plane {
-                width: labels.width(),
-                height: labels.height(),
-                data: labels.into_labels(),
-            };
             let n = writer.write_frame(&frame.name, &rgb, &labels, &depth)?;
             bytes.fetch_add(n, Ordering::Relaxed);
             Ok(())
@@ -684,6 +927,11 @@ pub fn import_dataset(
         label_table_built: built,
         instance_pixels: instance_pixels.into_inner(),
         target_pixels: target_pixels.into_inner(),
-        bytes: bytes.into_inner() + n,
+        bytes: bytes.into_inner() + n + mask_bytes,
+        splat,
+        ignore_pixels: ignore_pixels.into_inner(),
+        masked_pixels: masked_pixels.into_inner(),
+        labels_resized,
+        scale,
     })
 }

@@ -1,11 +1,12 @@
 //! Label images and labelling the 3D points of a reconstruction.
 //!
 //! # Label images
-//! A label image holds one [`LabelId`] per pixel. [`LabelImage::read_png`]
-//! reads single-channel PNGs, 16-bit (any id) or 8-bit (ids up to 255);
-//! [`LabelImage::read_png_for`] also checks the size against the shot's
-//! camera. Colour-coded (RGB) label images must be converted to ids first;
-//! JPEG is refused because lossy compression changes label values.
+//! A label image ([`LabelImage`], the dataset's `Plane<LabelId>`) holds one
+//! [`LabelId`] per pixel. [`read_label_png`] reads single-channel PNGs,
+//! 16-bit (any id) or 8-bit (ids up to 255); [`read_label_png_for`] also
+//! checks the size against the shot's camera. Colour-coded (RGB) label
+//! images must be converted to ids first ([`crate::palette`], `gucr labels
+//! convert`); JPEG is refused because lossy compression changes label values.
 //!
 //! # Point labels by voting
 //! SfM points come unlabelled. [`label_points`] gives each point the
@@ -39,190 +40,71 @@
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU32, Ordering};
 
-use image::{DynamicImage, ImageBuffer, ImageFormat, ImageReader, Luma};
 use rayon::prelude::*;
 
 use super::{ImportError, Reconstruction, Shot};
 use crate::camera::Camera;
+use crate::dataset::{LabelPngFailure, decode_label_png};
 use crate::error::GeometryError;
 use crate::labels::LabelId;
 use crate::targets::{Landing, Projector};
 
-/// A per-pixel label image, row-major.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct LabelImage {
-    width: u32,
-    height: u32,
-    labels: Vec<LabelId>,
+pub use crate::dataset::LabelImage;
+
+/// Reads a label image: a single-channel 16-bit or 8-bit PNG (the one
+/// decoder of [`crate::dataset`]).
+///
+/// # Errors
+/// [`ImportError::Missing`] for a missing file, [`ImportError::Image`] for
+/// an undecodable one, [`ImportError::LabelImage`] for a JPEG, a colour
+/// image or an empty one.
+pub fn read_label_png(path: &Path) -> Result<LabelImage, ImportError> {
+    decode_label_png(path).map_err(|failure| match failure {
+        LabelPngFailure::Open(e) => ImportError::open(path, "a label PNG", e),
+        LabelPngFailure::Decode(source) => ImportError::Image {
+            path: path.to_path_buf(),
+            action: "decode",
+            source,
+        },
+        other => ImportError::LabelImage {
+            path: path.to_path_buf(),
+            reason: other.reason(),
+        },
+    })
 }
 
-impl LabelImage {
-    /// A label image from row-major labels.
-    ///
-    /// # Errors
-    /// [`GeometryError::WrongShape`] when `labels.len() != width * height`.
-    pub fn new(width: u32, height: u32, labels: Vec<LabelId>) -> Result<Self, GeometryError> {
-        let expected = width as usize * height as usize;
-        if labels.len() != expected || width == 0 || height == 0 {
-            return Err(GeometryError::WrongShape {
-                what: "label image",
-                expected: format!("{width}x{height} = {expected} labels (non-empty)"),
-                actual: format!("{} labels", labels.len()),
-            });
-        }
-        Ok(Self {
-            width,
-            height,
-            labels,
-        })
-    }
-
-    /// Width in pixels.
-    pub fn width(&self) -> u32 {
-        self.width
-    }
-
-    /// Height in pixels.
-    pub fn height(&self) -> u32 {
-        self.height
-    }
-
-    /// The labels, row-major.
-    pub fn labels(&self) -> &[LabelId] {
-        &self.labels
-    }
-
-    /// The labels, row-major, by value.
-    pub fn into_labels(self) -> Vec<LabelId> {
-        self.labels
-    }
-
-    /// The label of pixel `(col, row)`.
-    ///
-    /// # Panics
-    /// If the pixel is outside the image.
-    #[inline]
-    pub fn get(&self, col: u32, row: u32) -> LabelId {
-        self.labels[row as usize * self.width as usize + col as usize]
-    }
-
-    /// Reads a single-channel 16-bit or 8-bit PNG.
-    pub fn read_png(path: &Path) -> Result<Self, ImportError> {
-        Self::decode_png(path).map_err(|failure| failure.into_import_error(path))
-    }
-
-    /// The one label PNG decoder, shared with [`crate::dataset::Dataset::load_labels`]
-    /// (which maps the failure to its own error type).
-    pub(crate) fn decode_png(path: &Path) -> Result<Self, LabelPngFailure> {
-        let reader = ImageReader::open(path)
-            .and_then(ImageReader::with_guessed_format)
-            .map_err(LabelPngFailure::Open)?;
-        match reader.format() {
-            Some(ImageFormat::Png) => {}
-            other => return Err(LabelPngFailure::NotPng(other)),
-        }
-        let image = reader.decode().map_err(LabelPngFailure::Decode)?;
-        let (width, height) = (image.width(), image.height());
-        let labels = match image {
-            DynamicImage::ImageLuma16(buffer) => buffer.into_raw(),
-            DynamicImage::ImageLuma8(buffer) => {
-                buffer.into_raw().into_iter().map(LabelId::from).collect()
-            }
-            other => return Err(LabelPngFailure::ColourType(other.color())),
-        };
-        Self::new(width, height, labels).map_err(|e| LabelPngFailure::Shape(e.to_string()))
-    }
-
-    /// Reads a label PNG and checks that its size is the camera's.
-    pub fn read_png_for(path: &Path, camera: &Camera) -> Result<Self, ImportError> {
-        let image = Self::read_png(path)?;
-        if (image.width, image.height) != (camera.width(), camera.height()) {
-            return Err(ImportError::LabelImage {
-                path: path.to_path_buf(),
-                reason: format!(
-                    "is {}x{} but its camera is {}x{}: label images must have the size of the \
-                     images the reconstruction was made from (resize with nearest-neighbour \
-                     sampling, or use Camera::resized)",
-                    image.width,
-                    image.height,
-                    camera.width(),
-                    camera.height()
-                ),
-            });
-        }
-        Ok(image)
-    }
-
-    /// Writes a 16-bit single-channel PNG.
-    pub fn write_png(&self, path: &Path) -> Result<(), ImportError> {
-        let buffer: ImageBuffer<Luma<u16>, &[u16]> =
-            ImageBuffer::from_raw(self.width, self.height, self.labels.as_slice()).ok_or_else(
-                || ImportError::LabelImage {
-                    path: path.to_path_buf(),
-                    reason: "buffer does not match its size".into(),
-                },
-            )?;
-        buffer
-            .save_with_format(path, ImageFormat::Png)
-            .map_err(|source| match source {
-                image::ImageError::IoError(e) => ImportError::io(path, "write", e),
-                source => ImportError::Image {
-                    path: path.to_path_buf(),
-                    action: "encode",
-                    source,
-                },
-            })
-    }
-}
-
-/// Why [`LabelImage::decode_png`] failed; each reader turns it into its
-/// own error type with the file name.
-#[derive(Debug)]
-pub(crate) enum LabelPngFailure {
-    /// The file cannot be opened (`NotFound`: it does not exist).
-    Open(std::io::Error),
-    /// Not a PNG (the format found, if any).
-    NotPng(Option<ImageFormat>),
-    /// The PNG decoder failed (truncated, corrupt).
-    Decode(image::ImageError),
-    /// Not single-channel grey.
-    ColourType(image::ColorType),
-    /// An empty image.
-    Shape(String),
-}
-
-impl LabelPngFailure {
-    /// The reason, with what to do, for messages.
-    pub(crate) fn reason(&self) -> String {
-        match self {
-            Self::Open(e) => e.to_string(),
-            Self::NotPng(Some(other)) => {
-                format!("is {other:?}, not PNG: label images must be lossless single-channel PNGs")
-            }
-            Self::NotPng(None) => "is not an image gucr can read (expected a PNG)".into(),
-            Self::Decode(e) => format!("cannot decode image (truncated or corrupt?): {e}"),
-            Self::ColourType(c) => format!(
-                "has colour type {c:?}; label images must be single-channel (grey) 8- or \
-                 16-bit PNGs holding label ids: convert colour-coded labels to ids first"
+/// Reads a label PNG and checks that its size is the camera's.
+///
+/// # Errors
+/// As [`read_label_png`], and [`ImportError::LabelImage`] for another size.
+pub fn read_label_png_for(path: &Path, camera: &Camera) -> Result<LabelImage, ImportError> {
+    let image = read_label_png(path)?;
+    if (image.width, image.height) != (camera.width(), camera.height()) {
+        return Err(ImportError::LabelImage {
+            path: path.to_path_buf(),
+            reason: format!(
+                "is {}x{} but its camera is {}x{}: label images must have the size of the \
+                 images the reconstruction was made from (resize with nearest-neighbour \
+                 sampling: `gucr labels convert --size {}x{}`)",
+                image.width,
+                image.height,
+                camera.width(),
+                camera.height(),
+                camera.width(),
+                camera.height()
             ),
-            Self::Shape(r) => r.clone(),
-        }
+        });
     }
+    Ok(image)
+}
 
-    fn into_import_error(self, path: &Path) -> ImportError {
-        match self {
-            Self::Open(e) => ImportError::open(path, "a label PNG", e),
-            Self::Decode(source) => ImportError::Image {
-                path: path.to_path_buf(),
-                action: "decode",
-                source,
-            },
-            other => ImportError::LabelImage {
-                path: path.to_path_buf(),
-                reason: other.reason(),
-            },
-        }
-    }
+/// Writes a label image as a 16-bit single-channel PNG.
+///
+/// # Errors
+/// [`ImportError::Io`] when the file cannot be written.
+pub fn write_label_png(image: &LabelImage, path: &Path) -> Result<(), ImportError> {
+    let bytes = crate::dataset::encode_u16_png(image);
+    std::fs::write(path, bytes).map_err(|e| ImportError::io(path, "write", e))
 }
 
 /// The label image of a shot in a folder of label PNGs: the image name with
@@ -466,7 +348,7 @@ impl<'a> LabelVoter<'a> {
             if kp.x >= 0.0 && kp.y >= 0.0 {
                 let (col, row) = (kp.x as u32, kp.y as u32);
                 if col < labels.width && row < labels.height {
-                    let label = labels.get(col, row);
+                    let label = *labels.get(col, row);
                     if votes_for(label) {
                         self.votes[point as usize].add(label);
                     }
@@ -523,7 +405,7 @@ impl<'a> LabelVoter<'a> {
                     let closest =
                         f32::from_bits(nearest[cell_of(col, row)].load(Ordering::Relaxed));
                     if d <= closest * tolerance {
-                        let label = labels.get(col, row);
+                        let label = *labels.get(col, row);
                         if votes_for(label) {
                             votes.add(label);
                         }
@@ -579,14 +461,14 @@ impl<'a> LabelVoter<'a> {
 /// named after the images:
 ///
 /// ```no_run
-/// # use gucr_core::import::{colmap, labels::{label_points, label_path, LabelImage, LabelVoteOptions}};
+/// # use gucr_core::import::{colmap, labels::{label_points, label_path, read_label_png_for, LabelVoteOptions}};
 /// # fn main() -> Result<(), gucr_core::import::ImportError> {
 /// let model = colmap::read("sparse/0".as_ref())?;
 /// let dir = std::path::Path::new("labels");
 /// let labels = label_points(&model, LabelVoteOptions::default(), |_, shot| {
 ///     let path = label_path(dir, shot);
 ///     let camera = model.camera_of(shot).expect("validated");
-///     path.exists().then(|| LabelImage::read_png_for(&path, camera)).transpose()
+///     path.exists().then(|| read_label_png_for(&path, camera)).transpose()
 /// })?;
 /// let cloud = model.labelled_point_cloud(&labels.labels);
 /// # Ok(()) }

@@ -35,6 +35,7 @@ pub mod colmap;
 pub mod dataset;
 pub mod labels;
 pub mod opensfm;
+pub mod scale;
 
 /// A camera id: the key of [`Reconstruction::cameras`].
 ///

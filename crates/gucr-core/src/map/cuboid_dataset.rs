@@ -91,6 +91,8 @@ pub fn write_cuboid_target_dataset(
     };
     let writer = DatasetWriter::create(out, spec)?;
     let camera = source.camera();
+    // Masked pixels get no target (the mask itself travels with finish_like).
+    let mask = source.load_mask()?;
     let per_frame: Vec<(u64, u64, u64)> = (0..source.len())
         .into_par_iter()
         .map(|i| {
@@ -101,11 +103,18 @@ pub fn write_cuboid_target_dataset(
                 &labels.data,
                 cuboids,
             )?;
-            let depth = DepthImage {
+            let mut depth = DepthImage {
                 width: targets.width,
                 height: targets.height,
                 data: targets.depth_m,
             };
+            if let Some(mask) = &mask {
+                for (d, &m) in depth.data.iter_mut().zip(&mask.data) {
+                    if m == 0 {
+                        *d = crate::dataset::NO_DEPTH;
+                    }
+                }
+            }
             let bytes = writer.write_frame_with_depth(source, i, &depth)?;
             progress();
             Ok((

@@ -865,6 +865,7 @@ impl City {
                 name: (*name).to_string(),
                 class: (*name).to_string(),
                 is_instance: false,
+                ignore: false,
             })
             .collect();
         for b in &self.buildings {
@@ -873,6 +874,7 @@ impl City {
                 name: format!("building_{:04}", b.label - FIRST_BUILDING),
                 class: "building".to_string(),
                 is_instance: true,
+                ignore: false,
             });
         }
         LabelTable { labels }

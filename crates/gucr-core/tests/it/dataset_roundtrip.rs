@@ -423,12 +423,14 @@ fn bad_poses_and_labels_are_reported_with_the_file() {
                 name: "sky".into(),
                 class: "sky".into(),
                 is_instance: false,
+                ignore: false,
             },
             Label {
                 id: 5,
                 name: "b".into(),
                 class: "building".into(),
                 is_instance: true,
+                ignore: false,
             },
         ],
     };

@@ -6,7 +6,8 @@ use crate::import_common::{
     scene_instance_mask, street_closed,
 };
 use gucr_core::import::labels::{
-    LabelImage, LabelVoteOptions, LabelVoter, VoteSource, label_path, label_points,
+    LabelImage, LabelVoteOptions, LabelVoter, VoteSource, label_path, label_points, read_label_png,
+    read_label_png_for, write_label_png,
 };
 use gucr_core::import::{ImportError, Observation, Point, Reconstruction, Shot, colmap};
 use gucr_core::nalgebra::{Vector2, Vector3};
@@ -17,13 +18,13 @@ use gucr_core::{Camera, Pose};
 fn sixteen_bit_png_round_trip() {
     let dir = TempDir::new("png16");
     let labels: Vec<u16> = (0..24u16).map(|i| i * 2731).collect();
-    let image = LabelImage::new(6, 4, labels).unwrap();
+    let image = LabelImage::from_vec(6, 4, labels).unwrap();
     let path = dir.join("l.png");
-    image.write_png(&path).unwrap();
-    assert_eq!(LabelImage::read_png(&path).unwrap(), image);
+    write_label_png(&image, &path).unwrap();
+    assert_eq!(read_label_png(&path).unwrap(), image);
     let camera = Camera::equirectangular(6, 4);
-    assert_eq!(LabelImage::read_png_for(&path, &camera).unwrap(), image);
-    assert_eq!(image.get(5, 3), 23 * 2731);
+    assert_eq!(read_label_png_for(&path, &camera).unwrap(), image);
+    assert_eq!(*image.get(5, 3), 23 * 2731);
 }
 
 #[test]
@@ -32,9 +33,9 @@ fn eight_bit_png_is_accepted() {
     let path = dir.join("l8.png");
     let buffer = image::GrayImage::from_fn(5, 3, |x, y| image::Luma([(x * 10 + y) as u8]));
     buffer.save(&path).unwrap();
-    let read = LabelImage::read_png(&path).unwrap();
-    assert_eq!((read.width(), read.height()), (5, 3));
-    assert_eq!(read.get(4, 2), 42);
+    let read = read_label_png(&path).unwrap();
+    assert_eq!((read.width, read.height), (5, 3));
+    assert_eq!(*read.get(4, 2), 42);
 }
 
 #[test]
@@ -42,7 +43,7 @@ fn bad_label_images_are_named() {
     let dir = TempDir::new("png-bad");
     let rgb = dir.join("colour.png");
     image::RgbImage::new(4, 4).save(&rgb).unwrap();
-    let err = LabelImage::read_png(&rgb).unwrap_err();
+    let err = read_label_png(&rgb).unwrap_err();
     assert!(matches!(err, ImportError::LabelImage { .. }), "{err:?}");
     assert!(
         err.to_string().contains("colour.png") && err.to_string().contains("single-channel"),
@@ -50,11 +51,8 @@ fn bad_label_images_are_named() {
     );
 
     let png = dir.join("small.png");
-    LabelImage::new(4, 2, vec![1; 8])
-        .unwrap()
-        .write_png(&png)
-        .unwrap();
-    let err = LabelImage::read_png_for(&png, &Camera::equirectangular(8, 4)).unwrap_err();
+    write_label_png(&LabelImage::from_vec(4, 2, vec![1; 8]).unwrap(), &png).unwrap();
+    let err = read_label_png_for(&png, &Camera::equirectangular(8, 4)).unwrap_err();
     let text = err.to_string();
     assert!(
         text.contains("small.png") && text.contains("4x2") && text.contains("8x4"),
@@ -64,17 +62,17 @@ fn bad_label_images_are_named() {
     let cut = dir.join("cut.png");
     let bytes = std::fs::read(&png).unwrap();
     std::fs::write(&cut, &bytes[..bytes.len() / 2]).unwrap();
-    let err = LabelImage::read_png(&cut).unwrap_err();
+    let err = read_label_png(&cut).unwrap_err();
     assert!(err.to_string().contains("cut.png"), "{err}");
 
     let jpeg = dir.join("lossy.jpg");
     image::GrayImage::new(8, 8).save(&jpeg).unwrap();
-    let err = LabelImage::read_png(&jpeg).unwrap_err();
+    let err = read_label_png(&jpeg).unwrap_err();
     assert!(err.to_string().contains("lossless"), "{err}");
 
-    let err = LabelImage::read_png(&dir.join("absent.png")).unwrap_err();
+    let err = read_label_png(&dir.join("absent.png")).unwrap_err();
     assert!(matches!(err, ImportError::Missing { .. }) && err.to_string().contains("absent.png"));
-    assert!(LabelImage::new(3, 3, vec![0; 8]).is_err());
+    assert!(LabelImage::from_vec(3, 3, vec![0; 8]).is_err());
 }
 
 /// Two 8x4 panoramas and points with hand-made tracks.
@@ -119,8 +117,8 @@ fn tracked() -> (Reconstruction, Vec<LabelImage>) {
     a[8 + 7] = 0;
     b[8 + 7] = 0;
     let images = vec![
-        LabelImage::new(8, 4, a).expect("fixture is valid"),
-        LabelImage::new(8, 4, b).expect("fixture is valid"),
+        LabelImage::from_vec(8, 4, a).expect("fixture is valid"),
+        LabelImage::from_vec(8, 4, b).expect("fixture is valid"),
     ];
     (r, images)
 }
@@ -166,7 +164,7 @@ fn voter_checks_its_input() {
     let (r, images) = tracked();
     let mut voter = LabelVoter::new(&r, LabelVoteOptions::default()).unwrap();
     assert!(voter.add_image(5, &images[0]).is_err());
-    let wrong = LabelImage::new(4, 4, vec![0; 16]).unwrap();
+    let wrong = LabelImage::from_vec(4, 4, vec![0; 16]).unwrap();
     assert!(voter.add_image(0, &wrong).is_err());
     let bad = LabelVoteOptions {
         visibility_cell: Some(0),
@@ -198,7 +196,7 @@ fn street_model(centres: &[(f64, f64)], per_patch: usize, seed: u64) -> Street {
     for (i, &(x, y)) in centres.iter().enumerate() {
         let pose = looking_along_x(Vector3::new(x, y, 0.0), 0.3 * i as f64);
         images.push(
-            LabelImage::new(256, 128, render_labels(&patches, &camera, &pose))
+            LabelImage::from_vec(256, 128, render_labels(&patches, &camera, &pose))
                 .expect("fixture is valid"),
         );
         r.shots.push(Shot {
@@ -339,7 +337,7 @@ fn track_votes_from_a_colmap_model_on_disk() {
                 continue;
             };
             let (col, row) = ((pixel.x as u32).min(255), (pixel.y as u32).min(127));
-            if s.images[k].get(col, row) == s.truth[i] {
+            if *s.images[k].get(col, row) == s.truth[i] {
                 point.track.push(Observation {
                     shot: k as u32,
                     keypoint: shot.keypoints.len() as u32,
@@ -353,7 +351,7 @@ fn track_votes_from_a_colmap_model_on_disk() {
     for (shot, image) in r.shots.iter().zip(&s.images) {
         let path = label_path(&dir.join("labels"), shot);
         std::fs::create_dir_all(path.parent().unwrap()).unwrap();
-        image.write_png(&path).unwrap();
+        write_label_png(&image, &path).unwrap();
     }
     let model = colmap::read(&dir.join("sparse")).unwrap();
     let labels_dir = dir.join("labels");
@@ -363,7 +361,7 @@ fn track_votes_from_a_colmap_model_on_disk() {
     };
     let labels = label_points(&model, options, |_, shot| {
         let camera = model.camera_of(shot).unwrap();
-        LabelImage::read_png_for(&label_path(&labels_dir, shot), camera).map(Some)
+        read_label_png_for(&label_path(&labels_dir, shot), camera).map(Some)
     })
     .unwrap();
     for (i, point) in model.points.iter().enumerate() {
@@ -391,14 +389,14 @@ fn targets_from_an_imported_model_match_ground_truth() {
     for (shot, image) in s.reconstruction.shots.iter().zip(&s.images) {
         let path = label_path(&dir.join("labels"), shot);
         std::fs::create_dir_all(path.parent().unwrap()).unwrap();
-        image.write_png(&path).unwrap();
+        write_label_png(&image, &path).unwrap();
     }
 
     let model = colmap::read(&dir.join("sparse/0")).unwrap();
     let labels_dir = dir.join("labels");
     let votes = label_points(&model, LabelVoteOptions::default(), |_, shot| {
         let camera = model.camera_of(shot).unwrap();
-        LabelImage::read_png_for(&label_path(&labels_dir, shot), camera).map(Some)
+        read_label_png_for(&label_path(&labels_dir, shot), camera).map(Some)
     })
     .unwrap();
     let cloud = model.labelled_point_cloud(&votes.labels);
@@ -406,13 +404,13 @@ fn targets_from_an_imported_model_match_ground_truth() {
 
     let shot = &model.shots[0];
     let camera = model.camera_of(shot).unwrap();
-    let label_image = LabelImage::read_png_for(&label_path(&labels_dir, shot), camera).unwrap();
+    let label_image = read_label_png_for(&label_path(&labels_dir, shot), camera).unwrap();
     let mask = scene_instance_mask();
     let options = TargetOptions::default();
     let imported = project_targets(
         camera,
         &shot.pose,
-        label_image.labels(),
+        &label_image.data,
         &cloud.positions,
         &cloud.labels,
         &mask,
@@ -423,7 +421,7 @@ fn targets_from_an_imported_model_match_ground_truth() {
     let truth = project_targets(
         camera,
         &shot.pose,
-        label_image.labels(),
+        &label_image.data,
         &truth_positions,
         &s.truth,
         &mask,
@@ -445,7 +443,7 @@ fn targets_from_an_imported_model_match_ground_truth() {
     // No imported target contradicts its pixel's label.
     for (k, &i) in imported.point_index.iter().enumerate() {
         if i != NO_POINT {
-            assert_eq!(cloud.labels[i as usize], label_image.labels()[k]);
+            assert_eq!(cloud.labels[i as usize], label_image.data[k]);
         }
     }
 }

@@ -143,7 +143,7 @@ fn bench_label_voting() {
     let mut images = Vec::new();
     for i in 0..20 {
         let pose = looking_along_x(Vector3::new(i as f64 * 0.5, 0.0, 1.5), 0.1 * i as f64);
-        images.push(LabelImage::new(960, 480, ring_labels(&camera, &pose)).expect("sized"));
+        images.push(LabelImage::from_vec(960, 480, ring_labels(&camera, &pose)).expect("sized"));
         r.shots.push(Shot {
             name: format!("{i}.jpg"),
             camera_id: "1".into(),

@@ -101,8 +101,11 @@ class Label:
     def class_name(self) -> str: ...
     @property
     def is_instance(self) -> bool: ...
+    @property
+    def ignore(self) -> bool:
+        """Void label: no target, no loss, not scored."""
     def to_dict(self) -> dict[str, Any]:
-        """``{"id", "name", "class", "is_instance"}`` as in ``labels.json``."""
+        """``{"id", "name", "class", "is_instance"}`` (and ``"ignore": true``) as in ``labels.json``."""
 
 class LabelTable:
     """Dense label ids: classes, then globally unique instances."""
@@ -120,6 +123,9 @@ class LabelTable:
     @property
     def is_instance(self) -> npt.NDArray[np.bool_]:
         """``(L,)``: whether each label id is an instance."""
+    @property
+    def is_ignore(self) -> npt.NDArray[np.bool_]:
+        """``(L,)``: whether each label id is void (no target, no loss, not scored)."""
     @property
     def instance_ids(self) -> npt.NDArray[np.uint16]: ...
     @property
@@ -164,6 +170,8 @@ class Dataset:
     def index_of(self, name: str) -> Optional[int]: ...
     def load_rgb(self, i: int) -> npt.NDArray[np.uint8]:
         """``(H, W, 3)``."""
+    def mask(self) -> Optional[npt.NDArray[np.bool_]]:
+        """``(H, W)``: True where a pixel is kept, False where masked (no target, no loss, not scored); ``None`` without ``mask.png``."""
     def load_labels(self, i: int) -> npt.NDArray[np.uint16]:
         """``(H, W)`` label ids."""
     def load_depth(self, i: int) -> npt.NDArray[np.float32]:

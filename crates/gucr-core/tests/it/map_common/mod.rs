@@ -20,6 +20,7 @@ pub fn labels() -> LabelTable {
         name: name.into(),
         class: name.into(),
         is_instance: false,
+        ignore: false,
     };
     let mut labels = vec![class(0, "sky"), class(1, "road"), class(2, "car")];
     for k in 0..5u16 {
@@ -28,6 +29,7 @@ pub fn labels() -> LabelTable {
             name: format!("building_{k:03}"),
             class: "building".into(),
             is_instance: true,
+            ignore: false,
         });
     }
     LabelTable { labels }
