@@ -103,8 +103,8 @@ fn labels_convert_maps_palettes_resizes_and_names_unknown_colours() {
         .expect("id png")
         .into_luma16();
     assert_eq!(ids.dimensions(), (16, 8));
-    // 2x nearest neighbour: pixel (5, 1) is source (2, 0), road (3).
-    assert_eq!(ids.get_pixel(5, 1)[0], 3);
+    // 2x nearest neighbour: pixel (9, 1) is source (4, 0), road (3).
+    assert_eq!(ids.get_pixel(9, 1)[0], 3);
     assert_eq!(ids.get_pixel(0, 7)[0], 0, "sky");
     assert_eq!(ids.get_pixel(15, 7)[0], 11, "void");
     let table: serde_json::Value =

@@ -98,7 +98,7 @@ impl QuerySelection {
                         unknown.len(),
                         list.join(", "),
                         if unknown.len() > 5 { ", ..." } else { "" },
-                        frames.first().map(|f| f.name.as_str()).unwrap_or("")
+                        frames.first().map_or("", |f| f.name.as_str())
                     ));
                 }
             }

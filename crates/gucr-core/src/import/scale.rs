@@ -472,11 +472,7 @@ pub fn similarity_for(
                     .ok_or_else(|| {
                         fail(format!(
                             "no image or frame is named {name:?} (names look like {:?})",
-                            reconstruction
-                                .shots
-                                .first()
-                                .map(|s| s.name.as_str())
-                                .unwrap_or("")
+                            reconstruction.shots.first().map_or("", |s| s.name.as_str())
                         ))
                     })
             };
