@@ -12,7 +12,7 @@ export PATH := $(HOME)/.cargo/bin:$(PATH)
 export XDG_RUNTIME_DIR ?= /tmp/gucr-runtime-$(shell id -u)
 _xdg := $(shell mkdir -p -m 700 $(XDG_RUNTIME_DIR))
 
-.PHONY: all setup build demo demo-pose test test-rust test-python test-web py-wheel lint check-deps bench bench-pnp bench-pnp-quick bench-pipeline help train-default
+.PHONY: all setup build demo demo-pose test test-rust test-python test-sfm test-web py-wheel lint check-deps bench bench-pnp bench-pnp-quick bench-pipeline help train-default
 
 all: build
 
@@ -20,6 +20,7 @@ help:
 	@echo "make demo       build, make a synthetic city and its map, localise its queries, print the metrics"
 	@echo "make demo-pose  the pose engine alone on generated problems"
 	@echo "make test       every test: fmt, clippy, layering, cargo tests, pytest"
+	@echo "make test-sfm   gucr sfm (COLMAP via pycolmap) on a synthetic city's panoramas against the true camera centres (minutes)"
 	@echo "make test-web   the web viewer (wasm32) served by gucr view --serve with a tiny city's trail, ground truth and panoramas, checked in headless Chromium"
 	@echo "make bench      criterion benchmarks of the pose engine"
 	@echo "make train-default  retrain maps/default.gmap on the demo city (CPU, ~35 min)"
@@ -119,7 +120,13 @@ $(PY_WHEEL_STAMP): $(PY_WHEEL_SRC)
 
 test-python: py-wheel
 	@echo "[test] pytest (end to end through the binary, gmap reader, Python bindings, peer-benchmark helpers, trainer)"
-	@GUCR_BIN=target/debug/gucr $(PY) -m pytest -q tests crates/gucr-py/tests bench train/tests
+	@GUCR_BIN=target/debug/gucr $(PY) -m pytest -q -m "not sfm" tests crates/gucr-py/tests bench train/tests
+
+# gucr sfm on the tiny city's panoramas against the true camera centres
+# (minutes: COLMAP's SIFT on the CPU), not in `make test`.
+test-sfm: py-wheel
+	@$(CARGO) build -q -p gucr-cli
+	@GUCR_BIN=target/debug/gucr GUCR_PYTHON=$(abspath $(PY)) $(PY) -m pytest -q -s -m sfm tests/test_sfm.py
 
 test: setup lint check-deps test-rust test-python
 	@echo "[test] all passed"

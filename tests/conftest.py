@@ -9,6 +9,10 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 
 
+def pytest_configure(config):
+    config.addinivalue_line("markers", "sfm: runs COLMAP on synthetic panoramas (minutes; make test-sfm)")
+
+
 @pytest.fixture(scope="session")
 def gucr() -> Path:
     """The gucr binary: $GUCR_BIN, else a debug build made here (cargo reuses `make test`'s)."""

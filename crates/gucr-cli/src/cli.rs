@@ -40,6 +40,15 @@ pub enum Command {
     /// Import an OpenSfM or COLMAP reconstruction with label PNGs as a
     /// dataset folder: points labelled by voting, targets by projection.
     Import(crate::cmd::import::ImportArgs),
+    /// Derive building instances from class labels: cluster the class's
+    /// points in 3D (with a terrace rule), label each image's pixels with
+    /// the nearest projected instance, and write a new dataset with the new
+    /// targets.
+    Instances(crate::cmd::instances::InstancesArgs),
+    /// Structure from motion on a folder of frames (equirectangular or
+    /// pinhole) with COLMAP: runs `python -m gucr.sfm` (pycolmap) and writes
+    /// a model that `gucr import` reads.
+    Sfm(crate::cmd::sfm::SfmArgs),
     /// Write a copy of a dataset whose training targets (its depth) are ray
     /// cast from a cuboid map's cuboids instead of the point cloud: the
     /// paper's approximate maps.

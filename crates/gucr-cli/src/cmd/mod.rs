@@ -7,11 +7,13 @@ use crate::cli::{Cli, Command};
 pub mod eval;
 pub mod export;
 pub mod import;
+pub mod instances;
 mod localise;
 mod localise_net;
 mod map;
 mod network;
 pub mod pnp;
+pub mod sfm;
 pub mod synth;
 pub mod targets;
 pub mod view;
@@ -49,6 +51,14 @@ pub fn run(cli: Cli) -> Result<Outcome> {
         }
         Command::Synth(args) => {
             synth::run(&args)?;
+            Ok(Outcome::Success)
+        }
+        Command::Instances(args) => {
+            instances::run(&args)?;
+            Ok(Outcome::Success)
+        }
+        Command::Sfm(args) => {
+            sfm::run(&args)?;
             Ok(Outcome::Success)
         }
         Command::Targets(args) => {

@@ -106,7 +106,7 @@ pub fn run(args: &TargetsArgs) -> Result<()> {
 
 /// Refuses an existing OUT unless `--overwrite`, and then only a dataset
 /// folder other than the source (which is removed first).
-fn prepare_out(out: &Path, source: &Path, overwrite: bool) -> Result<()> {
+pub(crate) fn prepare_out(out: &Path, source: &Path, overwrite: bool) -> Result<()> {
     if !out.exists() {
         return Ok(());
     }

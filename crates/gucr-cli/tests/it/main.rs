@@ -1,6 +1,7 @@
 //! `gucr` command-line tests, linked into one binary (one link, not one per file).
 
 mod import_cli;
+mod instances_cli;
 mod localise_layouts;
 mod localise_missing;
 mod localise_net;

@@ -33,6 +33,7 @@ use crate::rigid::Pose;
 
 pub mod colmap;
 pub mod dataset;
+pub mod instances;
 pub mod labels;
 pub mod opensfm;
 
