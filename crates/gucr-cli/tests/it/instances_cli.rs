@@ -85,7 +85,7 @@ fn derived_instances_match_the_true_buildings_and_make_a_map() {
         report["dropped_instances"].as_u64(),
         Some(true_instances as u64)
     );
-    // Measured 0.97 one-to-one (docs/import.md); every building separate.
+    // Measured 0.982 one-to-one (docs/import.md); no two buildings merged.
     assert!(c["one_to_one_fraction"].as_f64().unwrap() > 0.9, "{report}");
     assert_eq!(c["under_segmented"].as_u64(), Some(0), "{report}");
     assert_eq!(
@@ -107,7 +107,8 @@ fn derived_instances_match_the_true_buildings_and_make_a_map() {
     ok(&gucr(&["map", "build", p(&out), "--out", p(&map)]));
     let info = ok(&gucr(&["map", "info", p(&map), "--json"]));
     let info: serde_json::Value = serde_json::from_str(&info).unwrap();
-    assert!(info.to_string().contains("building_0000"), "{info}");
+    assert_eq!(info["instances"], report["instances"], "{info}");
+    assert_eq!(info["instances_with_stats"], report["instances"], "{info}");
     assert!(report["target_pixels"].as_u64().unwrap() > 0);
 }
 
