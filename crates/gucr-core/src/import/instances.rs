@@ -803,13 +803,20 @@ mod tests {
         let c = cluster(&points, &options);
         assert_eq!(c.instances, 2, "{c:?}");
         assert!(c.terrace_cuts > 0);
+        // The cut falls at a column boundary: the shared wall (x = 10, in
+        // the column [10, 11) with the taller house's points) goes with the
+        // taller house; everything left of it is the lower house.
         let left = c.instance_of[0];
         assert!(
-            c.instance_of[..first]
+            points[..first]
                 .iter()
-                .filter(|&&i| i == left)
-                .count()
-                > first * 9 / 10
+                .zip(&c.instance_of)
+                .all(|(p, &i)| p.x >= 10.0 || i == left)
+        );
+        assert!(
+            c.instance_of[first..]
+                .iter()
+                .all(|&i| i.is_some() && i != left)
         );
         // Without the rule the terrace is one instance.
         let off = InstanceOptions {
@@ -858,11 +865,12 @@ mod tests {
                 labels[row * 16 + col] = building;
             }
         }
-        // Instance 10 straight ahead at 5 m, instance 11 straight behind;
+        // Instance 10 straight ahead at 5 m, instance 11 just right of
+        // straight behind (the last column);
         // instance 12 straight ahead but at 20 m: hidden by 10.
         let points = vec![
             Vector3::new(0.0, 0.0, 5.0),
-            Vector3::new(0.0, 0.0, -5.0),
+            Vector3::new(0.01, 0.0, -5.0),
             Vector3::new(0.0, 0.0, 20.0),
         ];
         let ids = vec![Some(10), Some(11), Some(12)];
@@ -884,7 +892,7 @@ mod tests {
         assert_eq!(counts.seed_pixels, 2);
         assert_eq!(counts.labelled_pixels, 64);
         assert!(out.iter().all(|&l| l != 12));
-        // Ahead is column 8, behind is column 0 (the seam): the flood wraps.
+        // Ahead is column 8, behind is column 15: the flood wraps to 0.
         assert_eq!(out[4 * 16 + 8], 10);
         assert_eq!(out[4 * 16], 11);
         assert_eq!(out[4 * 16 + 15], 11);
