@@ -2,6 +2,7 @@
 
 mod import_cli;
 mod import_real;
+mod instances_cli;
 mod localise_layouts;
 mod localise_missing;
 mod localise_net;
