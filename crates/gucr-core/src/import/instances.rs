@@ -556,6 +556,7 @@ pub fn derived_label_table(
                 name: class.to_string(),
                 class: class.to_string(),
                 is_instance: false,
+                ignore: false,
             });
             id
         }
@@ -577,6 +578,7 @@ pub fn derived_label_table(
             name: format!("{class}_{k:04}"),
             class: class.to_string(),
             is_instance: true,
+            ignore: false,
         });
     }
     Ok((LabelTable { labels }, class_id, first, remap))
@@ -909,24 +911,28 @@ mod tests {
                     name: "sky".into(),
                     class: "sky".into(),
                     is_instance: false,
+                    ignore: false,
                 },
                 Label {
                     id: 1,
                     name: "building_0000".into(),
                     class: "building".into(),
                     is_instance: true,
+                    ignore: false,
                 },
                 Label {
                     id: 2,
                     name: "road".into(),
                     class: "road".into(),
                     is_instance: false,
+                    ignore: false,
                 },
                 Label {
                     id: 3,
                     name: "building_0001".into(),
                     class: "building".into(),
                     is_instance: true,
+                    ignore: false,
                 },
             ],
         };

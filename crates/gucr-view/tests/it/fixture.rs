@@ -26,6 +26,7 @@ pub fn labels() -> LabelTable {
         name: name.into(),
         class: class.into(),
         is_instance,
+        ignore: false,
     };
     LabelTable {
         labels: vec![
