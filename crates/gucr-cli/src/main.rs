@@ -12,7 +12,7 @@ mod cli;
 mod cmd;
 mod mcap_log;
 mod npy;
-mod results;
+mod outputs;
 
 fn main() -> ExitCode {
     let args = cli::Cli::parse();

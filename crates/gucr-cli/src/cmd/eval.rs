@@ -14,7 +14,7 @@ use gucr_core::results::{
     median_stages, read_records, write_atomic,
 };
 
-use crate::results::print_summary;
+use crate::outputs::print_summary;
 
 /// `gucr eval`: metrics from existing outputs.
 #[derive(Debug, Args)]

@@ -8,7 +8,6 @@ pub mod eval;
 pub mod export;
 pub mod import;
 mod localise;
-mod localise_net;
 mod map;
 mod network;
 pub mod pnp;

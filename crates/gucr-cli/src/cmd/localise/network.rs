@@ -30,9 +30,9 @@ use gucr_core::oracle::score_scene_points;
 use gucr_core::{Camera, InstanceTable};
 use rayon::prelude::*;
 
-use super::Outcome;
-use super::localise::{Batch, conclude, localise_options, manifest, ms, out_dir};
+use super::batch::{Batch, conclude, localise_options, manifest, ms, out_dir};
 use crate::cli::LocaliseArgs;
+use crate::cmd::Outcome;
 use gucr_core::results::{QueryInfo, QueryPoints, QueryRecord, Timing};
 
 /// One query image.
