@@ -36,7 +36,7 @@ build: setup
 # The main job on built-in data: a SceneCity-like city (small preset: 100
 # buildings, 1,146 database panoramas, 3 x 300 queries), its map, and oracle
 # localisation of every query set with 0.3 m coordinate noise and 10% wrong
-# labels (the network lands with the trainer).
+# labels, beside the default map's network (maps/default.gmap).
 DEMO_CITY := out/city
 DEMO_OUT := out/demo
 DEFAULT_MAP := maps/default.gmap
