@@ -40,8 +40,9 @@ build: setup
 # The main job on built-in data: a SceneCity-like city (small preset: 100
 # buildings, 1,146 database panoramas, 3 x 300 queries), its map, and oracle
 # localisation of every query set with 0.3 m coordinate noise and 10% wrong
-# labels. It also installs the Python bindings into .venv, so that the
-# trainer's commands (train/README.md) run there afterwards.
+# labels, beside the default map's network (maps/default.gmap). It also
+# installs the Python bindings into .venv, so that the trainer's commands
+# (train/README.md) run there afterwards.
 DEMO_CITY := out/city
 DEMO_OUT := out/demo
 DEFAULT_MAP := maps/default.gmap

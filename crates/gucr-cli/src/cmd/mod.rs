@@ -11,7 +11,6 @@ pub mod import;
 pub mod instances;
 pub mod labels;
 mod localise;
-mod localise_net;
 mod map;
 mod network;
 pub mod pnp;
