@@ -547,18 +547,17 @@ pub fn derived_label_table(
         remap[usize::from(l.id)] = id;
         labels.push(Label { id, ..l.clone() });
     }
-    let class_id = match class_id {
-        Some(c) => c,
-        None => {
-            let id = labels.len() as LabelId;
-            labels.push(Label {
-                id,
-                name: class.to_string(),
-                class: class.to_string(),
-                is_instance: false,
-            });
-            id
-        }
+    let class_id = if let Some(c) = class_id {
+        c
+    } else {
+        let id = labels.len() as LabelId;
+        labels.push(Label {
+            id,
+            name: class.to_string(),
+            class: class.to_string(),
+            is_instance: false,
+        });
+        id
     };
     for id in dropped {
         remap[usize::from(id)] = class_id;
