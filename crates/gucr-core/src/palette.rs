@@ -241,17 +241,17 @@ impl Palette {
     /// # Errors
     /// [`PaletteError::UnknownPalette`] for another name.
     pub fn builtin(name: &str) -> Result<Self, PaletteError> {
-        let (classes, void): (&[(&str, [u8; 3])], Vec<[u8; 3]>) =
-            match name.to_ascii_lowercase().as_str() {
-                "camvid11" => (&CAMVID11, vec![[0, 0, 0]]),
-                "camvid32" => (&CAMVID32, vec![[0, 0, 0]]),
-                "cityscapes" => (&CITYSCAPES, CITYSCAPES_VOID.to_vec()),
-                _ => {
-                    return Err(PaletteError::UnknownPalette {
-                        name: name.to_string(),
-                    });
-                }
-            };
+        type Classes = &'static [(&'static str, [u8; 3])];
+        let (classes, void): (Classes, Vec<[u8; 3]>) = match name.to_ascii_lowercase().as_str() {
+            "camvid11" => (&CAMVID11, vec![[0, 0, 0]]),
+            "camvid32" => (&CAMVID32, vec![[0, 0, 0]]),
+            "cityscapes" => (&CITYSCAPES, CITYSCAPES_VOID.to_vec()),
+            _ => {
+                return Err(PaletteError::UnknownPalette {
+                    name: name.to_string(),
+                });
+            }
+        };
         let mut void = void;
         void.sort_unstable();
         void.dedup();

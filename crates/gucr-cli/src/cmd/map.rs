@@ -256,7 +256,7 @@ fn describe_scale(provenance: &serde_json::Value) -> String {
         let mut s =
             format!("metres, set by --scale-from {request} (factor {factor:.6}, {gravity})");
         if let Some(h) = scale["camera_height_m"].as_f64() {
-            s.push_str(&format!("; cameras {h:.3} m above the ground plane"));
+            let _ = write!(s, "; cameras {h:.3} m above the ground plane");
         }
         s
     } else if generator.get("scale").is_some() {

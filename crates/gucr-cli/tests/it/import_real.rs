@@ -385,10 +385,10 @@ fn queries_mask_small_labels_and_auto_splat_in_one_import() {
     // The mask travels and masked pixels have no target.
     for set in [&db, &q] {
         let m = set.load_mask().expect("mask").expect("a mask");
-        assert_eq!(
-            m.data.iter().filter(|&&v| v == 0).count(),
-            (w * (h / 4)) as usize
-        );
+        // A handful of pixels: clippy's bytecount would be a dependency for nothing.
+        #[allow(clippy::naive_bytecount)]
+        let masked = m.data.iter().filter(|&&v| v == 0).count();
+        assert_eq!(masked, (w * (h / 4)) as usize);
         let depth = set.load_depth(0).expect("depth");
         assert!(
             depth.data[(3 * h / 4 * w) as usize..]

@@ -26,6 +26,7 @@
 
 use nalgebra::{Matrix3, Rotation3, Vector3};
 use serde::{Deserialize, Serialize};
+use std::fmt::Write as _;
 
 use super::{Point, Reconstruction, Shot};
 use crate::rigid::{Pose, nearest_rotation};
@@ -244,11 +245,12 @@ impl ScaleReport {
             self.camera_height_mad_m,
             self.ground_rms_m,
         ) {
-            s.push_str(&format!(
+            let _ = write!(
+                s,
                 "; ground plane from {} of {} points (rms {:.3} m), cameras {:.3} m above it \
                  (MAD {:.3} m)",
                 self.ground_inliers, self.ground_points, rms, h, mad
-            ));
+            );
         }
         s
     }
@@ -630,7 +632,7 @@ mod tests {
         // 25% outliers above the plane.
         points.extend((0..100).map(|_| tilt * Vector3::new(rng.unit_f64(), rng.unit_f64(), 3.0)));
         let (plane, inliers) = fit_plane(&points, 0.05, 1).unwrap();
-        assert!(inliers >= 400 && inliers < 420, "{inliers}");
+        assert!((400..420).contains(&inliers), "{inliers}");
         let angle = plane.normal.dot(&(tilt * Vector3::z())).abs().acos();
         assert!(angle < 1e-3, "{angle}");
     }

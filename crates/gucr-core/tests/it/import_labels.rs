@@ -351,7 +351,7 @@ fn track_votes_from_a_colmap_model_on_disk() {
     for (shot, image) in r.shots.iter().zip(&s.images) {
         let path = label_path(&dir.join("labels"), shot);
         std::fs::create_dir_all(path.parent().unwrap()).unwrap();
-        write_label_png(&image, &path).unwrap();
+        write_label_png(image, &path).unwrap();
     }
     let model = colmap::read(&dir.join("sparse")).unwrap();
     let labels_dir = dir.join("labels");
@@ -389,7 +389,7 @@ fn targets_from_an_imported_model_match_ground_truth() {
     for (shot, image) in s.reconstruction.shots.iter().zip(&s.images) {
         let path = label_path(&dir.join("labels"), shot);
         std::fs::create_dir_all(path.parent().unwrap()).unwrap();
-        write_label_png(&image, &path).unwrap();
+        write_label_png(image, &path).unwrap();
     }
 
     let model = colmap::read(&dir.join("sparse/0")).unwrap();
