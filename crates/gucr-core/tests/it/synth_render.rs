@@ -204,7 +204,7 @@ fn generation_is_byte_for_byte_deterministic() {
             .clone()
     };
     assert_ne!(rgb(&fa), rgb(&fc));
-    assert_eq!(c.sets.len(), 4);
+    assert_eq!(c.sets.len(), 5, "database, track, missing, othercam, yaw");
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
@@ -300,10 +300,13 @@ fn yaw_queries_are_the_track_stations_turned_about_the_vertical() {
     let mut turns = Vec::new();
     for (t, y) in poses.track.iter().zip(&poses.yaw) {
         assert!((y.centre_in_world() - t.centre_in_world()).norm() < 1e-9);
-        // The same down axis (a turn about the world vertical), another forward axis.
+        // Still upright (a turn about the world vertical; the rig's tilt jitter is applied in the
+        // camera frame, so the down axis moves by at most twice the jitter), another forward axis.
         let down_t = t.rotation.inverse() * Vector3::y();
         let down_y = y.rotation.inverse() * Vector3::y();
-        assert!((down_t - down_y).norm() < 1e-9);
+        assert!(down_y.z < -0.99, "{down_y:?}");
+        let max_tilt = 2.0 * config.rig.tilt_jitter_deg.to_radians() + 1e-9;
+        assert!(down_t.angle(&down_y) <= 2.0 * max_tilt, "{down_t:?} {down_y:?}");
         let fwd_t = t.rotation.inverse() * Vector3::z();
         let fwd_y = y.rotation.inverse() * Vector3::z();
         turns.push(fwd_t.dot(&fwd_y).clamp(-1.0, 1.0).acos().to_degrees());
