@@ -123,6 +123,11 @@ pub enum MapCommand {
         /// default) or EPnP on 4, 5 or 6 points (epnp6 is the paper's).
         #[arg(long, value_enum)]
         solver: Option<crate::cmd::pnp::SolverArg>,
+        /// Default pose refinement after RANSAC: `labels` (align the predicted
+        /// building boundaries with the map's cuboids, default options) or
+        /// `none`.
+        #[arg(long, value_enum)]
+        refine: Option<crate::cmd::RefineArg>,
         /// Where to write the changed map (needed with any change).
         #[arg(long)]
         out: Option<PathBuf>,
@@ -210,6 +215,22 @@ pub struct LocaliseArgs {
     /// Oracle: fraction of instance pixels given another instance's label.
     #[arg(long, default_value_t = 0.0)]
     pub label_error: f64,
+    /// Oracle: RMS of a 3D shift drawn per building and query and added to
+    /// all its coordinates, metres (the correlated part of a network's
+    /// error, e.g. 0.6 beside --noise-m 1.5).
+    #[arg(long, default_value_t = 0.0)]
+    pub shift_m: f64,
+    /// Oracle: predictions at 1/S of the queries' resolution, as a network
+    /// of output stride S gives them (4 for the default map): each output
+    /// pixel takes its S x S block's most frequent label and that label's
+    /// mean coordinate.
+    #[arg(long, default_value_t = 1)]
+    pub output_stride: u32,
+    /// Pose refinement after RANSAC (default: the map's, see `gucr map
+    /// ransac --refine`): `labels` aligns the predicted building boundaries
+    /// with the map's cuboids seen from the pose; `none` keeps RANSAC's pose.
+    #[arg(long, value_enum)]
+    pub refine: Option<crate::cmd::RefineArg>,
     /// Seed of RANSAC and of the oracle's noise.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,

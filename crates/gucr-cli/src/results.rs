@@ -18,6 +18,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use gucr_core::Pose;
+use gucr_core::label_align::LabelAlignReport;
 use gucr_core::labels::LabelId;
 use gucr_core::localise::Localised;
 use gucr_core::metrics::{
@@ -83,6 +84,13 @@ pub struct QueryRecord {
     /// depth): what `gucr eval` pools into the pixel metrics.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub scene_coordinates: Option<SceneCoordCounts>,
+    /// The pose refinement after RANSAC (absent when it did not run): whether
+    /// its pose was kept, the label agreement before and after, its time.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub label_align: Option<LabelAlignReport>,
+    /// Why the refinement could not run (RANSAC's pose was kept).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub label_align_error: Option<String>,
     /// Points of this query in the cumulative cloud (after subsampling).
     #[serde(default)]
     pub n_points: usize,
@@ -115,6 +123,8 @@ impl QueryRecord {
             position_error_m: None,
             rotation_error_deg: None,
             scene_coordinates: None,
+            label_align: None,
+            label_align_error: None,
             n_points: 0,
             timing_ms,
             line: String::new(),
@@ -188,6 +198,9 @@ pub struct Timing {
     /// Unwhitening, RANSAC, refinement.
     #[serde(default)]
     pub localise: f64,
+    /// The pose refinement from the labels after RANSAC.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub refine: Option<f64>,
     /// Scoring against the truth and point selection.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub output: Option<f64>,
@@ -615,6 +628,39 @@ pub struct MetricsFile {
     /// RANSAC settings.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub ransac: Option<RansacOptions>,
+    /// The label refinement over the batch (absent when it did not run).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub label_align: Option<LabelAlignSummary>,
+}
+
+/// How the label refinement went over a batch.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct LabelAlignSummary {
+    /// Queries it ran on.
+    pub ran: usize,
+    /// Queries whose refined pose was kept.
+    pub accepted: usize,
+    /// Median time per query, milliseconds.
+    pub median_ms: f64,
+}
+
+impl LabelAlignSummary {
+    /// The summary of `records` (`None` when the refinement ran on none).
+    pub fn of(records: &[QueryRecord]) -> Option<Self> {
+        let reports: Vec<&LabelAlignReport> = records
+            .iter()
+            .filter_map(|r| r.label_align.as_ref())
+            .collect();
+        if reports.is_empty() {
+            return None;
+        }
+        let times: Vec<f64> = reports.iter().map(|r| r.ms).collect();
+        Some(Self {
+            ran: reports.len(),
+            accepted: reports.iter().filter(|r| r.accepted).count(),
+            median_ms: gucr_core::metrics::percentile(&times, 50.0),
+        })
+    }
 }
 
 /// Pose and scene-coordinate metrics of `records` (`infos` is indexed by
@@ -676,6 +722,7 @@ pub fn median_stages(records: &[QueryRecord]) -> BTreeMap<String, f64> {
         add("inference", t.inference);
         add("postprocess", t.postprocess);
         add("localise", Some(t.localise));
+        add("refine", t.refine);
         add("output", t.output);
     }
     stages

@@ -8,6 +8,8 @@
 //! * [`pose`]: P3P, EPnP, generic RANSAC and Levenberg-Marquardt refinement,
 //!   all on bearing vectors so that points behind the camera work.
 //! * [`unwhiten`]: `S = W_l C + M_l` for whole images.
+//! * [`label_align`]: pose refinement after RANSAC that aligns the predicted
+//!   building boundaries with the map's cuboid silhouettes.
 //! * [`map`]: whitening statistics, cuboid maps and the `.gmap` file.
 //! * [`import`]: OpenSfM and COLMAP reconstructions, label PNGs, point
 //!   labels by voting.
@@ -28,6 +30,7 @@ pub mod camera;
 pub mod dataset;
 pub mod error;
 pub mod import;
+pub mod label_align;
 pub mod labels;
 pub mod localise;
 pub mod map;

@@ -6,8 +6,9 @@
 use std::path::PathBuf;
 use std::sync::Mutex;
 
+use gucr_core::label_align::{LabelAlignOptions, refine_localised};
 use gucr_core::localise::LocaliseOptions;
-use gucr_core::map::GMap;
+use gucr_core::map::{Cuboid, GMap};
 use gucr_core::model::pipeline::{ImageInput, ImageLocaliseOptions, localise_image, scene_points};
 use gucr_core::model::{Network, NetworkOptions, OutputLayout, RgbImage};
 use gucr_core::pose::AbsolutePoseOptions;
@@ -29,6 +30,9 @@ pub struct Localiser {
     map_camera: gucr_core::Camera,
     layout: OutputLayout,
     path: PathBuf,
+    /// The map's cuboids and the refinement after RANSAC (`None`: off).
+    cuboids: Vec<Cuboid>,
+    refine: Option<LabelAlignOptions>,
 }
 
 /// The outcome of `Localiser.localise` (`gucr.LocaliseResult`).
@@ -61,8 +65,11 @@ pub struct LocaliseResult {
     /// The camera of the output grid.
     pub output_camera: Camera,
     /// Seconds per stage (`decode_secs`, `resize_secs`, `inference_secs`,
-    /// `postprocess_secs`, `localise_secs`).
+    /// `postprocess_secs`, `localise_secs`, `refine_secs`).
     pub timings: Py<PyAny>,
+    /// Whether the label refinement replaced RANSAC's pose (`None`: it did
+    /// not run).
+    pub refined: Option<bool>,
 }
 
 #[pymethods]
@@ -92,9 +99,13 @@ impl Localiser {
     /// label probability is at least this. `max_correspondences`: RANSAC on
     /// at most this many pixels (`None`: all). `seed`, `adaptive`: RANSAC
     /// sampling and early stopping (default: the map's RANSAC options).
+    /// `refine`: `"labels"` aligns the predicted building boundaries with
+    /// the map's cuboids after RANSAC, `"none"` keeps RANSAC's pose (default:
+    /// the map's setting, `gucr map ransac --refine`).
     /// Every output layout runs; `min_probability` needs one with labels.
     #[new]
-    #[pyo3(signature = (map_path, *, intra_threads = None, min_probability = None, max_correspondences = Some(20_000), seed = None, adaptive = None))]
+    #[pyo3(signature = (map_path, *, intra_threads = None, min_probability = None, max_correspondences = Some(20_000), seed = None, adaptive = None, refine = None))]
+    #[allow(clippy::too_many_arguments)] // keyword arguments of one constructor
     fn new(
         py: Python<'_>,
         map_path: PathBuf,
@@ -103,9 +114,29 @@ impl Localiser {
         max_correspondences: Option<usize>,
         seed: Option<u64>,
         adaptive: Option<bool>,
+        refine: Option<String>,
     ) -> PyResult<Self> {
         py.detach(move || {
             let map = GMap::open(&map_path).map_err(|e| errors::map(&e))?;
+            let from_map = map.label_align_options().map_err(|e| errors::map(&e))?;
+            let refine = match refine.as_deref() {
+                None => from_map,
+                Some("labels") => Some(from_map.unwrap_or_default()),
+                Some("none") => None,
+                Some(other) => {
+                    return Err(errors::value(format!(
+                        "refine={other:?}: use \"labels\", \"none\" or None (the map's setting)"
+                    )));
+                }
+            };
+            let cuboids = map.cuboids().unwrap_or(&[]).to_vec();
+            if refine.is_some() && cuboids.is_empty() {
+                return Err(errors::value(format!(
+                    "refine=\"labels\" aligns the labels with the map's cuboids, and {} holds \
+                     none: rebuild it with `gucr map build`, or pass refine=\"none\"",
+                    map_path.display()
+                )));
+            }
             let (Some(onnx), Some(contract)) = (map.network_onnx(), map.network_contract()) else {
                 return Err(errors::ModelError::new_err(format!(
                     "the map {} has no network; add one with gucr.Map.add_network (or \
@@ -163,6 +194,8 @@ impl Localiser {
                 map_camera: *map.camera(),
                 layout,
                 path: map_path,
+                cuboids,
+                refine,
             })
         })
     }
@@ -217,7 +250,7 @@ impl Localiser {
         };
         let camera = camera.map(|c| c.inner);
         let name = self.path.display().to_string();
-        let out = py
+        let mut out = py
             .detach(|| {
                 let input = match &owned {
                     Owned::Path(p) => ImageInput::Path(p),
@@ -242,6 +275,21 @@ impl Localiser {
             .map_err(|e| {
                 errors::ModelError::new_err(format!("localising with the map {name}: {e}"))
             })?;
+        let mut refined = None;
+        let mut refine_secs = 0.0;
+        if let Some(options) = &self.refine
+            && out.layout.has_labels()
+            && let Ok(loc) = &mut out.localised
+        {
+            let started = std::time::Instant::now();
+            let (camera, labels, cuboids) =
+                (&out.output_camera, &out.prediction.labels, &self.cuboids);
+            let report = py
+                .detach(|| refine_localised(loc, camera, labels, cuboids, options))
+                .map_err(|e| errors::geometry(&e))?;
+            refined = Some(report.accepted);
+            refine_secs = started.elapsed().as_secs_f64();
+        }
         let p = &out.prediction;
         let (w, h) = (p.width as usize, p.height as usize);
         // Scene coordinates of every pixel the layout's rule picks, whether
@@ -267,7 +315,8 @@ impl Localiser {
         timings.set_item("inference_secs", out.timings.inference_secs)?;
         timings.set_item("postprocess_secs", out.timings.postprocess_secs)?;
         timings.set_item("localise_secs", out.timings.localise_secs)?;
-        timings.set_item("total_secs", out.timings.total_secs())?;
+        timings.set_item("refine_secs", refine_secs)?;
+        timings.set_item("total_secs", out.timings.total_secs() + refine_secs)?;
         let has_labels = out.layout.has_labels();
         Ok(LocaliseResult {
             status,
@@ -290,6 +339,7 @@ impl Localiser {
                 inner: out.output_camera,
             },
             timings: timings.into_any().unbind(),
+            refined,
         })
     }
 }

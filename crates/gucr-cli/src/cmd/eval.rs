@@ -151,6 +151,7 @@ pub fn run(args: &EvalArgs) -> Result<Outcome> {
             .as_ref()
             .and_then(|m| m.get("ransac"))
             .and_then(|r| serde_json::from_value(r.clone()).ok()),
+        label_align: crate::results::LabelAlignSummary::of(&records),
     };
     write_atomic(
         &metrics_path,

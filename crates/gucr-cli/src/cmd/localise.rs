@@ -15,11 +15,14 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
+use clap::ValueEnum;
+use gucr_core::Camera;
 use gucr_core::dataset::Dataset;
-use gucr_core::localise::{LocaliseOptions, localise};
+use gucr_core::label_align::{LabelAlignOptions, refine_localised};
+use gucr_core::localise::{LocaliseOptions, Localised, localise};
 use gucr_core::map::{GMap, cuboid_targets};
 use gucr_core::metrics::SceneCoordAccumulator;
-use gucr_core::oracle::{OracleNoise, score_scene_points, simulate};
+use gucr_core::oracle::{OracleNoise, at_output_resolution, score_scene_points, simulate};
 use gucr_core::pose::{AbsolutePoseOptions, RansacOptions};
 use indicatif::{ProgressBar, ProgressStyle};
 use rayon::prelude::*;
@@ -27,9 +30,63 @@ use rayon::prelude::*;
 use super::Outcome;
 use crate::cli::LocaliseArgs;
 use crate::results::{
-    Extras, Journal, MetricsFile, POINTS_PLY, QueryInfo, QueryPoints, QueryRecord, RunManifest,
-    Timing, compute_metrics, finalise, median_stages,
+    Extras, Journal, LabelAlignSummary, MetricsFile, POINTS_PLY, QueryInfo, QueryPoints,
+    QueryRecord, RunManifest, Timing, compute_metrics, finalise, median_stages,
 };
+
+/// The pose refinement after RANSAC offered on the command line.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum RefineArg {
+    /// Align the predicted building boundaries with the map's cuboids
+    /// (`gucr_core::label_align`).
+    Labels,
+    /// RANSAC's pose as it is.
+    None,
+}
+
+/// The pose refinement of a run: `--refine`, else the map's default.
+pub(super) fn refine_options(args: &LocaliseArgs, map: &GMap) -> Result<Option<LabelAlignOptions>> {
+    let from_map = map.label_align_options()?;
+    let options = match args.refine {
+        Some(RefineArg::None) => None,
+        Some(RefineArg::Labels) => Some(from_map.unwrap_or_default()),
+        None => from_map,
+    };
+    if options.is_some() && map.cuboids().is_none_or(<[_]>::is_empty) {
+        bail!(
+            "--refine labels aligns the labels with the map's cuboids, and {} holds none: rebuild \
+             it with `gucr map build`, or pass --refine none",
+            args.map.display()
+        );
+    }
+    Ok(options)
+}
+
+/// Refines a localised query with the labels when asked, recording the
+/// report and the time in `record`; a refinement error is recorded too and
+/// keeps RANSAC's pose.
+pub(super) fn refine_query(
+    loc: &mut Localised,
+    record: &mut QueryRecord,
+    camera: &Camera,
+    labels: &[gucr_core::LabelId],
+    cuboids: &[gucr_core::map::Cuboid],
+    options: Option<&LabelAlignOptions>,
+) {
+    let Some(options) = options else {
+        return;
+    };
+    let started = Instant::now();
+    let ransac = loc.result.pose;
+    match refine_localised(loc, camera, labels, cuboids, options) {
+        Ok(report) => record.label_align = Some(report),
+        Err(e) => {
+            loc.result.pose = ransac;
+            record.label_align_error = Some(e.to_string());
+        }
+    }
+    record.timing_ms.refine = Some(ms(started));
+}
 
 /// The output folder (required for a batch).
 pub(super) fn out_dir(args: &LocaliseArgs) -> Result<&Path> {
@@ -86,6 +143,8 @@ pub(super) fn manifest(
     // incl. the solver, and whether LM refinement is on.
     let (_, pose) = localise_options(args, map)?;
     options["pose"] = serde_json::to_value(&pose.pose)?;
+    // The refinement after RANSAC as run (null: none).
+    options["refine"] = serde_json::to_value(refine_options(args, map)?)?;
     options["max_correspondences"] = args.max_correspondences.into();
     options["points_per_query"] = args.points_per_query.into();
     Ok(RunManifest {
@@ -230,6 +289,7 @@ pub(super) fn conclude(
         non_inference_pct_of_inference,
         oracle_noise,
         ransac: Some(ransac),
+        label_align: LabelAlignSummary::of(&records),
     };
     let failed = finalise(out, records, infos, &metrics, &extras(args, out))?;
     Ok(if failed {
@@ -300,12 +360,20 @@ pub fn run(args: &LocaliseArgs) -> Result<Outcome> {
     }
     let table = map.instance_table();
     let camera = *dataset.camera();
-    let bearings = camera.bearing_table();
-    if !(args.noise_m.is_finite() && args.noise_m >= 0.0) {
+    let stride = args.output_stride;
+    if stride == 0 || camera.width() % stride != 0 || camera.height() % stride != 0 {
         bail!(
-            "--noise-m must be a distance of 0 or more metres, got {}",
-            args.noise_m
+            "--output-stride must be 1 or more and divide the queries' size {}x{}, got {stride}",
+            camera.width(),
+            camera.height()
         );
+    }
+    let output_camera = camera.resized(camera.width() / stride, camera.height() / stride);
+    let bearings = output_camera.bearing_table();
+    for (flag, v) in [("--noise-m", args.noise_m), ("--shift-m", args.shift_m)] {
+        if !(v.is_finite() && v >= 0.0) {
+            bail!("{flag} must be a distance of 0 or more metres, got {v}");
+        }
     }
     if !(0.0..=1.0).contains(&args.label_error) {
         bail!(
@@ -316,8 +384,10 @@ pub fn run(args: &LocaliseArgs) -> Result<Outcome> {
     let noise = OracleNoise {
         coord_noise_m: args.noise_m,
         label_error_rate: args.label_error,
+        building_shift_m: args.shift_m,
     };
     let (ransac, options) = localise_options(args, &map)?;
+    let refine = refine_options(args, &map)?;
     let out = out_dir(args)?;
     let names: Vec<String> = dataset.frames().iter().map(|f| f.name.clone()).collect();
     let manifest = manifest(
@@ -325,7 +395,12 @@ pub fn run(args: &LocaliseArgs) -> Result<Outcome> {
         args,
         &map,
         names,
-        serde_json::json!({ "noise_m": args.noise_m, "label_error": args.label_error }),
+        serde_json::json!({
+            "noise_m": args.noise_m,
+            "label_error": args.label_error,
+            "shift_m": args.shift_m,
+            "output_stride": stride,
+        }),
     )?;
     let infos: Vec<QueryInfo> = (0..dataset.len())
         .map(|i| QueryInfo {
@@ -334,7 +409,14 @@ pub fn run(args: &LocaliseArgs) -> Result<Outcome> {
         })
         .collect();
     let batch = Batch::start(out, &manifest, args)?;
-    let view = map_view(&table, &cuboids, cuboid_map);
+    let view = MapView {
+        table: &table,
+        cuboids: &cuboids,
+        cuboid_map,
+        refine: refine.as_ref(),
+        output_camera,
+        stride,
+    };
     batch.todo.par_iter().for_each(|&i| {
         if batch.failed() {
             return;
@@ -409,23 +491,16 @@ pub(super) fn localise_options(
     Ok((ransac, options))
 }
 
-/// What a query needs of the map.
+/// What a query needs of the map and the run.
 struct MapView<'a> {
     table: &'a gucr_core::InstanceTable,
     cuboids: &'a [gucr_core::map::Cuboid],
     cuboid_map: bool,
-}
-
-fn map_view<'a>(
-    table: &'a gucr_core::InstanceTable,
-    cuboids: &'a [gucr_core::map::Cuboid],
-    cuboid_map: bool,
-) -> MapView<'a> {
-    MapView {
-        table,
-        cuboids,
-        cuboid_map,
-    }
+    /// The refinement after RANSAC, if any.
+    refine: Option<&'a LabelAlignOptions>,
+    /// The grid of the predictions (the queries' camera over `stride`).
+    output_camera: Camera,
+    stride: u32,
 }
 
 /// Localises query `i`; never fails: errors become a failed record.
@@ -480,8 +555,23 @@ fn one_query(
     } else {
         truth.data.clone()
     };
+    // At the network's output resolution when asked: labels, targets and
+    // the truth the pixel metrics compare with, all on the output grid.
+    let (labels, targets, truth) = if map.stride > 1 {
+        let (w, h) = (dataset.camera().width(), dataset.camera().height());
+        let down = |xyz: &[[f32; 3]]| at_output_resolution(&labels.data, xyz, w, h, map.stride);
+        match down(&targets).and_then(|(l, t)| Ok((l, t, down(&truth.data)?.1))) {
+            Ok(v) => v,
+            Err(err) => {
+                record.fail(format!("output resolution: {err}"));
+                return (record, QueryPoints::default());
+            }
+        }
+    } else {
+        (labels.data, targets, truth.data)
+    };
     let predictions = simulate(
-        &labels.data,
+        &labels,
         &targets,
         map.table,
         noise,
@@ -499,13 +589,22 @@ fn one_query(
     );
     record.timing_ms.localise = ms(t2);
     match localised {
-        Ok(loc) => {
+        Ok(mut loc) => {
+            refine_query(
+                &mut loc,
+                &mut record,
+                &map.output_camera,
+                &predictions.labels,
+                map.cuboids,
+                map.refine,
+            );
             let t3 = Instant::now();
+            // The pixel metrics score the predictions, never the pose.
             let mut acc = SceneCoordAccumulator::default();
-            score_scene_points(&loc.scene_points, &truth.data, &mut acc);
+            score_scene_points(&loc.scene_points, &truth, &mut acc);
             record.localised(&loc, Some(&frame.camera_from_world));
             record.scene_coordinates = Some(acc.counts());
-            let points = QueryPoints::select(&loc, Some(&truth.data), points_per_query);
+            let points = QueryPoints::select(&loc, Some(&truth), points_per_query);
             record.n_points = points.len();
             record.timing_ms.output = Some(ms(t3));
             (record, points)

@@ -28,7 +28,9 @@ use gucr_core::{Camera, InstanceTable};
 use rayon::prelude::*;
 
 use super::Outcome;
-use super::localise::{Batch, conclude, localise_options, manifest, ms, out_dir};
+use super::localise::{
+    Batch, conclude, localise_options, manifest, ms, out_dir, refine_options, refine_query,
+};
 use crate::cli::LocaliseArgs;
 use crate::results::{QueryInfo, QueryPoints, QueryRecord, Timing};
 
@@ -122,6 +124,10 @@ struct Shared<'a> {
     truth: Option<&'a Dataset>,
     options: &'a ImageLocaliseOptions,
     points_per_query: usize,
+    /// The map's cuboids, for the refinement.
+    cuboids: &'a [gucr_core::map::Cuboid],
+    /// The refinement after RANSAC, if any.
+    refine: Option<&'a gucr_core::label_align::LabelAlignOptions>,
 }
 
 /// Scores a localised query against its truth and picks its points.
@@ -307,7 +313,19 @@ fn run_pipeline(
                         (record, QueryPoints::default())
                     }
                     Ok(inferred) => {
-                        let out = localise_inferred(inferred, contract, cx.table, cx.options);
+                        let mut out = localise_inferred(inferred, contract, cx.table, cx.options);
+                        if out.layout.has_labels()
+                            && let Ok(loc) = &mut out.localised
+                        {
+                            refine_query(
+                                loc,
+                                &mut record,
+                                &out.output_camera,
+                                &out.prediction.labels,
+                                cx.cuboids,
+                                cx.refine,
+                            );
+                        }
                         let t = out.timings;
                         record.timing_ms.postprocess = Some(t.postprocess_secs * 1e3);
                         record.timing_ms.localise = t.localise_secs * 1e3;
@@ -438,12 +456,15 @@ pub(super) fn run(args: &LocaliseArgs) -> Result<Outcome> {
         })
         .collect();
     let table = map.instance_table();
+    let refine = refine_options(args, &map)?;
     let cx = Shared {
         map_camera: map.camera(),
         table: &table,
         truth: truth.as_ref().map(|(_, d)| d),
         options: &options,
         points_per_query: args.points_per_query,
+        cuboids: map.cuboids().unwrap_or(&[]),
+        refine: refine.as_ref(),
     };
     let batch = Batch::start(out_dir, &manifest, args)?;
     run_pipeline(
@@ -502,7 +523,8 @@ pub(super) fn run_single(args: &LocaliseArgs) -> Result<Outcome> {
     let image = read_image(path)?;
     let camera = map.camera().resized(image.width(), image.height());
     let table = map.instance_table();
-    let out = localise_image(
+    let refine = refine_options(args, &map)?;
+    let mut out = localise_image(
         &mut network,
         ImageInput::Decoded(&image),
         Some(&camera),
@@ -522,6 +544,18 @@ pub(super) fn run_single(args: &LocaliseArgs) -> Result<Outcome> {
         ..Timing::default()
     };
     let mut record = QueryRecord::new(0, name, record_timing);
+    if out.layout.has_labels()
+        && let Ok(loc) = &mut out.localised
+    {
+        refine_query(
+            loc,
+            &mut record,
+            &out.output_camera,
+            &out.prediction.labels,
+            map.cuboids().unwrap_or(&[]),
+            refine.as_ref(),
+        );
+    }
     let direct = out.layout == OutputLayout::PoseNc;
     match &out.localised {
         Ok(loc) => {

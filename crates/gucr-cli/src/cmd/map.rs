@@ -24,6 +24,7 @@ pub fn run(args: MapArgs) -> Result<Outcome> {
             max_iterations,
             min_inliers,
             solver,
+            refine,
             out,
             overwrite,
         } => ransac(
@@ -34,6 +35,7 @@ pub fn run(args: MapArgs) -> Result<Outcome> {
                 min_inliers,
                 solver: solver.map(Into::into),
             },
+            refine,
             out.as_deref(),
             overwrite,
         ),
@@ -96,12 +98,14 @@ impl RansacChange {
 fn ransac(
     map_path: &Path,
     change: RansacChange,
+    refine: Option<super::localise::RefineArg>,
     out: Option<&Path>,
     overwrite: bool,
 ) -> Result<Outcome> {
     let map = GMap::open(map_path)?;
     let mut options = map.ransac_options()?;
-    let changed = !change.is_empty();
+    let label_align = map.label_align_options()?;
+    let changed = !change.is_empty() || refine.is_some();
     let Some(out) = out else {
         if changed {
             bail!(
@@ -109,30 +113,47 @@ fn ransac(
                  new options"
             );
         }
-        println!("{}", serde_json::to_string_pretty(&options)?);
+        let mut shown = serde_json::to_value(&options)?;
+        shown[gucr_core::map::LABEL_ALIGN_KEY] = serde_json::to_value(&label_align)?;
+        println!("{}", serde_json::to_string_pretty(&shown)?);
         return Ok(Outcome::Success);
     };
     if !changed {
         bail!(
-            "nothing to change: pass --threshold-deg, --max-iterations, --min-inliers or --solver"
+            "nothing to change: pass --threshold-deg, --max-iterations, --min-inliers, --solver \
+             or --refine"
         );
     }
     super::refuse_to_overwrite(out, overwrite)?;
     change.apply(&mut options);
     let note = serde_json::json!({ "set_by": "gucr map ransac", "at": provenance_now() });
-    let new = map
-        .with_ransac(&options, note)
+    let mut new = map
+        .with_ransac(&options, note.clone())
         .with_context(|| format!("changing the RANSAC options of {}", map_path.display()))?;
+    if let Some(refine) = refine {
+        let align = match refine {
+            super::localise::RefineArg::Labels => Some(label_align.clone().unwrap_or_default()),
+            super::localise::RefineArg::None => None,
+        };
+        new = new
+            .with_label_align(align.as_ref(), note)
+            .with_context(|| format!("changing the pose refinement of {}", map_path.display()))?;
+    }
     new.write(out)?;
     println!(
         "wrote {}: {} with RANSAC threshold {} deg, at most {} iterations, at least {} inliers, \
-         solver {}",
+         solver {}, refinement {}",
         out.display(),
         map_path.display(),
         options.threshold_deg,
         options.max_iterations,
         options.min_inliers,
-        serde_json::to_string(&options.solver)?
+        serde_json::to_string(&options.solver)?,
+        if new.label_align_options()?.is_some() {
+            "labels"
+        } else {
+            "none"
+        }
     );
     Ok(Outcome::Success)
 }

@@ -8,6 +8,7 @@ pub mod eval;
 pub mod export;
 pub mod import;
 mod localise;
+pub use localise::RefineArg;
 mod localise_net;
 mod map;
 mod network;

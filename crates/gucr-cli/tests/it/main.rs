@@ -5,6 +5,7 @@ mod localise_layouts;
 mod localise_missing;
 mod localise_net;
 mod localise_outputs;
+mod localise_refine;
 mod map_info;
 mod pnp;
 mod synth_cli;

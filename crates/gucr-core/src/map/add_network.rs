@@ -10,8 +10,13 @@ use serde_json::Value;
 
 use super::error::MapError;
 use super::gmap::{GMap, section};
+use crate::label_align::LabelAlignOptions;
 use crate::model::NetworkContract;
 use crate::pose::RansacOptions;
+
+/// The key of the `ransac` section that holds the default pose refinement
+/// (older readers ignore it: [`RansacOptions`] skips unknown fields).
+pub const LABEL_ALIGN_KEY: &str = "label_align";
 
 impl GMap {
     /// A copy of this map with `onnx` and `contract` as its network (a
@@ -60,8 +65,12 @@ impl GMap {
         options
             .validate()
             .map_err(|e| MapError::content("ransac", e.to_string()))?;
-        let value = serde_json::to_value(options)
+        let mut value = serde_json::to_value(options)
             .map_err(|e| MapError::content("ransac", e.to_string()))?;
+        // The pose refinement setting shares the section: keep it.
+        if let Some(align) = self.ransac().get(LABEL_ALIGN_KEY) {
+            value[LABEL_ALIGN_KEY] = align.clone();
+        }
         let mut provenance = self.provenance().clone();
         if !provenance.is_object() {
             provenance = Value::Object(serde_json::Map::new());
@@ -69,6 +78,79 @@ impl GMap {
         provenance["ransac"] = note;
         let network = self.network_onnx().zip(self.network_contract().cloned());
         self.rebuilt(value, provenance, network)
+    }
+
+    /// A copy of this map whose default pose refinement after RANSAC is
+    /// `options` (`None`: RANSAC's pose as it is), stored as
+    /// `ransac.label_align`, with `provenance["label_align"] = note`.
+    ///
+    /// Fails with [`MapError::InvalidContent`] when the options are out of
+    /// range or the map holds no cuboids to align with.
+    pub fn with_label_align(
+        &self,
+        options: Option<&LabelAlignOptions>,
+        note: Value,
+    ) -> Result<GMap, MapError> {
+        let mut value = self.ransac().clone();
+        if !value.is_object() {
+            value = Value::Object(serde_json::Map::new());
+        }
+        match options {
+            Some(o) => {
+                o.validate()
+                    .map_err(|e| MapError::content(LABEL_ALIGN_KEY, e.to_string()))?;
+                if self.cuboids().is_none_or(<[_]>::is_empty) {
+                    return Err(MapError::content(
+                        LABEL_ALIGN_KEY,
+                        format!(
+                            "{} holds no cuboids to align the labels with: rebuild it with                              `gucr map build` (which fits them)",
+                            self.source().display()
+                        ),
+                    ));
+                }
+                value[LABEL_ALIGN_KEY] = serde_json::to_value(o)
+                    .map_err(|e| MapError::content(LABEL_ALIGN_KEY, e.to_string()))?;
+            }
+            None => {
+                if let Some(m) = value.as_object_mut() {
+                    m.remove(LABEL_ALIGN_KEY);
+                }
+            }
+        }
+        let mut provenance = self.provenance().clone();
+        if !provenance.is_object() {
+            provenance = Value::Object(serde_json::Map::new());
+        }
+        provenance[LABEL_ALIGN_KEY] = note;
+        let network = self.network_onnx().zip(self.network_contract().cloned());
+        self.rebuilt(value, provenance, network)
+    }
+
+    /// The map's default pose refinement after RANSAC: `ransac.label_align`
+    /// over [`LabelAlignOptions::default`], `None` when the key is absent or
+    /// null (every map written before it existed).
+    ///
+    /// Fails with [`MapError::InvalidContent`] naming the map when the
+    /// value has unknown fields, wrong types or out-of-range values.
+    pub fn label_align_options(&self) -> Result<Option<LabelAlignOptions>, MapError> {
+        let Some(value) = self.ransac().get(LABEL_ALIGN_KEY).filter(|v| !v.is_null()) else {
+            return Ok(None);
+        };
+        let fix = |reason: String| {
+            MapError::content(
+                LABEL_ALIGN_KEY,
+                format!(
+                    "{reason} in {}: rewrite it with `gucr map ransac {} --refine labels|none \
+                     --out NEW`",
+                    self.source().display(),
+                    self.source().display()
+                ),
+            )
+        };
+        let options: LabelAlignOptions =
+            serde_json::from_value(value.clone()).map_err(|e| fix(e.to_string()))?;
+        options.validate().map_err(|e| fix(e.to_string()))?;
+        Ok(Some(options))
     }
 
     /// The map's RANSAC defaults as options: the `ransac` section over

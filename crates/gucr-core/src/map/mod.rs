@@ -13,6 +13,7 @@
 //! `gucr map build` only glues a dataset reader to these functions.
 
 mod add_network;
+pub use add_network::LABEL_ALIGN_KEY;
 pub mod build;
 pub mod cuboid;
 pub mod cuboid_dataset;

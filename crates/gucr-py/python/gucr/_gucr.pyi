@@ -289,6 +289,9 @@ class LocaliseResult:
     def output_camera(self) -> Camera: ...
     @property
     def timings(self) -> dict[str, float]: ...
+    @property
+    def refined(self) -> Optional[bool]:
+        """Whether the label refinement replaced RANSAC's pose; ``None`` when it did not run."""
 
 class Localiser:
     """A map with its network, ready to localise query images."""
@@ -302,6 +305,7 @@ class Localiser:
         max_correspondences: Optional[int] = 20000,
         seed: Optional[int] = None,
         adaptive: Optional[bool] = None,
+        refine: Optional[Literal["labels", "none"]] = None,
     ) -> None: ...
     @property
     def map_camera(self) -> Camera: ...
