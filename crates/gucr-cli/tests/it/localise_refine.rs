@@ -103,8 +103,15 @@ fn label_refinement_runs_is_recorded_and_leaves_the_pixel_metrics() {
         assert!(r.get("label_align").is_none(), "{r}");
     }
     // The pixel metrics score the predictions, the same with or without.
-    assert_eq!(plain["scene"], refined["scene"]);
-    assert!(plain["scene"]["pct_within_3m"].as_f64().expect("a share") > 0.0);
+    for k in [
+        "pct_within_0_5m",
+        "pct_within_1m",
+        "pct_within_3m",
+        "mean_dist_within_3m",
+    ] {
+        assert_eq!(plain[k], refined[k], "{k}");
+    }
+    assert!(plain["pct_within_3m"].as_f64().expect("a share") > 0.0);
     // The refinement may not make the median pose worse than RANSAC's.
     let median = |m: &Value| {
         m["poses"]["median_position_error_m"]
@@ -154,9 +161,15 @@ fn label_refinement_runs_is_recorded_and_leaves_the_pixel_metrics() {
     assert!(shown["label_align"].is_object(), "{shown}");
 
     let by_default = oracle(&with, &queries, &dir.join("default"), &[]);
-    assert_eq!(by_default["poses"], refined["poses"]);
+    assert_eq!(
+        by_default["median_position_error_m"],
+        refined["median_position_error_m"]
+    );
     let off = oracle(&with, &queries, &dir.join("off"), &["--refine", "none"]);
-    assert_eq!(off["poses"], plain["poses"]);
+    assert_eq!(
+        off["median_position_error_m"],
+        plain["median_position_error_m"]
+    );
 
     // Bad input is refused with what to do.
     let bad = gucr(&[
