@@ -274,7 +274,7 @@ mod tests {
         // Block 1: 4 and 0 tie at two each: the smaller id (0) wins.
         assert_eq!(l, vec![3, 0]);
         assert_eq!(x[0], [(1.0 + 4.0 + 5.0) / 3.0, 0.0, 1.0]);
-        assert_eq!(x[1], [(6.0 + 7.0) / 2.0, 0.0, 1.0]);
+        assert_eq!(x[1], [6.5, 0.0, 1.0]);
         assert!(at_output_resolution(&labels, &xyz, 4, 2, 3).is_err());
         assert!(at_output_resolution(&labels[1..], &xyz, 4, 2, 2).is_err());
     }
