@@ -3,7 +3,8 @@
 //! `gucr.Localiser`) opens a map this way: the no-network error that says
 //! how to get one, the `min_probability` check against the network's output
 //! layout, the network sessions built from the map's ONNX bytes and
-//! contract, and the map's RANSAC options.
+//! contract, the map's RANSAC options and its pose refinement after RANSAC
+//! (`ransac.label_align`, or the caller's [`Refine`] choice).
 
 use std::path::PathBuf;
 use std::sync::{Mutex, MutexGuard, PoisonError};
@@ -13,8 +14,10 @@ use thiserror::Error;
 use super::pipeline::{ImageInput, ImageLocalisation, ImageLocaliseOptions, localise_image};
 use super::{ModelError, Network, NetworkContract, NetworkOptions, OutputLayout};
 use crate::Camera;
+use crate::error::GeometryError;
+use crate::label_align::{LabelAlignOptions, LabelAlignReport, Refine, refine_localised};
 use crate::localise::LocaliseOptions;
-use crate::map::{GMap, MapError};
+use crate::map::{Cuboid, GMap, MapError};
 use crate::pose::RansacOptions;
 use crate::unwhiten::InstanceTable;
 
@@ -30,6 +33,9 @@ pub struct MapLocaliserOptions {
     /// Network sessions to load (at least one): a batch runs one query per
     /// session at a time.
     pub sessions: usize,
+    /// The pose refinement after RANSAC (`None`: the map's default,
+    /// `ransac.label_align`).
+    pub refine: Option<Refine>,
 }
 
 impl Default for MapLocaliserOptions {
@@ -38,6 +44,7 @@ impl Default for MapLocaliserOptions {
             min_probability: None,
             intra_threads: 0,
             sessions: 1,
+            refine: None,
         }
     }
 }
@@ -76,6 +83,18 @@ pub enum MapLocaliserError {
         /// The layout in words.
         description: String,
     },
+    /// The label refinement was asked for (or is the map's default) and the
+    /// map holds no cuboids to align the labels with.
+    #[error(
+        "the label refinement aligns the predicted labels with the map's cuboids, and {} holds \
+         none: rebuild it with `gucr map build`, or switch the refinement off (`--refine none`; \
+         refine=\"none\" from Python)",
+        .map.display()
+    )]
+    NoCuboids {
+        /// The map file.
+        map: PathBuf,
+    },
     /// The map's RANSAC section is invalid (the inner error says how to
     /// rewrite it).
     #[error(transparent)]
@@ -100,6 +119,8 @@ pub struct MapLocaliser {
     map_camera: Camera,
     ransac: RansacOptions,
     min_probability: Option<f32>,
+    refine: Option<LabelAlignOptions>,
+    cuboids: Vec<Cuboid>,
     source: PathBuf,
 }
 
@@ -130,11 +151,39 @@ impl MapLocaliser {
         Ok((onnx, contract))
     }
 
+    /// The pose refinement of a run on `map`: `choice`, else the map's
+    /// default (`ransac.label_align`); `Refine::Labels` on a map without a
+    /// default takes [`LabelAlignOptions::default`]. `None`: RANSAC's pose
+    /// as it is. Needs no network (the oracle uses it too).
+    ///
+    /// # Errors
+    /// [`MapLocaliserError::Map`] for an invalid `ransac.label_align`,
+    /// [`MapLocaliserError::NoCuboids`] when a refinement would run on a map
+    /// without cuboids.
+    pub fn refine_options(
+        map: &GMap,
+        choice: Option<Refine>,
+    ) -> Result<Option<LabelAlignOptions>, MapLocaliserError> {
+        let from_map = map.label_align_options()?;
+        let options = match choice {
+            Some(Refine::None) => None,
+            Some(Refine::Labels) => Some(from_map.unwrap_or_default()),
+            None => from_map,
+        };
+        if options.is_some() && map.cuboids().is_none_or(<[_]>::is_empty) {
+            return Err(MapLocaliserError::NoCuboids {
+                map: map.source().to_path_buf(),
+            });
+        }
+        Ok(options)
+    }
+
     /// Opens `map`'s network: [`check`](Self::check), the map's RANSAC
     /// options, then `options.sessions` network sessions.
     pub fn open(map: &GMap, options: &MapLocaliserOptions) -> Result<Self, MapLocaliserError> {
         let (onnx, contract) = Self::check(map, options.min_probability)?;
         let ransac = map.ransac_options()?;
+        let refine = Self::refine_options(map, options.refine)?;
         let source = map.source().to_path_buf();
         let name = source.display().to_string();
         let network_options = NetworkOptions {
@@ -156,6 +205,12 @@ impl MapLocaliser {
             map_camera: *map.camera(),
             ransac,
             min_probability: options.min_probability,
+            cuboids: if refine.is_some() {
+                map.cuboids().unwrap_or(&[]).to_vec()
+            } else {
+                Vec::new()
+            },
+            refine,
             source,
         })
     }
@@ -195,6 +250,43 @@ impl MapLocaliser {
     /// The map's RANSAC options (what `gucr map ransac` set).
     pub fn ransac(&self) -> &RansacOptions {
         &self.ransac
+    }
+
+    /// The pose refinement after RANSAC as it runs (`None`: off).
+    pub fn refine(&self) -> Option<&LabelAlignOptions> {
+        self.refine.as_ref()
+    }
+
+    /// The map's cuboids (empty when the refinement is off).
+    pub fn cuboids(&self) -> &[Cuboid] {
+        &self.cuboids
+    }
+
+    /// Refines `out`'s pose with its predicted labels ([`refine_localised`])
+    /// when the refinement is on, the layout has labels and RANSAC
+    /// localised the image; `None` when it did not run. On an error
+    /// RANSAC's pose is kept.
+    pub fn refine_localisation(
+        &self,
+        out: &mut ImageLocalisation,
+    ) -> Option<Result<LabelAlignReport, GeometryError>> {
+        let options = self.refine.as_ref()?;
+        if !out.layout.has_labels() {
+            return None;
+        }
+        let loc = out.localised.as_mut().ok()?;
+        let ransac = loc.result.pose;
+        let refined = refine_localised(
+            loc,
+            &out.output_camera,
+            &out.prediction.labels,
+            &self.cuboids,
+            options,
+        );
+        if refined.is_err() {
+            loc.result.pose = ransac;
+        }
+        Some(refined)
     }
 
     /// The map file.

@@ -7,6 +7,7 @@ use serde::Serialize;
 
 use super::QueryRecord;
 use crate::Pose;
+use crate::label_align::LabelAlignReport;
 use crate::metrics::{
     PoseMetrics, SceneCoordAccumulator, SceneCoordMetrics, percentile, pose_metrics,
 };
@@ -56,6 +57,39 @@ pub struct MetricsFile {
     /// RANSAC settings.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub ransac: Option<RansacOptions>,
+    /// The label refinement over the batch (absent when it did not run).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub label_align: Option<LabelAlignSummary>,
+}
+
+/// How the label refinement went over a batch.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct LabelAlignSummary {
+    /// Queries it ran on.
+    pub ran: usize,
+    /// Queries whose refined pose was kept.
+    pub accepted: usize,
+    /// Median time per query, milliseconds.
+    pub median_ms: f64,
+}
+
+impl LabelAlignSummary {
+    /// The summary of `records` (`None` when the refinement ran on none).
+    pub fn of(records: &[QueryRecord]) -> Option<Self> {
+        let reports: Vec<&LabelAlignReport> = records
+            .iter()
+            .filter_map(|r| r.label_align.as_ref())
+            .collect();
+        if reports.is_empty() {
+            return None;
+        }
+        let times: Vec<f64> = reports.iter().map(|r| r.ms).collect();
+        Some(Self {
+            ran: reports.len(),
+            accepted: reports.iter().filter(|r| r.accepted).count(),
+            median_ms: percentile(&times, 50.0),
+        })
+    }
 }
 
 /// Pose and scene-coordinate metrics of `records` (`infos` is indexed by
@@ -117,6 +151,7 @@ pub fn median_stages(records: &[QueryRecord]) -> BTreeMap<String, f64> {
         add("inference", t.inference);
         add("postprocess", t.postprocess);
         add("localise", Some(t.localise));
+        add("refine", t.refine);
         add("output", t.output);
     }
     stages

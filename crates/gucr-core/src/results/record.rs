@@ -3,6 +3,7 @@
 use serde::{Deserialize, Deserializer, Serialize};
 
 use crate::Pose;
+use crate::label_align::LabelAlignReport;
 use crate::localise::Localised;
 use crate::metrics::SceneCoordCounts;
 use crate::pose::Quality;
@@ -59,6 +60,13 @@ pub struct QueryRecord {
     /// depth): what `gucr eval` pools into the pixel metrics.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub scene_coordinates: Option<SceneCoordCounts>,
+    /// The pose refinement after RANSAC (absent when it did not run): whether
+    /// its pose was kept, the label agreement before and after, its time.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub label_align: Option<LabelAlignReport>,
+    /// Why the refinement could not run (RANSAC's pose was kept).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub label_align_error: Option<String>,
     /// Points of this query in the cumulative cloud (after subsampling).
     #[serde(default)]
     pub n_points: usize,
@@ -117,6 +125,8 @@ impl QueryRecord {
             position_error_m: None,
             rotation_error_deg: None,
             scene_coordinates: None,
+            label_align: None,
+            label_align_error: None,
             n_points: 0,
             timing_ms,
             line: String::new(),
@@ -215,6 +225,9 @@ pub struct Timing {
     /// Unwhitening, RANSAC, refinement.
     #[serde(default)]
     pub localise: f64,
+    /// The pose refinement from the labels after RANSAC.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub refine: Option<f64>,
     /// Scoring against the truth and point selection.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub output: Option<f64>,

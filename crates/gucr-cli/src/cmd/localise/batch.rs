@@ -9,12 +9,15 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Instant;
 
 use anyhow::{Context, Result};
-use gucr_core::localise::LocaliseOptions;
+use gucr_core::Camera;
+use gucr_core::label_align::{LabelAlignOptions, refine_localised};
+use gucr_core::localise::{LocaliseOptions, Localised};
 use gucr_core::map::GMap;
+use gucr_core::model::MapLocaliser;
 use gucr_core::pose::{AbsolutePoseOptions, RansacOptions};
 use gucr_core::results::{
-    Journal, MetricsFile, POINTS_PLY, QueryInfo, QueryPoints, QueryRecord, RunManifest,
-    compute_metrics, median_stages,
+    Journal, LabelAlignSummary, MetricsFile, POINTS_PLY, QueryInfo, QueryPoints, QueryRecord,
+    RunManifest, compute_metrics, median_stages,
 };
 use indicatif::{ProgressBar, ProgressStyle};
 
@@ -30,6 +33,53 @@ pub(super) fn out_dir(args: &LocaliseArgs) -> Result<&Path> {
             args.queries.display()
         )
     })
+}
+
+/// The pose refinement of a run: `--refine`, else the map's default
+/// (`ransac.label_align`); `None`: RANSAC's pose as it is.
+pub(super) fn refine_options(args: &LocaliseArgs, map: &GMap) -> Result<Option<LabelAlignOptions>> {
+    Ok(MapLocaliser::refine_options(
+        map,
+        args.refine.map(Into::into),
+    )?)
+}
+
+/// Refines a localised query with the labels when asked (the oracle's
+/// path; the network's goes through [`MapLocaliser::refine_localisation`]),
+/// recording the report and the time in `record`; a refinement error is
+/// recorded too and keeps RANSAC's pose.
+pub(super) fn refine_query(
+    loc: &mut Localised,
+    record: &mut QueryRecord,
+    camera: &Camera,
+    labels: &[gucr_core::LabelId],
+    cuboids: &[gucr_core::map::Cuboid],
+    options: Option<&LabelAlignOptions>,
+) {
+    let Some(options) = options else {
+        return;
+    };
+    let started = Instant::now();
+    let ransac = loc.result.pose;
+    let refined = refine_localised(loc, camera, labels, cuboids, options);
+    if refined.is_err() {
+        loc.result.pose = ransac;
+    }
+    record_refinement(record, refined, started);
+}
+
+/// Records a refinement's outcome (report or error) and its time since
+/// `started` in `record`.
+pub(super) fn record_refinement(
+    record: &mut QueryRecord,
+    refined: Result<gucr_core::label_align::LabelAlignReport, gucr_core::error::GeometryError>,
+    started: Instant,
+) {
+    match refined {
+        Ok(report) => record.label_align = Some(report),
+        Err(e) => record.label_align_error = Some(e.to_string()),
+    }
+    record.timing_ms.refine = Some(ms(started));
 }
 
 /// Where `--points`, `--no-points` and `--mcap` send the optional outputs.
@@ -77,6 +127,8 @@ pub(super) fn manifest(
     // incl. the solver, and whether LM refinement is on.
     let (_, pose) = localise_options(args, map)?;
     options["pose"] = serde_json::to_value(&pose.pose)?;
+    // The refinement after RANSAC as run (null: none).
+    options["refine"] = serde_json::to_value(refine_options(args, map)?)?;
     options["max_correspondences"] = args.max_correspondences.into();
     options["points_per_query"] = args.points_per_query.into();
     Ok(RunManifest {
@@ -221,6 +273,7 @@ pub(super) fn conclude(
         non_inference_pct_of_inference,
         oracle_noise,
         ransac: Some(ransac),
+        label_align: LabelAlignSummary::of(&records),
     };
     let failed = finalise(out, records, infos, &metrics, &extras(args, out))?;
     Ok(if failed {

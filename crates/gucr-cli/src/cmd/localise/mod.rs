@@ -9,6 +9,8 @@
 //! and reader are [`gucr_core::results`].
 
 use anyhow::Result;
+use clap::ValueEnum;
+use gucr_core::label_align::Refine;
 
 use super::Outcome;
 use crate::cli::LocaliseArgs;
@@ -16,6 +18,25 @@ use crate::cli::LocaliseArgs;
 mod batch;
 mod network;
 mod oracle;
+
+/// The pose refinement after RANSAC offered on the command line.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum RefineArg {
+    /// Align the predicted building boundaries with the map's cuboids
+    /// (`gucr_core::label_align`).
+    Labels,
+    /// RANSAC's pose as it is.
+    None,
+}
+
+impl From<RefineArg> for Refine {
+    fn from(arg: RefineArg) -> Self {
+        match arg {
+            RefineArg::Labels => Refine::Labels,
+            RefineArg::None => Refine::None,
+        }
+    }
+}
 
 /// Runs `gucr localise`.
 pub fn run(args: &LocaliseArgs) -> Result<Outcome> {
