@@ -41,6 +41,11 @@ fn oracle(map: &Path, queries: &Path, out: &Path, extra: &[&str]) -> Value {
         "1.5",
         "--shift-m",
         "0.6",
+        // At stride 4 the tiny city's queries give 25-50 correspondences,
+        // too few for the default threshold under 1.5 m scatter; the README's
+        // oracle figures run at 6 degrees too.
+        "--threshold-deg",
+        "6",
         "--quiet",
     ];
     args.extend_from_slice(extra);
@@ -113,11 +118,7 @@ fn label_refinement_runs_is_recorded_and_leaves_the_pixel_metrics() {
     }
     assert!(plain["pct_within_3m"].as_f64().expect("a share") > 0.0);
     // The refinement may not make the median pose worse than RANSAC's.
-    let median = |m: &Value| {
-        m["poses"]["median_position_error_m"]
-            .as_f64()
-            .expect("a number")
-    };
+    let median = |m: &Value| m["median_position_error_m"].as_f64().expect("a number");
     assert!(
         median(&refined) <= median(&plain) * 1.05,
         "with {} m, without {} m",
