@@ -5,6 +5,7 @@
 
 use std::path::PathBuf;
 
+use gucr_core::label_align::Refine;
 use gucr_core::localise::LocaliseOptions;
 use gucr_core::map::GMap;
 use gucr_core::model::pipeline::{ImageInput, ImageLocaliseOptions, scene_points};
@@ -56,8 +57,11 @@ pub struct LocaliseResult {
     /// The camera of the output grid.
     pub output_camera: Camera,
     /// Seconds per stage (`decode_secs`, `resize_secs`, `inference_secs`,
-    /// `postprocess_secs`, `localise_secs`).
+    /// `postprocess_secs`, `localise_secs`, `refine_secs`).
     pub timings: Py<PyAny>,
+    /// Whether the label refinement replaced RANSAC's pose (`None`: it did
+    /// not run).
+    pub refined: Option<bool>,
 }
 
 #[pymethods]
@@ -87,9 +91,13 @@ impl Localiser {
     /// label probability is at least this. `max_correspondences`: RANSAC on
     /// at most this many pixels (`None`: all). `seed`, `adaptive`: RANSAC
     /// sampling and early stopping (default: the map's RANSAC options).
+    /// `refine`: `"labels"` aligns the predicted building boundaries with
+    /// the map's cuboids after RANSAC, `"none"` keeps RANSAC's pose (default:
+    /// the map's setting, `gucr map ransac --refine`).
     /// Every output layout runs; `min_probability` needs one with labels.
     #[new]
-    #[pyo3(signature = (map_path, *, intra_threads = None, min_probability = None, max_correspondences = Some(20_000), seed = None, adaptive = None))]
+    #[pyo3(signature = (map_path, *, intra_threads = None, min_probability = None, max_correspondences = Some(20_000), seed = None, adaptive = None, refine = None))]
+    #[allow(clippy::too_many_arguments)] // keyword arguments of one constructor
     fn new(
         py: Python<'_>,
         map_path: PathBuf,
@@ -98,8 +106,19 @@ impl Localiser {
         max_correspondences: Option<usize>,
         seed: Option<u64>,
         adaptive: Option<bool>,
+        refine: Option<String>,
     ) -> PyResult<Self> {
         py.detach(move || {
+            let refine = match refine.as_deref() {
+                None => None,
+                Some("labels") => Some(Refine::Labels),
+                Some("none") => Some(Refine::None),
+                Some(other) => {
+                    return Err(errors::value(format!(
+                        "refine={other:?}: use \"labels\", \"none\" or None (the map's setting)"
+                    )));
+                }
+            };
             let map = GMap::open(&map_path).map_err(|e| errors::map(&e))?;
             let localiser = MapLocaliser::open(
                 &map,
@@ -107,6 +126,7 @@ impl Localiser {
                     min_probability,
                     intra_threads: intra_threads.unwrap_or(0),
                     sessions: 1,
+                    refine,
                 },
             )
             .map_err(|e| match &e {
@@ -116,6 +136,7 @@ impl Localiser {
                 MapLocaliserError::NoLabelProbabilities {
                     min_probability: p, ..
                 } => errors::value(format!("min_probability={p}: {e}")),
+                MapLocaliserError::NoCuboids { .. } => errors::value(format!("refine: {e}")),
                 MapLocaliserError::Map(m) => errors::map(m),
                 MapLocaliserError::Network { .. } => errors::ModelError::new_err(e.to_string()),
             })?;
@@ -192,7 +213,7 @@ impl Localiser {
         };
         let camera = camera.map(|c| c.inner);
         let name = self.path.display().to_string();
-        let out = py
+        let mut out = py
             .detach(|| {
                 let input = match &owned {
                     Owned::Path(p) => ImageInput::Path(p),
@@ -207,6 +228,17 @@ impl Localiser {
             .map_err(|e| {
                 errors::ModelError::new_err(format!("localising with the map {name}: {e}"))
             })?;
+        let started = std::time::Instant::now();
+        let refined = py
+            .detach(|| self.inner.refine_localisation(&mut out))
+            .transpose()
+            .map_err(|e| errors::geometry(&e))?
+            .map(|report| report.accepted);
+        let refine_secs = if refined.is_some() {
+            started.elapsed().as_secs_f64()
+        } else {
+            0.0
+        };
         let p = &out.prediction;
         let (w, h) = (p.width as usize, p.height as usize);
         // Scene coordinates of every pixel the layout's rule picks, whether
@@ -232,7 +264,8 @@ impl Localiser {
         timings.set_item("inference_secs", out.timings.inference_secs)?;
         timings.set_item("postprocess_secs", out.timings.postprocess_secs)?;
         timings.set_item("localise_secs", out.timings.localise_secs)?;
-        timings.set_item("total_secs", out.timings.total_secs())?;
+        timings.set_item("refine_secs", refine_secs)?;
+        timings.set_item("total_secs", out.timings.total_secs() + refine_secs)?;
         let has_labels = out.layout.has_labels();
         Ok(LocaliseResult {
             status,
@@ -255,6 +288,7 @@ impl Localiser {
                 inner: out.output_camera,
             },
             timings: timings.into_any().unbind(),
+            refined,
         })
     }
 }

@@ -11,6 +11,7 @@ pub mod import;
 pub mod instances;
 pub mod labels;
 mod localise;
+pub use localise::RefineArg;
 mod map;
 mod network;
 pub mod pnp;

@@ -29,7 +29,7 @@ use thiserror::Error;
 
 pub use journal::{Journal, partial_path, write_atomic};
 pub use manifest::RunManifest;
-pub use metrics::{MetricsFile, QueryInfo, compute_metrics, median_stages};
+pub use metrics::{LabelAlignSummary, MetricsFile, QueryInfo, compute_metrics, median_stages};
 pub use points::QueryPoints;
 pub use read::{Results, parse_records, read_points, read_records};
 pub use record::{QueryRecord, Timing};

@@ -30,7 +30,7 @@ use gucr_core::oracle::score_scene_points;
 use gucr_core::{Camera, InstanceTable};
 use rayon::prelude::*;
 
-use super::batch::{Batch, conclude, localise_options, manifest, ms, out_dir};
+use super::batch::{Batch, conclude, localise_options, manifest, ms, out_dir, record_refinement};
 use crate::cli::LocaliseArgs;
 use crate::cmd::Outcome;
 use gucr_core::results::{QueryInfo, QueryPoints, QueryRecord, Timing};
@@ -125,6 +125,8 @@ struct Shared<'a> {
     truth: Option<&'a Dataset>,
     options: &'a ImageLocaliseOptions,
     points_per_query: usize,
+    /// The map opened with its network: the refinement after RANSAC.
+    localiser: &'a MapLocaliser,
 }
 
 /// Scores a localised query against its truth and picks its points.
@@ -283,7 +285,11 @@ fn run_pipeline(
                         (record, QueryPoints::default())
                     }
                     Ok(inferred) => {
-                        let out = localise_inferred(inferred, contract, cx.table, cx.options);
+                        let mut out = localise_inferred(inferred, contract, cx.table, cx.options);
+                        let started = Instant::now();
+                        if let Some(refined) = cx.localiser.refine_localisation(&mut out) {
+                            record_refinement(&mut record, refined, started);
+                        }
                         let t = out.timings;
                         record.timing_ms.postprocess = Some(t.postprocess_secs * 1e3);
                         record.timing_ms.localise = t.localise_secs * 1e3;
@@ -372,6 +378,7 @@ pub(super) fn run(args: &LocaliseArgs) -> Result<Outcome> {
             min_probability: args.min_probability,
             intra_threads,
             sessions: workers,
+            refine: args.refine.map(Into::into),
         },
     )
     .map_err(open_error)?;
@@ -416,6 +423,7 @@ pub(super) fn run(args: &LocaliseArgs) -> Result<Outcome> {
         truth: truth.as_ref().map(|(_, d)| d),
         options: &options,
         points_per_query: args.points_per_query,
+        localiser: &localiser,
     };
     let batch = Batch::start(out_dir, &manifest, args)?;
     run_pipeline(
@@ -463,6 +471,7 @@ pub(super) fn run_single(args: &LocaliseArgs) -> Result<Outcome> {
             min_probability: args.min_probability,
             intra_threads,
             sessions: 1,
+            refine: args.refine.map(Into::into),
         },
     )
     .map_err(open_error)?;
@@ -473,7 +482,7 @@ pub(super) fn run_single(args: &LocaliseArgs) -> Result<Outcome> {
     let camera = localiser
         .map_camera()
         .resized(image.width(), image.height());
-    let out = localiser
+    let mut out = localiser
         .localise(ImageInput::Decoded(&image), Some(&camera), &options)
         .with_context(|| format!("localising {}", path.display()))?;
     let name = path
@@ -488,6 +497,10 @@ pub(super) fn run_single(args: &LocaliseArgs) -> Result<Outcome> {
         ..Timing::default()
     };
     let mut record = QueryRecord::new(0, name, record_timing);
+    let started = Instant::now();
+    if let Some(refined) = localiser.refine_localisation(&mut out) {
+        record_refinement(&mut record, refined, started);
+    }
     let direct = out.layout == OutputLayout::PoseNc;
     match &out.localised {
         Ok(loc) => {

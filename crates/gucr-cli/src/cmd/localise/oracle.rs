@@ -7,15 +7,19 @@
 use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
+use gucr_core::Camera;
 use gucr_core::dataset::Dataset;
+use gucr_core::label_align::LabelAlignOptions;
 use gucr_core::localise::{LocaliseOptions, localise};
 use gucr_core::map::{GMap, cuboid_targets};
 use gucr_core::metrics::SceneCoordAccumulator;
-use gucr_core::oracle::{OracleNoise, score_scene_points, simulate};
+use gucr_core::oracle::{OracleNoise, at_output_resolution, score_scene_points, simulate};
 use gucr_core::results::{QueryInfo, QueryPoints, QueryRecord, Timing};
 use rayon::prelude::*;
 
-use super::batch::{Batch, conclude, localise_options, manifest, ms, out_dir};
+use super::batch::{
+    Batch, conclude, localise_options, manifest, ms, out_dir, refine_options, refine_query,
+};
 use crate::cli::LocaliseArgs;
 use crate::cmd::Outcome;
 
@@ -74,12 +78,20 @@ pub(super) fn run(args: &LocaliseArgs) -> Result<Outcome> {
     }
     let table = map.instance_table();
     let camera = *dataset.camera();
-    let bearings = camera.bearing_table();
-    if !(args.noise_m.is_finite() && args.noise_m >= 0.0) {
+    let stride = args.output_stride;
+    if stride == 0 || camera.width() % stride != 0 || camera.height() % stride != 0 {
         bail!(
-            "--noise-m must be a distance of 0 or more metres, got {}",
-            args.noise_m
+            "--output-stride must be 1 or more and divide the queries' size {}x{}, got {stride}",
+            camera.width(),
+            camera.height()
         );
+    }
+    let output_camera = camera.resized(camera.width() / stride, camera.height() / stride);
+    let bearings = output_camera.bearing_table();
+    for (flag, v) in [("--noise-m", args.noise_m), ("--shift-m", args.shift_m)] {
+        if !(v.is_finite() && v >= 0.0) {
+            bail!("{flag} must be a distance of 0 or more metres, got {v}");
+        }
     }
     if !(0.0..=1.0).contains(&args.label_error) {
         bail!(
@@ -90,8 +102,10 @@ pub(super) fn run(args: &LocaliseArgs) -> Result<Outcome> {
     let noise = OracleNoise {
         coord_noise_m: args.noise_m,
         label_error_rate: args.label_error,
+        building_shift_m: args.shift_m,
     };
     let (ransac, options) = localise_options(args, &map)?;
+    let refine = refine_options(args, &map)?;
     let out = out_dir(args)?;
     let names: Vec<String> = dataset.frames().iter().map(|f| f.name.clone()).collect();
     let manifest = manifest(
@@ -99,7 +113,12 @@ pub(super) fn run(args: &LocaliseArgs) -> Result<Outcome> {
         args,
         &map,
         names,
-        serde_json::json!({ "noise_m": args.noise_m, "label_error": args.label_error }),
+        serde_json::json!({
+            "noise_m": args.noise_m,
+            "label_error": args.label_error,
+            "shift_m": args.shift_m,
+            "output_stride": stride,
+        }),
     )?;
     let infos: Vec<QueryInfo> = (0..dataset.len())
         .map(|i| QueryInfo {
@@ -108,7 +127,14 @@ pub(super) fn run(args: &LocaliseArgs) -> Result<Outcome> {
         })
         .collect();
     let batch = Batch::start(out, &manifest, args)?;
-    let view = map_view(&table, &cuboids, cuboid_map);
+    let view = MapView {
+        table: &table,
+        cuboids: &cuboids,
+        cuboid_map,
+        refine: refine.as_ref(),
+        output_camera,
+        stride,
+    };
     batch.todo.par_iter().for_each(|&i| {
         if batch.failed() {
             return;
@@ -140,23 +166,16 @@ pub(super) fn run(args: &LocaliseArgs) -> Result<Outcome> {
     )
 }
 
-/// What a query needs of the map.
+/// What a query needs of the map and the run.
 struct MapView<'a> {
     table: &'a gucr_core::InstanceTable,
     cuboids: &'a [gucr_core::map::Cuboid],
     cuboid_map: bool,
-}
-
-fn map_view<'a>(
-    table: &'a gucr_core::InstanceTable,
-    cuboids: &'a [gucr_core::map::Cuboid],
-    cuboid_map: bool,
-) -> MapView<'a> {
-    MapView {
-        table,
-        cuboids,
-        cuboid_map,
-    }
+    /// The refinement after RANSAC, if any.
+    refine: Option<&'a LabelAlignOptions>,
+    /// The grid of the predictions (the queries' camera over `stride`).
+    output_camera: Camera,
+    stride: u32,
 }
 
 /// Localises query `i`; never fails: errors become a failed record.
@@ -211,8 +230,23 @@ fn one_query(
     } else {
         truth.data.clone()
     };
+    // At the network's output resolution when asked: labels, targets and
+    // the truth the pixel metrics compare with, all on the output grid.
+    let (labels, targets, truth) = if map.stride > 1 {
+        let (w, h) = (dataset.camera().width(), dataset.camera().height());
+        let down = |xyz: &[[f32; 3]]| at_output_resolution(&labels.data, xyz, w, h, map.stride);
+        match down(&targets).and_then(|(l, t)| Ok((l, t, down(&truth.data)?.1))) {
+            Ok(v) => v,
+            Err(err) => {
+                record.fail(format!("output resolution: {err}"));
+                return (record, QueryPoints::default());
+            }
+        }
+    } else {
+        (labels.data, targets, truth.data)
+    };
     let predictions = simulate(
-        &labels.data,
+        &labels,
         &targets,
         map.table,
         noise,
@@ -230,13 +264,22 @@ fn one_query(
     );
     record.timing_ms.localise = ms(t2);
     match localised {
-        Ok(loc) => {
+        Ok(mut loc) => {
+            refine_query(
+                &mut loc,
+                &mut record,
+                &map.output_camera,
+                &predictions.labels,
+                map.cuboids,
+                map.refine,
+            );
             let t3 = Instant::now();
+            // The pixel metrics score the predictions, never the pose.
             let mut acc = SceneCoordAccumulator::default();
-            score_scene_points(&loc.scene_points, &truth.data, &mut acc);
+            score_scene_points(&loc.scene_points, &truth, &mut acc);
             record.localised(&loc, Some(&frame.camera_from_world));
             record.scene_coordinates = Some(acc.counts());
-            let points = QueryPoints::select(&loc, Some(&truth.data), points_per_query);
+            let points = QueryPoints::select(&loc, Some(&truth), points_per_query);
             record.n_points = points.len();
             record.timing_ms.output = Some(ms(t3));
             (record, points)
