@@ -300,13 +300,14 @@ fn yaw_queries_are_the_track_stations_turned_about_the_vertical() {
     let mut turns = Vec::new();
     for (t, y) in poses.track.iter().zip(&poses.yaw) {
         assert!((y.centre_in_world() - t.centre_in_world()).norm() < 1e-9);
-        // Still upright (a turn about the world vertical; the rig's tilt jitter is applied in the
-        // camera frame, so the down axis moves by at most twice the jitter), another forward axis.
+        // Still upright (a turn about the world vertical; the rig's pitch and roll jitter is applied
+        // in the camera frame, so each down axis leans by up to sqrt(2) jitter and the two differ by
+        // up to 2 sqrt(2) jitter), another forward axis.
         let down_t = t.rotation.inverse() * Vector3::y();
         let down_y = y.rotation.inverse() * Vector3::y();
         assert!(down_y.z < -0.99, "{down_y:?}");
-        let max_tilt = 2.0 * config.rig.tilt_jitter_deg.to_radians() + 1e-9;
-        assert!(down_t.angle(&down_y) <= 2.0 * max_tilt, "{down_t:?} {down_y:?}");
+        let bound = 2.0 * std::f64::consts::SQRT_2 * config.rig.tilt_jitter_deg.to_radians() + 1e-9;
+        assert!(down_t.angle(&down_y) <= bound, "{down_t:?} {down_y:?}");
         let fwd_t = t.rotation.inverse() * Vector3::z();
         let fwd_y = y.rotation.inverse() * Vector3::z();
         turns.push(fwd_t.dot(&fwd_y).clamp(-1.0, 1.0).acos().to_degrees());
