@@ -61,21 +61,16 @@ impl LabelTable {
 
     /// A dense lookup `id -> is_instance`, sized to the largest id + 1.
     pub fn instance_mask(&self) -> Vec<bool> {
-        let size = self
-            .labels
-            .iter()
-            .map(|l| usize::from(l.id) + 1)
-            .max()
-            .unwrap_or(0);
-        let mut mask = vec![false; size];
-        for l in &self.labels {
-            mask[usize::from(l.id)] = l.is_instance;
-        }
-        mask
+        self.dense(|l| l.is_instance)
     }
 
     /// A dense lookup `id -> ignore`, sized to the largest id + 1.
     pub fn ignore_mask(&self) -> Vec<bool> {
+        self.dense(|l| l.ignore)
+    }
+
+    /// A dense lookup `id -> flag(label)`, sized to the largest id + 1 (false for absent ids).
+    fn dense(&self, flag: impl Fn(&Label) -> bool) -> Vec<bool> {
         let size = self
             .labels
             .iter()
@@ -84,7 +79,7 @@ impl LabelTable {
             .unwrap_or(0);
         let mut mask = vec![false; size];
         for l in &self.labels {
-            mask[usize::from(l.id)] = l.ignore;
+            mask[usize::from(l.id)] = flag(l);
         }
         mask
     }

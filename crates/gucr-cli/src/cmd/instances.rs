@@ -9,7 +9,6 @@ use clap::Args;
 use gucr_core::dataset::Dataset;
 use gucr_core::import::instances::{DeriveOptions, InstanceOptions, derive_instances_dataset};
 use gucr_core::targets::TargetOptions;
-use indicatif::{ProgressBar, ProgressStyle};
 
 /// Flags of `gucr instances`.
 #[derive(Debug, Args)]
@@ -81,15 +80,7 @@ pub fn run(args: &InstancesArgs) -> Result<()> {
             splat_radius: args.splat_radius,
         },
     };
-    let progress = if args.quiet {
-        ProgressBar::hidden()
-    } else {
-        ProgressBar::new(source.len() as u64)
-    };
-    progress.set_style(
-        ProgressStyle::with_template("{bar:40} {pos}/{len} frames  {per_sec}  (eta {eta})")
-            .unwrap_or_else(|_| ProgressStyle::default_bar()),
-    );
+    let progress = super::targets::frame_progress(source.len(), args.quiet);
     let tick = || progress.inc(1);
     let s = derive_instances_dataset(&source, &args.out, &options, truth.as_ref(), &tick)
         .with_context(|| format!("deriving the instances of {}", args.dataset.display()))?;

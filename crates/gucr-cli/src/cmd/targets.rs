@@ -67,15 +67,7 @@ pub fn run(args: &TargetsArgs) -> Result<()> {
         );
     }
     prepare_out(&args.out, &args.dataset, args.overwrite)?;
-    let progress = if args.quiet {
-        ProgressBar::hidden()
-    } else {
-        ProgressBar::new(source.len() as u64)
-    };
-    progress.set_style(
-        ProgressStyle::with_template("{bar:40} {pos}/{len} frames  {per_sec}  (eta {eta})")
-            .unwrap_or_else(|_| ProgressStyle::default_bar()),
-    );
+    let progress = frame_progress(source.len(), args.quiet);
     let tick = || progress.inc(1);
     let summary = write_cuboid_target_dataset(
         &source,
@@ -134,4 +126,18 @@ pub(crate) fn prepare_out(out: &Path, source: &Path, overwrite: bool) -> Result<
         );
     }
     std::fs::remove_dir_all(out).with_context(|| format!("cannot remove {}", out.display()))
+}
+
+/// A progress bar over `frames` frames (hidden with `--quiet`).
+pub(crate) fn frame_progress(frames: usize, quiet: bool) -> ProgressBar {
+    let progress = if quiet {
+        ProgressBar::hidden()
+    } else {
+        ProgressBar::new(frames as u64)
+    };
+    progress.set_style(
+        ProgressStyle::with_template("{bar:40} {pos}/{len} frames  {per_sec}  (eta {eta})")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    progress
 }
