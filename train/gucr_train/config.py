@@ -52,7 +52,7 @@ RECIPES: dict[str, dict[str, Any]] = {
 #: map config without them was trained like this.
 LEGACY_VALUES: dict[str, Any] = {
     "recipe": "previous", "padding": "zeros", "elevation_input": False, "readout": "shared",
-    "readout_channels": 32, "decoder_context": False, "init_from": "", "coord_loss": "whitened", "schedule": "paper", "warmup": 0.0,
+    "readout_channels": 32, "decoder_context": False, "init_from": "", "freeze_encoder": False, "coord_loss": "whitened", "schedule": "paper", "warmup": 0.0,
 }
 
 
@@ -108,6 +108,11 @@ class TrainConfig:
         default="per-label",
         metadata={"help": "coordinate readout: per-label (a linear readout per label on shared features) or shared",
                   "choices": READOUTS},
+    )
+    freeze_encoder: bool = field(
+        default=False,
+        metadata={"help": "keep the encoder fixed (with --init-from a pretrained one, python -m gucr_train.pretrain): "
+                          "train only the decoder and readouts, as ACE trains only its head"},
     )
     readout_channels: int = field(default=32, metadata={"help": "features under the per-label coordinate readout"})
     dropout: float = field(

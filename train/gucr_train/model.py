@@ -221,10 +221,26 @@ class CoordinateFCN(nn.Module):
             self.classifier = nn.Conv2d(c, num_labels + 3, 1)
         if config.padding == "spherical":
             make_spherical(self)
+        self.frozen_encoder = bool(config.freeze_encoder)
+        if self.frozen_encoder:
+            self.encoder.requires_grad_(False)
+            self.encoder.eval()
+
+    def train(self, mode: bool = True):
+        """As ``nn.Module.train``, but a frozen encoder stays in eval mode (its batch-norm statistics fixed)."""
+        super().train(mode)
+        if self.frozen_encoder:
+            self.encoder.eval()
+        return self
 
     def features(self, x: torch.Tensor) -> torch.Tensor:
         """The decoder's last features ``[N, c, H/s', W/s']`` (s' = 8 or 4) before the classifier."""
-        f4, f8 = self.encoder(torch.cat([x, elevation_plane(x)], dim=1) if self.encoder_elevation else x)
+        inp = torch.cat([x, elevation_plane(x)], dim=1) if self.encoder_elevation else x
+        if self.frozen_encoder and self.training:
+            with torch.no_grad():
+                f4, f8 = self.encoder(inp)
+        else:
+            f4, f8 = self.encoder(inp)
         y8 = self.proj8(f8)
         if self.output_stride == 8:
             y = y8

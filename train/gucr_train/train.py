@@ -274,11 +274,13 @@ def train(config: TrainConfig, stop_after_epoch: int | None = None) -> dict:
         loaded = load_matching_weights(model, config.init_from)
         if rank == 0 and not config.quiet:
             print(f"--init-from {config.init_from}: {loaded} tensors loaded", flush=True)
+    if config.freeze_encoder and not config.init_from and not config.resume and rank == 0:
+        print("warning: --freeze-encoder without --init-from keeps a random encoder", flush=True)
     model = model.to(device)
     wrapped = model
     if distributed:
         wrapped = torch.nn.parallel.DistributedDataParallel(model, device_ids=[device.index] if device.type == "cuda" else None)
-    optimiser = torch.optim.Adam(wrapped.parameters(), lr=config.lr, weight_decay=config.weight_decay)
+    optimiser = torch.optim.Adam([p for p in wrapped.parameters() if p.requires_grad], lr=config.lr, weight_decay=config.weight_decay)
     per_rank = math.ceil(len(data.train_idx) / world)
     steps_per_epoch = max(1, math.ceil(per_rank / config.batch_size))
     max_steps = config.max_steps or config.planned_epochs() * steps_per_epoch
