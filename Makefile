@@ -7,12 +7,16 @@ CARGO ?= cargo
 VENV := .venv
 PY := $(VENV)/bin/python
 GUCR := target/release/gucr
+# After a `gucr localise` of a batch: exit 3 (some queries were not
+# localised, each reported in its poses.jsonl) goes on with a note; any
+# other failure, a usage error (2) included, stops make.
+PARTIAL_OK = { rc=$$?; [ $$rc -eq 3 ] && echo "  (some queries were not localised: exit 3; see their lines in poses.jsonl)" >&2; [ $$rc -eq 3 ]; }
 export PATH := $(HOME)/.cargo/bin:$(PATH)
 # The viewer renders off-screen (wgpu on lavapipe): give it a private runtime dir.
 export XDG_RUNTIME_DIR ?= /tmp/gucr-runtime-$(shell id -u)
 _xdg := $(shell mkdir -p -m 700 $(XDG_RUNTIME_DIR))
 
-.PHONY: all setup build demo demo-pose test test-rust test-python test-sfm test-web py-wheel lint check-deps check-docs bench bench-pnp bench-pnp-quick bench-pipeline bench-mapping help train-default map
+.PHONY: fuzz soak all setup build demo demo-pose test test-rust test-python test-sfm test-web py-wheel lint check-deps check-docs bench bench-pnp bench-pnp-quick bench-pipeline bench-mapping help train-default map
 
 all: build
 
@@ -22,6 +26,8 @@ help:
 	@echo "make test       every test: fmt, clippy, layering, cargo tests, pytest"
 	@echo "make test-sfm   gucr sfm (COLMAP via pycolmap) on a synthetic city's panoramas against the true camera centres (minutes)"
 	@echo "make test-web   the web viewer (wasm32) served by gucr view --serve with a tiny city's trail, ground truth and panoramas, checked in headless Chromium"
+	@echo "make fuzz [FUZZ_SECONDS=3600]  mutation fuzzing of every reader (gmap, dataset, COLMAP, OpenSfM, label PNG, npy, PLY, ONNX scan, poses.jsonl, palette, HTTP), FUZZ_SECONDS each"
+	@echo "make soak       gucr localise on 1,000 queries with 10% hostile files, killed 3 times and resumed, against an uninterrupted run"
 	@echo "make bench      criterion benchmarks of the pose engine"
 	@echo "make map DATA=<database folder> OUT=<map.gmap> [MINUTES=30] [ARGS='trainer options']"
 	@echo "                map a city: statistics, training for MINUTES, export, calibration (python -m gucr_train.map)"
@@ -63,7 +69,7 @@ demo: build py-wheel
 	@$(GUCR) map build $(DEMO_CITY)/database --out $(DEMO_CITY)/cuboids.gmap --cuboids --overwrite
 	@echo "[demo] the default map's network (maps/default.gmap) on the database track -> $(DEMO_OUT)"
 	@$(GUCR) localise --map $(DEFAULT_MAP) $(DEMO_CITY)/queries/track --out $(DEMO_OUT) \
-	  --mcap $(DEMO_OUT)/demo.mcap --quiet || [ $$? -eq 2 ]
+	  --mcap $(DEMO_OUT)/demo.mcap --quiet || $(PARTIAL_OK)
 	@echo "[demo] the oracle (ground truth + 0.3 m noise, 10% wrong labels) through the same pose engine -> $(DEMO_OUT)/oracle"
 	@$(GUCR) localise $(ORACLE) --map $(DEMO_CITY)/city.gmap $(DEMO_CITY)/queries/track --out $(DEMO_OUT)/oracle
 	@echo "[demo] oracle, 20% of the buildings removed -> $(DEMO_OUT)/missing"
@@ -99,7 +105,7 @@ train-default: demo
 	@$(MAKE) --no-print-directory map DATA=$(DEMO_CITY)/database OUT=$(TRAIN_DEFAULT)/default.gmap MINUTES=30
 	@mkdir -p maps && cp $(TRAIN_DEFAULT)/default.gmap maps/default.gmap
 	@$(GUCR) localise --map maps/default.gmap $(DEMO_CITY)/queries/track --out out/default \
-	  --gt $(DEMO_CITY)/queries/track --quiet || [ $$? -eq 2 ]
+	  --gt $(DEMO_CITY)/queries/track --quiet || $(PARTIAL_OK)
 	@cat out/default/metrics.json
 
 # The mapping recipe measured on a city nobody tuned on (bench/mapping.py):
@@ -151,6 +157,17 @@ test-python: py-wheel
 test-sfm: py-wheel
 	@$(CARGO) build -q -p gucr-cli
 	@GUCR_BIN=target/debug/gucr GUCR_PYTHON=$(abspath $(PY)) $(PY) -m pytest -q -s -m sfm tests/test_sfm.py
+
+# Mutation fuzzing of the readers (fuzz/): FUZZ_SECONDS per target. `make
+# test` runs a short fixed run of the same targets (fuzz/tests/short_run.rs).
+FUZZ_SECONDS ?= 60
+fuzz: setup
+	@$(CARGO) run --release -q -p gucr-fuzz -- --seconds $(FUZZ_SECONDS)
+
+# 1,000 queries, 10% hostile files, SIGKILLed three times and resumed,
+# against an uninterrupted run (scripts/soak.py); minutes, not in `make test`.
+soak: build
+	@python3 scripts/soak.py --gucr $(GUCR) --map $(DEFAULT_MAP)
 
 test: setup lint check-deps test-rust check-docs test-python
 	@echo "[test] all passed"

@@ -79,7 +79,7 @@ def localise(gucr: Path, gmap: Path, city: Path, out: Path, extra: list[str]) ->
         t0 = time.time()
         proc = run([str(gucr), "localise", "--map", str(gmap), str(q), "--out", str(o), "--gt", str(q), "--quiet", *extra],
                    log=out.parent / f"{out.name}-{name}.log")
-        if proc.returncode not in (0, 2) or not (o / "metrics.json").is_file():
+        if proc.returncode not in (0, 3) or not (o / "metrics.json").is_file():
             rows[name] = {"error": f"gucr localise exited {proc.returncode}: see {out.parent / f'{out.name}-{name}.log'}"}
             continue
         m = json.loads((o / "metrics.json").read_text())

@@ -80,7 +80,7 @@ def log(msg: str) -> None:
 
 def run(cmd: list[Any], **kw) -> subprocess.CompletedProcess:
     proc = subprocess.run([str(c) for c in cmd], capture_output=True, text=True, **kw)
-    if proc.returncode not in (0, 2):
+    if proc.returncode not in (0, 3):
         raise SystemExit(f"{' '.join(map(str, cmd))} failed ({proc.returncode}):\n{proc.stderr}")
     return proc
 

@@ -73,7 +73,7 @@ def test_localise_runs_with_the_maps_threshold_and_the_flag_overrides_it(net_map
         out = tmp_path / f"loc{len(extra)}"
         p = subprocess.run([str(gucr), "localise", "--map", str(cal), str(queries), "--out", str(out), "--quiet", *extra],
                            capture_output=True, text=True)
-        assert p.returncode in (0, 2), p.stderr
+        assert p.returncode in (0, 3), p.stderr
         return json.loads((out / "metrics.json").read_text())["ransac"]
 
     assert run()["threshold_deg"] == pytest.approx(report["threshold_deg"])

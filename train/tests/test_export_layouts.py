@@ -33,7 +33,7 @@ def _localise(gucr, gmap, queries, out):
         capture_output=True, text=True,
     )
     # An untrained network may fail queries (exit 2); every query still gets its record.
-    assert run.returncode in (0, 2), run.stderr
+    assert run.returncode in (0, 3), run.stderr
     records = [json.loads(line) for line in (out / "poses.jsonl").read_text().splitlines()]
     return records, json.loads((out / "metrics.json").read_text()), json.loads((out / "run.json").read_text())
 

@@ -97,7 +97,7 @@ def test_export_matches_pytorch_and_the_map_localises(tiny_city, tiny_cache, tmp
         capture_output=True, text=True,
     )
     # An untrained network may fail some queries (exit 2); every query still has its record.
-    assert run.returncode in (0, 2), run.stderr
+    assert run.returncode in (0, 3), run.stderr
     records = [json.loads(line) for line in (out / "poses.jsonl").read_text().splitlines()]
     assert len(records) == 12 and all(r["status"] for r in records)
     metrics = json.loads((out / "metrics.json").read_text())

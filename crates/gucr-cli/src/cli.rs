@@ -8,7 +8,15 @@ use clap::{Args, Parser, Subcommand};
 /// gucr: semantic re-localisation of 360° panoramas by globally unique
 /// instance coordinate regression.
 #[derive(Debug, Parser)]
-#[command(name = "gucr", version, about, long_about = None)]
+#[command(
+    name = "gucr",
+    version,
+    about,
+    long_about = None,
+    after_help = "Exit status: 0 done, 1 error (the message names the file and the fix), 2 usage error \
+                  (an unknown flag, a missing argument), 3 some queries or items of a batch failed \
+                  (each one's reason is in the results; the others are done)."
+)]
 pub struct Cli {
     /// The subcommand.
     #[command(subcommand)]
@@ -192,10 +200,16 @@ pub struct LocaliseArgs {
     #[arg(long)]
     pub min_probability: Option<f32>,
     /// Output folder for poses.jsonl, poses.tum, metrics.json, points.ply
-    /// and run.json (required for a folder of queries; a single image
-    /// prints its pose instead).
+    /// and run.json (default for a folder of queries: gucr-<queries>-<map>
+    /// in the current directory, beside the queries when it lies inside
+    /// them; a single image prints its pose instead). A fresh run replaces
+    /// an older one in an explicit --out.
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Replace an older run in the default output folder (without it, and
+    /// without --resume, the default folder is never overwritten).
+    #[arg(long, conflicts_with = "resume")]
+    pub overwrite: bool,
     /// The cumulative cloud of predicted scene coordinates (PLY with
     /// colour, label, query and error_m per point); default OUT/points.ply,
     /// `none` for no cloud.
@@ -275,6 +289,11 @@ pub struct LocaliseArgs {
     /// Use at most this many correspondences per query (0: all instance pixels).
     #[arg(long, default_value_t = 20_000)]
     pub max_correspondences: usize,
+    /// A pose counts as localised only if its inliers are this many times
+    /// what the same correspondences give with their points shuffled
+    /// (blank and noise images: about 1.2x; 0 turns the check off).
+    #[arg(long, default_value_t = 2.0)]
+    pub min_consensus_over_chance: f64,
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,

@@ -1,8 +1,9 @@
 //! The `gucr` command line: a thin layer over `gucr-core`.
 //!
 //! `main` parses the arguments, runs the subcommand, prints the error chain
-//! and turns the outcome into an exit status (0 ok, 1 error, 2 some items of a
-//! batch failed).
+//! and turns the outcome into an exit status: 0 ok, 1 error, 2 a usage error
+//! (clap's: an unknown flag, a missing argument), 3 some items of a batch
+//! failed (each is reported in the results; the others are done).
 
 use std::process::ExitCode;
 
@@ -11,14 +12,13 @@ use clap::Parser;
 mod cli;
 mod cmd;
 mod mcap_log;
-mod npy;
 mod outputs;
 
 fn main() -> ExitCode {
     let args = cli::Cli::parse();
     match cmd::run(args) {
         Ok(cmd::Outcome::Success) => ExitCode::SUCCESS,
-        Ok(cmd::Outcome::PartialFailure) => ExitCode::from(2),
+        Ok(cmd::Outcome::PartialFailure) => ExitCode::from(3),
         Err(err) => {
             eprintln!("{}", error_report(&err));
             ExitCode::FAILURE

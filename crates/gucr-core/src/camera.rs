@@ -100,6 +100,9 @@ impl Camera {
                 self.height()
             )));
         }
+        // Bearing tables and images of this size are allocated from it.
+        crate::limits::check_image_shape(self.width(), self.height(), "camera model")
+            .map_err(|e| bad(e.to_string()))?;
         if let Self::Pinhole { fx, fy, cx, cy, .. } = *self {
             if !(fx.is_finite() && fy.is_finite() && fx > 0.0 && fy > 0.0) {
                 return Err(bad(format!(

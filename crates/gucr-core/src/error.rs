@@ -55,6 +55,25 @@ pub enum GeometryError {
         /// The minimum accepted.
         min_inliers: usize,
     },
+    /// RANSAC found a pose, but its consensus is no stronger than what the
+    /// same correspondences give with their points shuffled: the image does
+    /// not show the mapped place (blank, noise, somewhere else). See
+    /// [`crate::localise::LocaliseOptions::min_consensus_over_chance`].
+    #[error(
+        "not localised: {inliers} inliers, against {chance} when the same correspondences are shuffled \
+         ({ratio:.2}x; a pose needs {min_ratio}x): the image does not match the map (blank, noise, or \
+         another place)"
+    )]
+    NotLocalised {
+        /// Inliers of the pose found.
+        inliers: usize,
+        /// Inliers RANSAC finds on the shuffled correspondences (scaled to all).
+        chance: usize,
+        /// `inliers / max(chance, min_inliers)`.
+        ratio: f64,
+        /// The ratio required.
+        min_ratio: f64,
+    },
     /// An option is outside its valid range.
     #[error("invalid option {name}: {reason}")]
     InvalidOption {

@@ -8,6 +8,8 @@
 //! * [`pose`]: P3P, EPnP, generic RANSAC and Levenberg-Marquardt refinement,
 //!   all on bearing vectors so that points behind the camera work.
 //! * [`unwhiten`]: `S = W_l C + M_l` for whole images.
+//! * [`limits`]: the resource policy, every bound on what an input may
+//!   make gucr allocate or compute.
 //! * [`label_align`]: pose refinement after RANSAC that aligns the predicted
 //!   building boundaries with the map's cuboid silhouettes.
 //! * [`map`]: whitening statistics, cuboid maps and the `.gmap` file.
@@ -19,6 +21,7 @@
 //!   (`Network`, `pipeline`, `runtime`) needs the default `onnx` feature;
 //!   without it (the wasm32 viewer) the module keeps contracts and
 //!   pre/post-processing.
+//! * [`npy`]: NumPy `.npy` arrays (read as rows of `f64`, written as `float64`/`bool`).
 //! * [`synth`]: a `SceneCity`-like synthetic city, its ray-casting renderer
 //!   and trajectories; [`dataset`]: the dataset folder; [`ply`]: labelled
 //!   point clouds as binary PLY.
@@ -35,10 +38,12 @@ pub mod error;
 pub mod import;
 pub mod label_align;
 pub mod labels;
+pub mod limits;
 pub mod localise;
 pub mod map;
 pub mod metrics;
 pub mod model;
+pub mod npy;
 pub mod oracle;
 pub mod palette;
 pub mod ply;

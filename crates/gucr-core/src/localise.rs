@@ -4,6 +4,16 @@
 //! the network, or from ground truth for the oracle), unwhitens the instance
 //! pixels (`S = W_l C + M_l`), pairs each with its pixel's bearing vector,
 //! optionally subsamples, and estimates the pose with RANSAC and refinement.
+//!
+//! A pose is then judged against chance: RANSAC runs again on the same
+//! correspondences with their points shuffled (a seeded permutation of at
+//! most [`CHANCE_SAMPLE`] of them), which keeps every statistic of the
+//! predictions but their pairing with the bearings. A pose whose inliers are
+//! not [`LocaliseOptions::min_consensus_over_chance`] times what the
+//! shuffled set gives is [`GeometryError::NotLocalised`]. Measured with the
+//! default map (16.5 degree threshold): blank grey and noise images come to
+//! 1.1-1.2x, track queries 6.6-8.8x, queries from another camera 2.4-4x; the
+//! oracle's, whose threshold is tight, far more.
 
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
@@ -12,6 +22,7 @@ use crate::camera::BearingTable;
 use crate::error::GeometryError;
 use crate::labels::LabelId;
 use crate::pose::{AbsolutePoseOptions, AbsolutePoseResult, estimate_absolute_pose};
+use crate::rng::Rng;
 use crate::unwhiten::{InstanceTable, ScenePoint, unwhiten_image};
 
 /// Options of [`localise`].
@@ -23,13 +34,21 @@ pub struct LocaliseOptions {
     /// Use at most this many correspondences, evenly spread over the
     /// instance pixels (default 20,000; `None` uses all).
     pub max_correspondences: Option<usize>,
+    /// A pose is kept only if its inliers are at least this many times the
+    /// inliers of the same correspondences with their points shuffled
+    /// (default 2; 0 turns the check off). See the module docs.
+    pub min_consensus_over_chance: f64,
 }
+
+/// Correspondences shuffled for the chance test (at most).
+pub const CHANCE_SAMPLE: usize = 2_000;
 
 impl Default for LocaliseOptions {
     fn default() -> Self {
         Self {
             pose: AbsolutePoseOptions::default(),
             max_correspondences: Some(20_000),
+            min_consensus_over_chance: 2.0,
         }
     }
 }
@@ -115,11 +134,48 @@ fn localise_checked(
         })
         .unzip();
     let result = estimate_absolute_pose(&rays, &points, &options.pose)?;
+    let min_ratio = options.min_consensus_over_chance;
+    if min_ratio > 0.0 {
+        let chance = chance_inliers(&rays, &points, &options.pose);
+        let ratio =
+            result.num_inliers as f64 / chance.max(options.pose.ransac.min_inliers).max(1) as f64;
+        if ratio < min_ratio {
+            return Err(GeometryError::NotLocalised {
+                inliers: result.num_inliers,
+                chance,
+                ratio,
+                min_ratio,
+            });
+        }
+    }
     Ok(Localised {
         result,
         scene_points,
         used,
     })
+}
+
+/// The inliers RANSAC finds on `rays` paired with a seeded shuffle of
+/// `points` (at most [`CHANCE_SAMPLE`] of them, scaled to all): the
+/// consensus the same predictions reach without their pairing.
+pub fn chance_inliers(
+    rays: &[Vector3<f64>],
+    points: &[Vector3<f64>],
+    options: &AbsolutePoseOptions,
+) -> usize {
+    let n = rays.len().min(points.len());
+    let subset = spread_subset(n, Some(CHANCE_SAMPLE));
+    let mut shuffled = subset.clone();
+    let mut rng = Rng::new(options.ransac.seed ^ 0x9e37_79b9_7f4a_7c15);
+    for i in (1..shuffled.len()).rev() {
+        shuffled.swap(i, rng.below(i + 1));
+    }
+    let rays: Vec<_> = subset.iter().map(|&k| rays[k]).collect();
+    let points: Vec<_> = shuffled.iter().map(|&k| points[k]).collect();
+    let mut quick = options.clone();
+    quick.refine.enabled = false;
+    estimate_absolute_pose(&rays, &points, &quick)
+        .map_or(0, |r| r.num_inliers * n / subset.len().max(1))
 }
 
 /// `n` indices evenly spread over `0..len` (all of them when `len <= n`).
@@ -229,5 +285,63 @@ mod tests {
             ),
             Err(GeometryError::InsufficientCorrespondences { .. })
         ));
+        // The same predictions with their coordinates shuffled among the
+        // pixels (what a blank or noise image gives: plausible points, no
+        // pairing) reach no more consensus than chance, even at a threshold
+        // as wide as a calibrated map's.
+        let mut options = LocaliseOptions::default();
+        options.pose.ransac.threshold_deg = 16.5;
+        let good = localise(&bearings, &labels, &coords, None, &table, &options).unwrap();
+        assert!(good.result.pose.position_error(&truth) < 1e-3);
+        let instance: Vec<usize> = (0..labels.len()).filter(|&i| labels[i] != 0).collect();
+        let world: Vec<Vector3<f64>> = instance
+            .iter()
+            .map(|&i| {
+                let c = &coords[3 * i..3 * i + 3];
+                stats(labels[i]).unwhiten(&Vector3::new(
+                    f64::from(c[0]),
+                    f64::from(c[1]),
+                    f64::from(c[2]),
+                ))
+            })
+            .collect();
+        let mut order: Vec<usize> = (0..world.len()).collect();
+        let mut rng = Rng::new(5);
+        for k in (1..order.len()).rev() {
+            order.swap(k, rng.below(k + 1));
+        }
+        // Every pixel gets another pixel's world point, all as instance 1.
+        let table_one = InstanceTable::new(&[stats(1)]);
+        let mut shuffled_labels = labels.clone();
+        let mut one = coords.clone();
+        for (k, &i) in instance.iter().enumerate() {
+            shuffled_labels[i] = 1;
+            let c = stats(1).whiten(&world[order[k]]);
+            one[3 * i..3 * i + 3].copy_from_slice(&[c.x as f32, c.y as f32, c.z as f32]);
+        }
+        match localise(
+            &bearings,
+            &shuffled_labels,
+            &one,
+            None,
+            &table_one,
+            &options,
+        ) {
+            Err(GeometryError::NotLocalised { ratio, .. }) => assert!(ratio < 2.0, "{ratio}"),
+            other => panic!("shuffled predictions were not refused: {other:?}"),
+        }
+        // With the check off, RANSAC's pose on them is returned as before.
+        options.min_consensus_over_chance = 0.0;
+        assert!(
+            localise(
+                &bearings,
+                &shuffled_labels,
+                &one,
+                None,
+                &table_one,
+                &options
+            )
+            .is_ok()
+        );
     }
 }

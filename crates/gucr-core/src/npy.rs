@@ -4,9 +4,6 @@
 //! Fortran order and returns rows of `f64`; writing produces version 1.0
 //! files of `float64` or `bool`. Every error names the file and says how to
 //! produce an acceptable one from NumPy.
-//!
-//! The module is self-contained (no `crate::` paths) so that integration
-//! tests can include it with `#[path]` to write their inputs.
 
 use std::fmt::Write as _;
 use std::fs;

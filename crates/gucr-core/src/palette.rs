@@ -439,12 +439,14 @@ pub fn convert_file(
                 .into(),
         ));
     }
-    let decoded = reader.decode().map_err(|e| {
-        file(
-            input,
-            format!("cannot decode the colour label image (truncated or corrupt?): {e}"),
-        )
-    })?;
+    let decoded =
+        crate::limits::decode_image(reader, "colour label image").map_err(|e| match e {
+            crate::limits::DecodeFailure::Limit(limit) => file(input, limit.to_string()),
+            crate::limits::DecodeFailure::Image(e) => file(
+                input,
+                format!("cannot decode the colour label image (truncated or corrupt?): {e}"),
+            ),
+        })?;
     let rgb = rgb_from_dynamic(decoded);
     let input_size = (rgb.width, rgb.height);
     let ids = palette

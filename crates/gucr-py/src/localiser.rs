@@ -154,6 +154,7 @@ impl Localiser {
                     ..AbsolutePoseOptions::default()
                 },
                 max_correspondences,
+                ..LocaliseOptions::default()
             });
             Ok(Self {
                 inner: localiser,

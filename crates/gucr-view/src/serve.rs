@@ -11,12 +11,23 @@
 //! ground-truth dataset. Nothing else is readable (no `..`, no sub-folders:
 //! query panoramas are looked up in a table of the dataset's frames, never
 //! joined from the request).
+//!
+//! The server treats every request as untrusted (ARCHITECTURE.md, "Trust
+//! boundaries"): the request line and headers are read within
+//! [`MAX_REQUEST_LINE`], [`MAX_HEADER_BYTES`] and [`MAX_HEADERS`]; the
+//! `Host` header must name this machine's loopback address (a page on
+//! another site that rebinds its DNS name to 127.0.0.1 is refused); at most
+//! [`MAX_CONNECTIONS`] connections are served at once; and a file is served
+//! only if it is a regular file whose canonical path (links resolved) lies
+//! inside one of the served roots: the web build, the results folder, the
+//! ground-truth dataset, or the map file itself.
 
 use std::collections::HashMap;
-use std::io::{BufRead, BufReader, Write};
+use std::io::{BufRead, BufReader, Read, Write};
 use std::net::{Ipv4Addr, SocketAddr, TcpListener, TcpStream};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
+use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Duration;
 
 use gucr_core::map::GMap;
@@ -36,6 +47,15 @@ pub const RESULTS_ROUTE: &str = "data/results";
 pub const SCENE_ROUTE: &str = "data/scene.json";
 /// The folder of query panoramas.
 pub const QUERY_ROUTE: &str = "data/query";
+
+/// The longest request line read (bytes); longer is answered 414.
+pub const MAX_REQUEST_LINE: usize = 8 * 1024;
+/// The most header bytes read; more is answered 431.
+pub const MAX_HEADER_BYTES: usize = 64 * 1024;
+/// The most header lines read; more is answered 431.
+pub const MAX_HEADERS: usize = 100;
+/// Connections served at once; more are answered 503 and closed.
+pub const MAX_CONNECTIONS: usize = 32;
 
 /// What to serve.
 #[derive(Debug, Clone)]
@@ -65,6 +85,9 @@ pub struct Site {
     scene_json: Arc<Vec<u8>>,
     /// Query panorama routes (`data/query/<name>.<ext>`) to their files.
     panoramas: HashMap<String, PathBuf>,
+    /// Canonical folders a served file must lie in, and the canonical map.
+    roots: Vec<PathBuf>,
+    map_file: Option<PathBuf>,
 }
 
 impl Site {
@@ -100,13 +123,147 @@ impl Site {
             }
         }
         let scene_json = Arc::new(scene.to_json().into_bytes());
+        let roots = [
+            Some(options.web_dir.clone()),
+            options.results.clone(),
+            datasets.query.as_ref().map(|d| d.root().to_path_buf()),
+        ]
+        .into_iter()
+        .flatten()
+        .filter_map(|p| std::fs::canonicalize(p).ok())
+        .collect();
+        let map_file = std::fs::canonicalize(&options.map).ok();
         Ok(Self {
             options,
             scene,
             scene_json,
             panoramas,
+            roots,
+            map_file,
         })
     }
+
+    /// `path` (a routed file) opened for serving, with its length, if it is
+    /// a regular file whose canonical path lies inside a served root or is
+    /// the map: a link out of the served folders is not followed.
+    pub fn open_servable(&self, path: &Path) -> Option<(std::fs::File, u64)> {
+        let canonical = std::fs::canonicalize(path).ok()?;
+        let inside = self.map_file.as_ref() == Some(&canonical)
+            || self.roots.iter().any(|root| canonical.starts_with(root));
+        if !inside {
+            return None;
+        }
+        let file = std::fs::File::open(&canonical).ok()?;
+        let meta = file.metadata().ok()?;
+        meta.is_file().then_some((file, meta.len()))
+    }
+}
+
+/// A request's method, target and `Host` header.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Request {
+    /// `GET`, `HEAD`, ...
+    pub method: String,
+    /// The request target (`/data/map.gmap?x`).
+    pub target: String,
+    /// The `Host` header, if any.
+    pub host: Option<String>,
+}
+
+/// A request refused before routing: the status line and a reason.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Refused {
+    /// `400 Bad Request`, `414 URI Too Long`, ...
+    pub status: &'static str,
+    /// Why, for the body.
+    pub reason: String,
+}
+
+fn refused(status: &'static str, reason: impl Into<String>) -> Refused {
+    Refused {
+        status,
+        reason: reason.into(),
+    }
+}
+
+/// One line of at most `max` bytes (its end of line included); `None` at
+/// the end of the stream. Never buffers more than `max + 1` bytes.
+fn bounded_line(reader: &mut impl BufRead, max: usize) -> std::io::Result<Option<Vec<u8>>> {
+    let mut line = Vec::new();
+    reader
+        .by_ref()
+        .take(max as u64 + 1)
+        .read_until(b'\n', &mut line)?;
+    Ok((!line.is_empty()).then_some(line))
+}
+
+/// Reads a request line and its headers within the limits
+/// ([`MAX_REQUEST_LINE`], [`MAX_HEADER_BYTES`], [`MAX_HEADERS`]).
+///
+/// # Errors
+/// [`Refused`] with the status to answer; I/O errors (a timeout, a client
+/// gone) as `Err(None)`.
+pub fn read_request(reader: &mut impl BufRead) -> Result<Request, Option<Refused>> {
+    let io = |_: std::io::Error| None;
+    let line = bounded_line(reader, MAX_REQUEST_LINE)
+        .map_err(io)?
+        .ok_or_else(|| Some(refused("400 Bad Request", "empty request")))?;
+    if line.len() > MAX_REQUEST_LINE || !line.ends_with(b"\n") {
+        return Err(Some(refused(
+            "414 URI Too Long",
+            format!("request line longer than {MAX_REQUEST_LINE} bytes"),
+        )));
+    }
+    let line = String::from_utf8_lossy(&line);
+    let mut parts = line.split_whitespace();
+    let (Some(method), Some(target)) = (parts.next(), parts.next()) else {
+        return Err(Some(refused("400 Bad Request", "malformed request line")));
+    };
+    let mut host = None;
+    let (mut count, mut bytes) = (0usize, 0usize);
+    // The loop ends at the empty line, or when the client closes.
+    while let Some(header) = bounded_line(reader, MAX_HEADER_BYTES - bytes).map_err(io)? {
+        bytes += header.len();
+        count += 1;
+        if bytes >= MAX_HEADER_BYTES || count > MAX_HEADERS || !header.ends_with(b"\n") {
+            return Err(Some(refused(
+                "431 Request Header Fields Too Large",
+                format!("more than {MAX_HEADERS} headers or {MAX_HEADER_BYTES} header bytes"),
+            )));
+        }
+        if header == b"\r\n" || header == b"\n" {
+            break;
+        }
+        let header = String::from_utf8_lossy(&header);
+        if let Some((name, value)) = header.split_once(':')
+            && name.trim().eq_ignore_ascii_case("host")
+        {
+            host = Some(value.trim().to_owned());
+        }
+    }
+    Ok(Request {
+        method: method.to_owned(),
+        target: target.to_owned(),
+        host,
+    })
+}
+
+/// `host` (a `Host` header) names this machine's loopback address, with no
+/// port or with `port`. A DNS-rebinding page sends its own name and is
+/// refused.
+pub fn is_local_host(host: &str, port: u16) -> bool {
+    let (name, given_port) = match host.rsplit_once(':') {
+        Some((name, p)) if !name.ends_with(':') && p.chars().all(|c| c.is_ascii_digit()) => {
+            (name, Some(p))
+        }
+        _ => (host, None),
+    };
+    let name_ok = matches!(
+        name.to_ascii_lowercase().as_str(),
+        "127.0.0.1" | "localhost" | "[::1]"
+    );
+    let port_ok = given_port.is_none_or(|p| p.parse::<u16>() == Ok(port));
+    name_ok && port_ok
 }
 
 /// `s` with every byte but ASCII letters, digits, `-`, `_` and `.`
@@ -238,14 +395,31 @@ impl Server {
         url
     }
 
-    /// Serves until the process ends, one thread per connection.
+    /// Serves until the process ends, one thread per connection, at most
+    /// [`MAX_CONNECTIONS`] at once.
     pub fn run(&self) {
+        let open = Arc::new(AtomicUsize::new(0));
+        let port = self.port();
         for stream in self.listener.incoming() {
-            let Ok(stream) = stream else { continue };
+            let Ok(mut stream) = stream else { continue };
+            if open.fetch_add(1, Ordering::AcqRel) >= MAX_CONNECTIONS {
+                open.fetch_sub(1, Ordering::AcqRel);
+                let _ = stream.set_write_timeout(Some(Duration::from_secs(1)));
+                let _ = respond(
+                    &mut stream,
+                    "503 Service Unavailable",
+                    "text/plain",
+                    b"too many connections\n",
+                    true,
+                );
+                continue;
+            }
             let site = Arc::clone(&self.site);
+            let open = Arc::clone(&open);
             std::thread::spawn(move || {
                 // A client that goes away mid-answer is no error of ours.
-                let _ = handle(stream, &site);
+                let _ = handle(stream, &site, port);
+                open.fetch_sub(1, Ordering::AcqRel);
             });
         }
     }
@@ -300,21 +474,34 @@ fn content_type(path: &Path) -> &'static str {
     }
 }
 
-fn handle(stream: TcpStream, site: &Site) -> std::io::Result<()> {
+fn handle(stream: TcpStream, site: &Site, port: u16) -> std::io::Result<()> {
     stream.set_read_timeout(Some(Duration::from_secs(10)))?;
+    stream.set_write_timeout(Some(Duration::from_secs(30)))?;
     let mut reader = BufReader::new(stream);
-    let mut request_line = String::new();
-    reader.read_line(&mut request_line)?;
-    // Skip the headers.
-    loop {
-        let mut line = String::new();
-        if reader.read_line(&mut line)? == 0 || line == "\r\n" || line == "\n" {
-            break;
-        }
-    }
+    let request = read_request(&mut reader);
     let mut stream = reader.into_inner();
-    let mut parts = request_line.split_whitespace();
-    let (method, path) = (parts.next().unwrap_or(""), parts.next().unwrap_or(""));
+    let request = match request {
+        Ok(r) => r,
+        Err(Some(no)) => {
+            let body = format!("{}\n", no.reason);
+            return respond(&mut stream, no.status, "text/plain", body.as_bytes(), true);
+        }
+        Err(None) => return Ok(()),
+    };
+    if !request
+        .host
+        .as_deref()
+        .is_some_and(|h| is_local_host(h, port))
+    {
+        return respond(
+            &mut stream,
+            "421 Misdirected Request",
+            "text/plain",
+            b"this server answers only requests for 127.0.0.1 or localhost\n",
+            true,
+        );
+    }
+    let (method, path) = (request.method.as_str(), request.target.as_str());
     if method != "GET" && method != "HEAD" {
         return respond(
             &mut stream,
@@ -325,32 +512,34 @@ fn handle(stream: TcpStream, site: &Site) -> std::io::Result<()> {
         );
     }
     let with_body = method == "GET";
-    match route(site, path) {
-        Some(Routed::SceneJson) => respond(
-            &mut stream,
-            "200 OK",
-            "application/json",
-            &site.scene_json,
-            with_body,
-        ),
-        Some(Routed::File(f)) if f.is_file() => match std::fs::read(&f) {
-            Ok(bytes) => respond(&mut stream, "200 OK", content_type(&f), &bytes, with_body),
-            Err(e) => respond(
+    let servable = match route(site, path) {
+        Some(Routed::SceneJson) => {
+            return respond(
                 &mut stream,
-                "500 Internal Server Error",
-                "text/plain",
-                format!("{e}\n").as_bytes(),
-                true,
-            ),
-        },
-        _ => respond(
+                "200 OK",
+                "application/json",
+                &site.scene_json,
+                with_body,
+            );
+        }
+        Some(Routed::File(f)) => site.open_servable(&f).map(|open| (f, open)),
+        None => None,
+    };
+    let Some((f, (file, len))) = servable else {
+        return respond(
             &mut stream,
             "404 Not Found",
             "text/plain",
             format!("not found: {path}\n").as_bytes(),
             true,
-        ),
+        );
+    };
+    write_head(&mut stream, "200 OK", content_type(&f), len)?;
+    if with_body {
+        // Streamed: a large map is never held in memory whole.
+        std::io::copy(&mut file.take(len), &mut stream)?;
     }
+    stream.flush()
 }
 
 fn respond(
@@ -360,14 +549,22 @@ fn respond(
     body: &[u8],
     with_body: bool,
 ) -> std::io::Result<()> {
-    let head = format!(
-        "HTTP/1.1 {status}\r\nContent-Type: {content_type}\r\nContent-Length: {}\r\n\
-         Cache-Control: no-store\r\nConnection: close\r\n\r\n",
-        body.len()
-    );
-    stream.write_all(head.as_bytes())?;
+    write_head(stream, status, content_type, body.len() as u64)?;
     if with_body {
         stream.write_all(body)?;
     }
     stream.flush()
+}
+
+fn write_head(
+    stream: &mut TcpStream,
+    status: &str,
+    content_type: &str,
+    len: u64,
+) -> std::io::Result<()> {
+    let head = format!(
+        "HTTP/1.1 {status}\r\nContent-Type: {content_type}\r\nContent-Length: {len}\r\n\
+         Cache-Control: no-store\r\nConnection: close\r\n\r\n"
+    );
+    stream.write_all(head.as_bytes())
 }

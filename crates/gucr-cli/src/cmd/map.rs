@@ -228,6 +228,10 @@ fn info(file: &Path, json: bool) -> Result<Outcome> {
     } else {
         print!("{}", render(&info));
     }
+    // The sections are printed as stored; a `ransac` section that
+    // `gucr localise` would refuse (out of range, over the resource policy)
+    // makes `info` fail too, after showing it.
+    map.ransac_options()?;
     Ok(Outcome::Success)
 }
 

@@ -34,6 +34,16 @@ pub fn run(cli: Cli) -> Result<Outcome> {
     match cli.command {
         Command::Version => {
             println!("gucr {}", env!("CARGO_PKG_VERSION"));
+            // Which ONNX Runtime `gucr localise` would load, and why: the
+            // search never looks in the current directory.
+            match gucr_core::model::ortlib::LibrarySearch::from_process().find() {
+                Ok(found) => println!(
+                    "onnxruntime: {} (found through {})",
+                    found.path.display(),
+                    found.source
+                ),
+                Err(e) => println!("onnxruntime: not found ({e})"),
+            }
             Ok(Outcome::Success)
         }
         Command::Localise(args) => localise::run(&args),

@@ -20,7 +20,7 @@ use gucr_core::pose::{
 use nalgebra::{Vector2, Vector3};
 use serde::Serialize;
 
-use crate::npy;
+use gucr_core::npy;
 
 /// Arguments of `gucr pnp`.
 #[derive(Debug, Args)]

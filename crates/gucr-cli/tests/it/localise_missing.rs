@@ -63,7 +63,7 @@ fn oracle_batch_goes_on_past_a_missing_label_or_depth_image() {
         p(&out),
         "--quiet",
     ]);
-    assert_eq!(run.status.code(), Some(2), "{}", stderr(&run));
+    assert_eq!(run.status.code(), Some(3), "{}", stderr(&run));
     let records = lines(&out.join("poses.jsonl"));
     let n = records.len();
     assert!(n > 4, "every query has a line: {n}");
@@ -158,7 +158,7 @@ fn network_batch_goes_on_past_a_missing_image_or_depth() {
         p(&out),
         "--quiet",
     ]);
-    assert_eq!(run.status.code(), Some(2), "{}", stderr(&run));
+    assert_eq!(run.status.code(), Some(3), "{}", stderr(&run));
     let records = lines(&out.join("poses.jsonl"));
     assert_eq!(records.len(), 3);
     assert_eq!(records[0]["status"], "ok", "{}", records[0]);

@@ -24,6 +24,15 @@ pub(crate) fn gucr(args: &[&str]) -> Output {
         .expect("the gucr binary runs")
 }
 
+/// `gucr ARGS` run in the folder `cwd`.
+fn gucr_in(cwd: &Path, args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_gucr"))
+        .current_dir(cwd)
+        .args(args)
+        .output()
+        .expect("the gucr binary runs")
+}
+
 pub(crate) fn stderr(out: &Output) -> String {
     String::from_utf8_lossy(&out.stderr).into_owned()
 }
@@ -227,7 +236,7 @@ fn a_folder_of_images_localises_with_the_maps_network() {
         "3",
     ]);
     // One query is unreadable: the batch goes on, exit status 2.
-    assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
+    assert_eq!(out.status.code(), Some(3), "{}", stderr(&out));
     let records = lines(&out_dir.join("poses.jsonl"));
     assert_eq!(records.len(), 4);
     let want = truth(&sc);
@@ -328,7 +337,7 @@ fn a_dataset_folder_gives_pose_and_scene_coordinate_metrics() {
         "--networks",
         "2",
     ]);
-    assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
+    assert_eq!(out.status.code(), Some(3), "{}", stderr(&out));
     let records = lines(&out_dir.join("poses.jsonl"));
     assert_eq!(records.len(), 3);
     assert_eq!(records[2]["status"], "failed");
@@ -523,10 +532,7 @@ fn a_single_image_prints_its_pose() {
     let pose = pose_of(&record);
     assert!(pose.rotation_error_deg(&want) < 1e-3, "{record}");
     assert!(pose.position_error(&want) < 1e-3, "{record}");
-    // A folder needs --out; --oracle needs a dataset; a broken image is an error.
-    let out = gucr(&["localise", "--map", net, m.dir.to_str().expect("UTF-8")]);
-    assert_eq!(out.status.code(), Some(1));
-    assert!(stderr(&out).contains("--out"), "{}", stderr(&out));
+    // --oracle needs a dataset; a broken image is an error.
     let out = gucr(&["localise", "--oracle", "--map", net, path]);
     assert_eq!(out.status.code(), Some(1));
     assert!(stderr(&out).contains("dataset folder"), "{}", stderr(&out));
@@ -624,7 +630,7 @@ fn an_all_sky_query_is_reported_and_the_batch_goes_on() {
         mcap.to_str().expect("a UTF-8 path"),
         "--quiet",
     ]);
-    assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
+    assert_eq!(out.status.code(), Some(3), "{}", stderr(&out));
     let records = lines(&out_dir.join("poses.jsonl"));
     assert_eq!(records.len(), 3, "every query has its line");
     assert_eq!(records[0]["name"], "a_sky");
@@ -665,4 +671,137 @@ fn an_all_sky_query_is_reported_and_the_batch_goes_on() {
     assert_eq!(metrics["n_queries"], 3);
     assert!(metrics["n_failed"].as_u64().is_some_and(|n| n >= 2));
     assert!(out_dir.join("points.ply").is_file() && mcap.is_file());
+}
+
+#[test]
+fn a_folder_without_out_goes_to_a_default_folder_that_is_never_overwritten_silently() {
+    let m = maps("default-out");
+    let queries = m.dir.join("queries");
+    std::fs::create_dir_all(&queries).expect("a folder");
+    std::fs::write(
+        queries.join("q.png"),
+        encode_rgb(&rgb(128, 64, 4), ImageFormat::Png),
+    )
+    .expect("as the test set up");
+    let work = m.dir.join("work");
+    std::fs::create_dir_all(&work).expect("a folder");
+    let net = m.net.to_str().expect("a UTF-8 path");
+    let q = queries.to_str().expect("a UTF-8 path");
+    // The command as the project describes it: no --out.
+    let out = gucr_in(&work, &["localise", "--map", net, q]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let name = format!(
+        "gucr-queries-{}",
+        m.net.file_stem().expect("a map name").to_string_lossy()
+    );
+    let results = work.join(&name);
+    assert!(stderr(&out).contains(&name), "{}", stderr(&out));
+    assert!(results.join("poses.jsonl").is_file() && results.join("metrics.json").is_file());
+    // Again: refused, naming both ways on.
+    let out = gucr_in(&work, &["localise", "--map", net, q]);
+    assert_eq!(out.status.code(), Some(1));
+    let err = stderr(&out);
+    assert!(
+        err.contains("--resume") && err.contains("--overwrite"),
+        "{err}"
+    );
+    let out = gucr_in(&work, &["localise", "--map", net, q, "--overwrite"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let out = gucr_in(&work, &["localise", "--map", net, q, "--resume"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    // Run from inside the query folder, the results go beside it, not into it.
+    let out = gucr_in(&queries, &["localise", "--map", net, "."]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(m.dir.join(&name).join("poses.jsonl").is_file());
+    assert!(!queries.join(&name).exists());
+}
+
+#[test]
+fn usage_errors_exit_2_and_partial_batches_3_as_the_help_says() {
+    let out = gucr(&["localise", "--no-such-flag"]);
+    assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
+    let out = gucr(&["localise"]);
+    assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
+    let out = gucr(&["--help"]);
+    assert!(out.status.success());
+    let help = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        help.contains("Exit status") && help.contains("2 usage error") && help.contains("3 some"),
+        "{help}"
+    );
+}
+
+#[test]
+fn a_venv_in_the_working_directory_is_never_searched_for_onnx_runtime() {
+    // A downloaded folder holding `.venv/.../onnxruntime/capi/libonnxruntime.so`
+    // must not get its library loaded by running gucr inside it.
+    let dir = std::env::temp_dir().join(format!("gucr-ortlib-cwd-{}", std::process::id()));
+    let capi = dir.join(".venv/lib/python3.11/site-packages/onnxruntime/capi");
+    std::fs::create_dir_all(&capi).unwrap();
+    let planted = capi.join("libonnxruntime.so.1.99.0");
+    std::fs::write(&planted, b"not a library").unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_gucr"))
+        .current_dir(&dir)
+        .env_remove("ORT_DYLIB_PATH")
+        .arg("version")
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", stderr(&out));
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(text.contains("onnxruntime: "), "{text}");
+    assert!(!text.contains(&dir.display().to_string()), "{text}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn hostile_files_in_a_query_folder_each_get_their_own_error_and_the_batch_goes_on() {
+    let m = maps("hostile-queries");
+    let queries = m.dir.join("queries");
+    std::fs::create_dir_all(&queries).expect("a folder");
+    std::fs::write(
+        queries.join("good.png"),
+        encode_rgb(&rgb(128, 64, 4), ImageFormat::Png),
+    )
+    .expect("as the test set up");
+    // A FIFO would block a read forever; /dev/zero would never end; a
+    // 1 x 40,000 PNG would size the resize buffer from its height.
+    let status = Command::new("mkfifo")
+        .arg(queries.join("fifo.png"))
+        .status()
+        .expect("mkfifo runs");
+    assert!(status.success());
+    std::os::unix::fs::symlink("/dev/zero", queries.join("zero.png")).expect("a link");
+    image::GrayImage::new(1, 40_000)
+        .save(queries.join("long.png"))
+        .expect("a PNG");
+    let out_dir = m.dir.join("out");
+    let out = gucr(&[
+        "localise",
+        "--map",
+        m.net.to_str().expect("a UTF-8 path"),
+        queries.to_str().expect("a UTF-8 path"),
+        "--out",
+        out_dir.to_str().expect("a UTF-8 path"),
+    ]);
+    assert_eq!(out.status.code(), Some(3), "{}", stderr(&out));
+    let text = std::fs::read_to_string(out_dir.join("poses.jsonl")).expect("poses.jsonl");
+    let records: Vec<Value> = text
+        .lines()
+        .map(|l| serde_json::from_str(l).expect("a JSON line"))
+        .collect();
+    let reason = |name: &str| -> String {
+        let r = records
+            .iter()
+            .find(|r| r["name"] == name)
+            .unwrap_or_else(|| panic!("no record for {name}: {text}"));
+        assert_ne!(r["status"], "ok", "{name}: {r}");
+        r["reason"].as_str().unwrap_or_default().to_owned()
+    };
+    assert_eq!(records.len(), 4, "{text}");
+    for name in ["fifo", "zero"] {
+        let why = reason(name);
+        assert!(why.contains("not a regular file"), "{name}: {why}");
+    }
+    let why = reason("long");
+    assert!(why.contains("GUCR_MAX_IMAGE_SIDE"), "{why}");
 }

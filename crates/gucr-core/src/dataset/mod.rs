@@ -315,6 +315,52 @@ pub struct DatasetInfo {
 /// anything else = kept.
 pub type MaskImage = Plane<u8>;
 
+/// Decodes an image within the resource policy ([`crate::limits`]): a shape
+/// over the limits is [`DatasetError::Invalid`], undecodable data
+/// [`DatasetError::Decode`].
+fn decode_within_limits<R: std::io::BufRead + std::io::Seek>(
+    reader: image::ImageReader<R>,
+    path: &Path,
+    what: &str,
+) -> Result<DynamicImage, DatasetError> {
+    crate::limits::decode_image(reader, what).map_err(|e| match e {
+        crate::limits::DecodeFailure::Limit(limit) => invalid_file(path, limit.to_string()),
+        crate::limits::DecodeFailure::Image(source) => DatasetError::Decode {
+            path: path.to_path_buf(),
+            source,
+        },
+    })
+}
+
+fn invalid_file(path: &Path, reason: String) -> DatasetError {
+    DatasetError::Invalid {
+        path: path.to_path_buf(),
+        reason,
+    }
+}
+
+/// What a file that is not a regular file is, for messages.
+fn describe_file_type(file_type: fs::FileType) -> &'static str {
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::FileTypeExt as _;
+        if file_type.is_fifo() {
+            return "a FIFO";
+        }
+        if file_type.is_char_device() || file_type.is_block_device() {
+            return "a device";
+        }
+        if file_type.is_socket() {
+            return "a socket";
+        }
+    }
+    if file_type.is_dir() {
+        "a folder"
+    } else {
+        "not a regular file"
+    }
+}
+
 /// Reads a mask PNG (any single-channel or colour PNG: a pixel is masked
 /// where its grey value is 0) and checks it is `width x height`.
 ///
@@ -337,12 +383,8 @@ pub fn read_mask(path: &Path, width: u32, height: u32) -> Result<MaskImage, Data
             }
         })?
         .with_guessed_format()
-        .map_err(io_err(path))?
-        .decode()
-        .map_err(|source| DatasetError::Decode {
-            path: path.to_path_buf(),
-            source,
-        })?;
+        .map_err(io_err(path))?;
+    let img = decode_within_limits(img, path, "mask image")?;
     if (img.width(), img.height()) != (width, height) {
         return Err(DatasetError::WrongSize {
             path: path.to_path_buf(),
@@ -668,6 +710,20 @@ impl Dataset {
         path: &Path,
         what: &str,
     ) -> Result<Vec<u8>, DatasetError> {
+        // A FIFO, a device or a link to one (`/dev/zero`) would block or
+        // never end: only regular files are read (links are followed).
+        match fs::metadata(path) {
+            Ok(meta) if !meta.is_file() => {
+                return Err(invalid_file(
+                    path,
+                    format!(
+                        "the {what} is not a regular file ({}): replace it with the image file",
+                        describe_file_type(meta.file_type())
+                    ),
+                ));
+            }
+            _ => {}
+        }
         match fs::read(path) {
             Ok(bytes) => Ok(bytes),
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
@@ -737,14 +793,10 @@ impl Dataset {
 
     fn decode(&self, index: usize, path: &Path, what: &str) -> Result<DynamicImage, DatasetError> {
         let bytes = self.read_frame_file(index, path, what)?;
-        let img = image::ImageReader::new(Cursor::new(bytes))
+        let reader = image::ImageReader::new(Cursor::new(bytes))
             .with_guessed_format()
-            .map_err(io_err(path))?
-            .decode()
-            .map_err(|source| DatasetError::Decode {
-                path: path.to_path_buf(),
-                source,
-            })?;
+            .map_err(io_err(path))?;
+        let img = decode_within_limits(reader, path, what)?;
         let (w, h) = (img.width(), img.height());
         if (w, h) != (self.camera.width(), self.camera.height()) {
             return Err(DatasetError::WrongSize {

@@ -145,6 +145,16 @@ pub fn rgb_from_dynamic(image: DynamicImage) -> RgbImage {
 /// importer's readers, each of which maps the failure to its own error type
 /// with the file name.
 pub(crate) fn decode_label_png(path: &Path) -> Result<LabelImage, LabelPngFailure> {
+    // Only regular files: a FIFO or a device (or a link to one) would block
+    // or never end.
+    if let Ok(meta) = std::fs::metadata(path)
+        && !meta.is_file()
+    {
+        return Err(LabelPngFailure::Open(std::io::Error::new(
+            std::io::ErrorKind::InvalidInput,
+            "is not a regular file (a FIFO, a device or a folder): replace it with the label PNG",
+        )));
+    }
     let reader = ImageReader::open(path)
         .and_then(ImageReader::with_guessed_format)
         .map_err(LabelPngFailure::Open)?;
@@ -152,7 +162,10 @@ pub(crate) fn decode_label_png(path: &Path) -> Result<LabelImage, LabelPngFailur
         Some(ImageFormat::Png) => {}
         other => return Err(LabelPngFailure::NotPng(other)),
     }
-    let image = reader.decode().map_err(LabelPngFailure::Decode)?;
+    let image = crate::limits::decode_image(reader, "label image").map_err(|e| match e {
+        crate::limits::DecodeFailure::Limit(limit) => LabelPngFailure::Shape(limit.to_string()),
+        crate::limits::DecodeFailure::Image(e) => LabelPngFailure::Decode(e),
+    })?;
     let (width, height) = (image.width(), image.height());
     let labels = match image {
         DynamicImage::ImageLuma16(buffer) => buffer.into_raw(),

@@ -541,6 +541,16 @@ fn read_rgb(path: &Path, shot: &Shot, camera: &Camera) -> Result<RgbImage, Conve
         path: path.to_path_buf(),
         reason,
     };
+    // Only regular files: a FIFO or a device (or a link to one) would block
+    // or never end.
+    if let Ok(meta) = std::fs::metadata(path)
+        && !meta.is_file()
+    {
+        return Err(bad(
+            "is not a regular file (a FIFO, a device or a folder): replace it with the image"
+                .into(),
+        ));
+    }
     let reader = match ImageReader::open(path) {
         Ok(r) => r,
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
@@ -551,11 +561,13 @@ fn read_rgb(path: &Path, shot: &Shot, camera: &Camera) -> Result<RgbImage, Conve
         }
         Err(e) => return Err(io(path, "read")(e)),
     };
-    let image = reader
-        .with_guessed_format()
-        .map_err(io(path, "read"))?
-        .decode()
-        .map_err(|e| bad(format!("cannot decode image (truncated or corrupt?): {e}")))?;
+    let reader = reader.with_guessed_format().map_err(io(path, "read"))?;
+    let image = crate::limits::decode_image(reader, "image").map_err(|e| match e {
+        crate::limits::DecodeFailure::Limit(limit) => bad(limit.to_string()),
+        crate::limits::DecodeFailure::Image(e) => {
+            bad(format!("cannot decode image (truncated or corrupt?): {e}"))
+        }
+    })?;
     if (image.width(), image.height()) != (camera.width(), camera.height()) {
         return Err(bad(format!(
             "image is {}x{} but its camera is {}x{}: import the images the reconstruction \

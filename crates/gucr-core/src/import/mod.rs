@@ -331,6 +331,15 @@ impl Choice {
     }
 }
 
+/// `name` is a relative path of plain components (`a.jpg`, `cam0/a.jpg`):
+/// joined to a folder, it stays inside it.
+pub(crate) fn is_contained_relative_path(name: &str) -> bool {
+    use std::path::Component;
+    Path::new(name)
+        .components()
+        .all(|c| matches!(c, Component::Normal(_) | Component::CurDir))
+}
+
 impl Reconstruction {
     /// `(number of shots, number of points)`.
     pub fn sizes(&self) -> (usize, usize) {
@@ -389,6 +398,16 @@ impl Reconstruction {
         for (i, shot) in self.shots.iter().enumerate() {
             if shot.name.is_empty() {
                 return Err(bad(format!("shot {i} has an empty name")));
+            }
+            // Image names are joined to the images and labels folders: a
+            // name that climbs out (`../x.png`) or is absolute would read or
+            // write files outside the folders the user gave.
+            if !is_contained_relative_path(&shot.name) {
+                return Err(bad(format!(
+                    "shot {:?}: an image name must be a relative path inside the images folder \
+                     (no `..`, no leading `/` or drive); rename the image in the reconstruction",
+                    shot.name
+                )));
             }
             if !names.insert(shot.name.as_str()) {
                 return Err(bad(format!("two shots are named {:?}", shot.name)));

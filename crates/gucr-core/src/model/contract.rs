@@ -504,6 +504,17 @@ pub fn check_model(
         }
         (a, b) => a.or(b),
     };
+    if let Some(batch) = static_batch {
+        // Every chunk of images is padded to a fixed batch: bound it before
+        // anything of that size is allocated.
+        crate::limits::NETWORK_BATCH
+            .check(batch as u64, "the network's fixed batch dimension")
+            .map_err(|e| ModelError::ContractMismatch {
+                what: "batch size".into(),
+                contract: format!("at most {} images per run", e.max),
+                model: e.to_string(),
+            })?;
+    }
     Ok(ModelShape { static_batch })
 }
 
@@ -650,6 +661,22 @@ mod tests {
         )
         .unwrap();
         assert_eq!(shape.static_batch, None);
+    }
+
+    #[test]
+    fn a_huge_fixed_batch_is_refused_with_the_limit_that_raises_it() {
+        let c = contract();
+        let err = check_model(
+            &c,
+            &[info("image", &[Some(100_000), Some(3), Some(32), Some(64)])],
+            &[info("head", &[Some(100_000), Some(8), Some(8), Some(16)])],
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(
+            err.contains("100000") && err.contains("GUCR_MAX_NETWORK_BATCH"),
+            "{err}"
+        );
     }
 
     #[test]

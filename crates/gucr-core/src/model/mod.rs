@@ -31,6 +31,7 @@
 pub mod contract;
 #[cfg(feature = "onnx")]
 pub mod map_localiser;
+pub mod onnx_scan;
 pub mod ortlib;
 #[cfg(feature = "onnx")]
 pub mod pipeline;
@@ -223,6 +224,31 @@ fn tensor_info(outlet: &ort::value::Outlet) -> TensorInfo {
     }
 }
 
+/// Refuses a model that keeps tensor data in other files ([`onnx_scan`]):
+/// ONNX Runtime would read whatever file the model names.
+#[cfg(feature = "onnx")]
+fn refuse_external_data(onnx: &[u8], source_name: &str) -> Result<(), ModelError> {
+    let invalid = |reason: String| ModelError::InvalidModel {
+        source_name: source_name.to_owned(),
+        reason,
+    };
+    let external = onnx_scan::external_tensors(onnx)
+        .map_err(|e| invalid(format!("not a well-formed ONNX protobuf: {}", e.0)))?;
+    if let Some(t) = external.first() {
+        return Err(invalid(format!(
+            "{} tensor(s) keep their data in other files (the first, `{}`, in {}); gucr never \
+             lets a model read files it names, a map's network must hold its weights: export \
+             it without external data (onnx.save(..., save_as_external_data=False))",
+            external.len(),
+            t.name,
+            t.location
+                .as_deref()
+                .map_or_else(|| "an unnamed file".to_owned(), |l| format!("{l:?}"))
+        )));
+    }
+    Ok(())
+}
+
 #[cfg(feature = "onnx")]
 impl Network {
     /// Loads a network from ONNX bytes (as the map embeds them) and checks it
@@ -257,6 +283,7 @@ impl Network {
         source_name: String,
     ) -> Result<Self, ModelError> {
         contract.validate()?;
+        refuse_external_data(onnx, &source_name)?;
         let runtime = runtime()?;
         let mut builder = Session::builder(&runtime.environment)
             .map_err(runtime_error("create a session builder"))?;

@@ -4,9 +4,12 @@
 //! first of:
 //! 1. `ORT_DYLIB_PATH`: the library file, or a folder holding it. When set,
 //!    it wins: a wrong value is an error, not a reason to look elsewhere.
-//! 2. The project's virtual environment: from the current directory and from
-//!    the executable's directory upwards, the first
+//! 2. The project's virtual environment: from the executable's own folder
+//!    upwards, then from the source tree the binary was built in (an
+//!    absolute path fixed at build time), the first
 //!    `.venv/lib/python3*/site-packages/onnxruntime/capi/libonnxruntime.so*`.
+//!    Never the current directory: running gucr inside a downloaded folder
+//!    must not load a library that folder holds.
 //! 3. The Python `onnxruntime` package: `python3` (then `python`) is asked
 //!    where the package lives with `importlib.util.find_spec`, which does not
 //!    import it, and its `capi/` folder is searched.
@@ -77,7 +80,7 @@ pub enum LibraryError {
 pub enum LibrarySource {
     /// The `ORT_DYLIB_PATH` environment variable.
     EnvVar,
-    /// A `.venv` folder above the current directory or the executable.
+    /// A `.venv` folder above the executable or in the tree gucr was built in.
     ProjectVenv,
     /// The Python `onnxruntime` package on `python3`'s path.
     PythonPackage,
@@ -182,24 +185,36 @@ const FIND_SPEC: &str = "import importlib.util as u\n\
 s = u.find_spec('onnxruntime')\n\
 print(s.submodule_search_locations[0] if s and s.submodule_search_locations else '')";
 
+/// The workspace gucr-core was compiled in (absolute, fixed at build time):
+/// `make setup` puts ONNX Runtime into its `.venv`.
+fn build_tree() -> PathBuf {
+    let manifest = Path::new(env!("CARGO_MANIFEST_DIR"));
+    manifest
+        .parent()
+        .and_then(Path::parent)
+        .unwrap_or(manifest)
+        .to_path_buf()
+}
+
 fn absolute(path: &Path) -> PathBuf {
     std::fs::canonicalize(path).unwrap_or_else(|_| path.to_path_buf())
 }
 
 impl LibrarySearch {
-    /// The search a user's process does: `ORT_DYLIB_PATH`, the current
-    /// directory and the executable's directory, `python3` then `python`.
+    /// The search a user's process does: `ORT_DYLIB_PATH`, the
+    /// executable's own folder (links resolved) and the source tree gucr was
+    /// built in, `python3` then `python`. The current directory is not
+    /// searched: it may be a folder the user downloaded.
     pub fn from_process() -> Self {
         let mut start_dirs = Vec::new();
-        if let Ok(cwd) = std::env::current_dir() {
-            start_dirs.push(cwd);
-        }
         if let Some(dir) = std::env::current_exe()
             .ok()
+            .map(|e| absolute(&e))
             .and_then(|e| e.parent().map(Path::to_path_buf))
         {
             start_dirs.push(dir);
         }
+        start_dirs.push(build_tree());
         Self {
             env_value: std::env::var_os(ENV_VAR),
             start_dirs,

@@ -40,19 +40,31 @@ pub fn decode_image(bytes: &[u8], name: &str) -> Result<RgbImage, ModelError> {
             ),
         });
     }
-    let image = reader.decode().map_err(|e| ModelError::ImageDecode {
+    let image = crate::limits::decode_image(reader, name).map_err(|e| ModelError::ImageDecode {
         name: name.to_owned(),
         reason: e.to_string(),
     })?;
     Ok(image.into_rgb8())
 }
 
-/// Reads and decodes an image file ([`decode_image`]).
+/// Reads and decodes an image file ([`decode_image`]). Only a regular file
+/// is read (a FIFO, a device or a link to one would block or never end),
+/// and only up to [`crate::limits::IMAGE_FILE_BYTES`].
 pub fn read_image(path: &Path) -> Result<RgbImage, ModelError> {
-    let bytes = std::fs::read(path).map_err(|e| ModelError::ImageRead {
+    let bad = |reason: String| ModelError::ImageRead {
         path: path.to_path_buf(),
-        reason: e.to_string(),
-    })?;
+        reason,
+    };
+    let meta = std::fs::metadata(path).map_err(|e| bad(e.to_string()))?;
+    if !meta.is_file() {
+        return Err(bad(
+            "not a regular file (a FIFO, a device or a folder); replace it with the image".into(),
+        ));
+    }
+    crate::limits::IMAGE_FILE_BYTES
+        .check(meta.len(), "image file")
+        .map_err(|e| bad(e.to_string()))?;
+    let bytes = std::fs::read(path).map_err(|e| bad(e.to_string()))?;
     decode_image(&bytes, &path.display().to_string())
 }
 

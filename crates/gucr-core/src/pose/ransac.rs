@@ -153,6 +153,12 @@ impl RansacOptions {
         if self.max_iterations == 0 {
             return bad("max_iterations", "must be at least 1".into());
         }
+        if let Err(e) = crate::limits::RANSAC_ITERATIONS.check(
+            u64::try_from(self.max_iterations).unwrap_or(u64::MAX),
+            "max_iterations",
+        ) {
+            return bad("max_iterations", e.to_string());
+        }
         if self.min_iterations > self.max_iterations {
             return bad(
                 "min_iterations",

@@ -5,21 +5,39 @@ use std::collections::{BTreeMap, HashSet};
 use std::fs::{self, File, OpenOptions};
 use std::io::Write;
 use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
 
 use super::read::read_records;
 use super::{
-    POINTS_PARTIAL, POSES_JSONL, QueryPoints, QueryRecord, RUN_JSON, ResultsError, RunManifest,
-    io_error,
+    METRICS_JSON, POINTS_PARTIAL, POINTS_PLY, POSES_JSONL, POSES_TUM, QueryPoints, QueryRecord,
+    RUN_JSON, ResultsError, RunManifest, io_error,
 };
 
 /// The journal of a batch in progress: `poses.jsonl` and `points.partial`
 /// opened for appending.
+///
+/// Durability is by group commit: each query's chunk and line are written
+/// at once (a killed process loses nothing written: the page cache holds
+/// it), and both files are synced to the disk every
+/// [`SYNC_EVERY_QUERIES`] queries or [`SYNC_EVERY`], whichever comes first,
+/// and when the journal is [`sync`](Self::sync)ed or dropped. A machine that
+/// loses power can lose the queries since the last sync, never more, and
+/// `--resume` redoes exactly those: a line whose point chunk is missing is
+/// dropped with its chunk, a torn line or chunk is cut off. Two `fdatasync`
+/// calls per query were the largest cost of the output stage.
 pub struct Journal {
     jsonl: File,
     points: File,
     jsonl_path: PathBuf,
     points_path: PathBuf,
+    unsynced: usize,
+    last_sync: Instant,
 }
+
+/// Queries between syncs of the journal (at most).
+pub const SYNC_EVERY_QUERIES: usize = 64;
+/// Time between syncs of the journal (at most, while queries arrive).
+pub const SYNC_EVERY: Duration = Duration::from_millis(500);
 
 impl Journal {
     /// Opens the journal in `out`. Without `resume`, starts a new batch
@@ -72,6 +90,22 @@ impl Journal {
                     what: "the run manifest",
                     source,
                 })?;
+            // A fresh run: the summaries of an older run in this folder go
+            // first, so that a run killed before its end never leaves them
+            // beside its shorter journal.
+            for stale in [METRICS_JSON, POSES_TUM, POINTS_PLY] {
+                let p = out.join(stale);
+                match fs::remove_file(&p) {
+                    Ok(()) => {}
+                    Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+                    Err(e) => {
+                        return Err(io_error(format!(
+                            "cannot remove the older run's {}",
+                            p.display()
+                        ))(e));
+                    }
+                }
+            }
             write_atomic(&out.join(RUN_JSON), text.as_bytes())?;
             for p in [&jsonl_path, &points_path] {
                 truncate(p, 0)?;
@@ -93,12 +127,35 @@ impl Journal {
                 points: open(&points_path)?,
                 jsonl_path,
                 points_path,
+                unsynced: 0,
+                last_sync: Instant::now(),
             },
             done,
         ))
     }
 
-    /// Appends one finished query: its points, then its line, each synced.
+    /// Syncs both files to the disk: every query appended so far survives a
+    /// power loss.
+    pub fn sync(&mut self) -> Result<(), ResultsError> {
+        if self.unsynced == 0 {
+            return Ok(());
+        }
+        // The chunks first: a line whose chunk is on the disk is complete.
+        self.points.sync_data().map_err(io_error(format!(
+            "cannot sync {}",
+            self.points_path.display()
+        )))?;
+        self.jsonl.sync_data().map_err(io_error(format!(
+            "cannot sync {}",
+            self.jsonl_path.display()
+        )))?;
+        self.unsynced = 0;
+        self.last_sync = Instant::now();
+        Ok(())
+    }
+
+    /// Appends one finished query: its points, then its line (synced by group
+    /// commit, see [`Journal`]).
     /// Returns the record as read back from its line, so that the summary
     /// of a batch is the same whether it ran in one go or was resumed (a
     /// pose read from JSON differs from the computed one in the last bits).
@@ -109,7 +166,6 @@ impl Journal {
     ) -> Result<QueryRecord, ResultsError> {
         self.points
             .write_all(&points.chunk(record.index))
-            .and_then(|()| self.points.sync_data())
             .map_err(io_error(format!(
                 "cannot append to {}",
                 self.points_path.display()
@@ -121,11 +177,14 @@ impl Journal {
         line.push('\n');
         self.jsonl
             .write_all(line.as_bytes())
-            .and_then(|()| self.jsonl.sync_data())
             .map_err(io_error(format!(
                 "cannot append to {}",
                 self.jsonl_path.display()
             )))?;
+        self.unsynced += 1;
+        if self.unsynced >= SYNC_EVERY_QUERIES || self.last_sync.elapsed() >= SYNC_EVERY {
+            self.sync()?;
+        }
         line.pop();
         QueryRecord::from_line(&line).map_err(|reason| ResultsError::BadRecord {
             path: self.jsonl_path.clone(),
@@ -136,6 +195,13 @@ impl Journal {
 }
 
 /// Cuts `path` to `len` bytes (creating it when absent).
+impl Drop for Journal {
+    fn drop(&mut self) {
+        // Best effort: an error here has no one to go to; `sync` reports it.
+        let _ = self.sync();
+    }
+}
+
 pub(crate) fn truncate(path: &Path, len: u64) -> Result<(), ResultsError> {
     let f = OpenOptions::new()
         .create(true)

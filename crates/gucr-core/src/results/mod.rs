@@ -27,7 +27,7 @@ use std::path::PathBuf;
 
 use thiserror::Error;
 
-pub use journal::{Journal, partial_path, write_atomic};
+pub use journal::{Journal, SYNC_EVERY, SYNC_EVERY_QUERIES, partial_path, write_atomic};
 pub use manifest::RunManifest;
 pub use metrics::{LabelAlignSummary, MetricsFile, QueryInfo, compute_metrics, median_stages};
 pub use points::QueryPoints;

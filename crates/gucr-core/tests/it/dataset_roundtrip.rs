@@ -520,3 +520,65 @@ fn check_a_dataset_folder() {
         1e3 * loaded / ds.len().max(1) as f64
     );
 }
+
+#[test]
+fn fifos_devices_and_folders_in_place_of_frames_are_refused_without_blocking() {
+    let (dir, _) = fresh("not-a-file");
+    let ds = Dataset::open(&dir).unwrap();
+    let (rgb, labels, depth) = (ds.rgb_path(1), ds.labels_path(1), ds.depth_path(1));
+    for path in [&rgb, &labels] {
+        std::fs::remove_file(path).unwrap();
+    }
+    // A FIFO with no writer would block a read forever.
+    let status = std::process::Command::new("mkfifo")
+        .arg(&rgb)
+        .status()
+        .unwrap();
+    assert!(status.success());
+    // A link to /dev/zero would never end.
+    std::fs::remove_file(&depth).unwrap();
+    std::os::unix::fs::symlink("/dev/zero", &depth).unwrap();
+    std::fs::create_dir(&labels).unwrap();
+    for (err, path, kind) in [
+        (ds.load_rgb(1).unwrap_err(), &rgb, "a FIFO"),
+        (ds.load_depth(1).unwrap_err(), &depth, "a device"),
+    ] {
+        names_file(&err, path);
+        let text = err.to_string();
+        assert!(
+            text.contains("not a regular file") && text.contains(kind),
+            "{text}"
+        );
+    }
+    let err = ds.load_labels(1).unwrap_err();
+    names_file(&err, &labels);
+    assert!(err.to_string().contains("not a regular file"), "{err}");
+    // The other frame is untouched.
+    ds.load_rgb(0).unwrap();
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn an_extreme_image_or_camera_is_refused_by_the_resource_policy() {
+    let (dir, _) = fresh("extreme");
+    let ds = Dataset::open(&dir).unwrap();
+    // 1 x 40,000 pixels: a few hundred bytes on disk.
+    image::GrayImage::new(1, 40_000)
+        .save(ds.rgb_path(1))
+        .unwrap();
+    let err = ds.load_rgb(1).unwrap_err();
+    names_file(&err, &ds.rgb_path(1));
+    assert!(err.to_string().contains("GUCR_MAX_IMAGE_SIDE"), "{err}");
+    // A camera.json 4e9 pixels wide is refused on open, before any bearing
+    // table of its size exists.
+    let camera = dir.join("camera.json");
+    let text = std::fs::read_to_string(&camera).unwrap();
+    let mut value = serde_json::from_str::<serde_json::Value>(&text).unwrap();
+    let obj = value.as_object_mut().expect("camera.json is an object");
+    obj.insert("width".into(), 4_000_000_000u64.into());
+    std::fs::write(&camera, value.to_string()).unwrap();
+    let err = Dataset::open(&dir).unwrap_err();
+    names_file(&err, &camera);
+    assert!(err.to_string().contains("GUCR_MAX_IMAGE_"), "{err}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}

@@ -507,3 +507,28 @@ fn writers_refuse_invalid_reconstructions() {
     r.points[3].position.x = f64::NAN;
     assert!(message(&r.validate().unwrap_err()).contains("point 3"));
 }
+
+#[test]
+fn image_names_that_climb_out_of_the_images_folder_are_refused() {
+    for name in [
+        "../../outside/secret.png",
+        "/etc/passwd",
+        "cam0/../../x.jpg",
+        "..",
+    ] {
+        let mut r = random_reconstruction(5, Keypoints::WithUnmatched);
+        r.shots[1].name = name.into();
+        let err = r.validate().expect_err(name);
+        let text = message(&err);
+        assert!(
+            text.contains(&format!("{name:?}")) && text.contains("relative path inside"),
+            "{name}: {text}"
+        );
+    }
+    // Subfolders and ./ stay inside and are accepted.
+    for name in ["cam0/frame.jpg", "./frame.jpg"] {
+        let mut r = random_reconstruction(5, Keypoints::WithUnmatched);
+        r.shots[1].name = name.into();
+        r.validate().unwrap();
+    }
+}

@@ -744,6 +744,11 @@ fn a_ransac_section_of_the_wrong_type_or_range_is_named() {
     for (name, ransac) in [
         ("type", json!({"threshold_deg": "wide"})),
         ("range", json!({"threshold_deg": 0.22, "max_iterations": 0})),
+        // A hang: 1e15 iterations and no adaptive stop.
+        (
+            "hang",
+            json!({"threshold_deg": 0.22, "max_iterations": 1_000_000_000_000_000u64, "adaptive": false}),
+        ),
     ] {
         let map = GMap::builder(&p.labels, camera(), &p.stats)
             .ransac(ransac)
@@ -758,5 +763,8 @@ fn a_ransac_section_of_the_wrong_type_or_range_is_named() {
             "{msg}"
         );
         assert!(msg.contains(&path.display().to_string()), "{msg}");
+        if name == "hang" {
+            assert!(msg.contains("GUCR_MAX_RANSAC_ITERATIONS"), "{msg}");
+        }
     }
 }

@@ -307,3 +307,36 @@ fn a_fixed_batch_model_runs_any_number_of_images() {
     .unwrap_err();
     assert!(err.to_string().contains("channels"), "{err}");
 }
+
+#[test]
+fn a_model_that_names_an_external_data_file_is_refused_before_onnx_runtime_reads_it() {
+    // Protobuf merges repeated fields of concatenated messages: appending a
+    // ModelProto whose graph holds one more initializer, with its data in
+    // `../../etc/passwd`, gives the fixture that initializer.
+    fn field(number: u8, body: &[u8]) -> Vec<u8> {
+        assert!(body.len() < 128 && number < 16);
+        let mut out = vec![number << 3 | 2, body.len() as u8];
+        out.extend_from_slice(body);
+        out
+    }
+    let mut entry = field(1, b"location");
+    entry.extend(field(2, b"../../etc/passwd"));
+    let mut tensor = field(8, b"stolen");
+    tensor.extend(field(13, &entry));
+    tensor.extend([14 << 3, 1]); // data_location: EXTERNAL
+    let mut bytes = std::fs::read(fixtures().join("conv1x1.onnx")).unwrap();
+    bytes.extend(field(7, &field(5, &tensor)));
+    let err = Network::from_bytes(
+        &bytes,
+        "shared.gmap",
+        contract("conv1x1"),
+        &NetworkOptions::default(),
+    )
+    .unwrap_err();
+    let text = err.to_string();
+    assert!(matches!(err, ModelError::InvalidModel { .. }), "{err:?}");
+    assert!(
+        text.contains("shared.gmap") && text.contains("`stolen`") && text.contains("etc/passwd"),
+        "{text}"
+    );
+}

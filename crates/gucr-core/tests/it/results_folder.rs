@@ -11,8 +11,8 @@ use gucr_core::metrics::SceneCoordCounts;
 use gucr_core::nalgebra::{Rotation3, Vector3};
 use gucr_core::pose::Quality;
 use gucr_core::results::{
-    Journal, POSES_JSONL, QueryPoints, QueryRecord, Results, ResultsError, RunManifest, Timing,
-    parse_records, read_points, read_records,
+    Journal, METRICS_JSON, POINTS_PLY, POSES_JSONL, POSES_TUM, QueryPoints, QueryRecord, Results,
+    ResultsError, RunManifest, Timing, parse_records, read_points, read_records,
 };
 
 fn temp_dir(name: &str) -> PathBuf {
@@ -254,4 +254,25 @@ fn a_results_folder_of_gucr_0_1_0_still_reads() {
         (median - recorded).abs() < 1e-9,
         "{median} against {recorded}"
     );
+}
+
+#[test]
+fn a_fresh_run_clears_an_older_runs_summaries_and_a_resume_keeps_them() {
+    let dir = temp_dir("fresh");
+    let m = manifest();
+    let summaries = [METRICS_JSON, POSES_TUM, POINTS_PLY];
+    let (_, _) = Journal::open(&dir, &m, false).expect("a first run");
+    for s in summaries {
+        std::fs::write(dir.join(s), b"the first run's summary").expect("written");
+    }
+    // A resumed run keeps them (it rewrites them at its end)...
+    let (_, _) = Journal::open(&dir, &m, true).expect("resumed");
+    assert!(summaries.iter().all(|s| dir.join(s).exists()));
+    // ...a fresh one removes them before it writes its first record, so
+    // that a fresh run killed early never leaves them beside its journal.
+    let (_, done) = Journal::open(&dir, &m, false).expect("a fresh run");
+    assert!(done.is_empty());
+    for s in summaries {
+        assert!(!dir.join(s).exists(), "{s} of the older run is still there");
+    }
 }

@@ -1,6 +1,7 @@
 //! The web build's native parts: scenes from bytes (what the page fetches)
 //! and `gucr view --serve`'s HTTP server.
 
+use std::fmt::Write as _;
 use std::io::{Read, Write};
 use std::net::TcpStream;
 use std::path::Path;
@@ -219,4 +220,131 @@ fn serve_without_a_web_build_says_how_to_build_it() {
         "no ground truth given"
     );
     assert_eq!(route(&site, "/data/scene.json"), Some(Routed::SceneJson));
+}
+
+/// Sends raw bytes and returns the status line (the server closes after it).
+fn raw(port: u16, request: &[u8]) -> String {
+    let mut s = TcpStream::connect(("127.0.0.1", port)).expect("connects");
+    // The server may answer and close before it has read everything.
+    let _ = s.write_all(request);
+    let mut answer = Vec::new();
+    let _ = s.read_to_end(&mut answer);
+    String::from_utf8_lossy(&answer)
+        .lines()
+        .next()
+        .unwrap_or("")
+        .to_owned()
+}
+
+#[test]
+fn serve_refuses_links_out_of_its_roots_oversized_requests_and_foreign_hosts() {
+    let dir = fixture::temp_dir("web-hostile");
+    let map = fixture::write_map(&dir);
+    let results = fixture::write_results(&dir, true);
+    // A results file that links out of the served folders.
+    let secret = dir.join("secret.txt");
+    std::fs::write(&secret, b"not for the browser").unwrap();
+    std::os::unix::fs::symlink(&secret, results.join("leak.json")).unwrap();
+    std::os::unix::fs::symlink("/etc/passwd", results.join("passwd.txt")).unwrap();
+    let server = Server::bind(ServeOptions {
+        web_dir: web_dir(&dir),
+        map,
+        results: Some(results.clone()),
+        gt: None,
+        database: None,
+        port: 0,
+    })
+    .expect("binds");
+    let port = server.port();
+    std::thread::spawn(move || server.run());
+    for path in ["/data/results/leak.json", "/data/results/passwd.txt"] {
+        let (head, body) = get(port, path);
+        assert!(head.starts_with("HTTP/1.1 404"), "{path}: {head}");
+        assert!(!String::from_utf8_lossy(&body).contains("root:"), "{path}");
+    }
+    // A file inside the roots is still served.
+    let (head, _) = get(port, "/data/results/poses.jsonl");
+    assert!(head.starts_with("HTTP/1.1 200"), "{head}");
+    // A request line of 200 KB is cut at the limit, not buffered.
+    let long = format!(
+        "GET /{} HTTP/1.1\r\nHost: 127.0.0.1\r\n\r\n",
+        "a".repeat(200_000)
+    );
+    assert!(raw(port, long.as_bytes()).starts_with("HTTP/1.1 414"));
+    // Too many headers.
+    let mut many = String::from("GET / HTTP/1.1\r\nHost: 127.0.0.1\r\n");
+    for i in 0..200 {
+        writeln!(many, "X-{i}: y\r").expect("a String takes it");
+    }
+    many.push_str("\r\n");
+    assert!(raw(port, many.as_bytes()).starts_with("HTTP/1.1 431"));
+    // DNS rebinding: a page of another site that resolves to 127.0.0.1.
+    for host in ["evil.example", "evil.example:80", "127.0.0.1:1"] {
+        let status = raw(
+            port,
+            format!("GET / HTTP/1.1\r\nHost: {host}\r\n\r\n").as_bytes(),
+        );
+        assert!(status.starts_with("HTTP/1.1 421"), "{host}: {status}");
+    }
+    assert!(raw(port, b"GET / HTTP/1.1\r\n\r\n").starts_with("HTTP/1.1 421"));
+    for host in [
+        format!("127.0.0.1:{port}"),
+        format!("localhost:{port}"),
+        "localhost".into(),
+    ] {
+        let status = raw(
+            port,
+            format!("GET / HTTP/1.1\r\nHost: {host}\r\n\r\n").as_bytes(),
+        );
+        assert!(status.starts_with("HTTP/1.1 200"), "{host}: {status}");
+    }
+}
+
+#[test]
+#[allow(clippy::disallowed_methods)] // polls a server thread: no event to wait on
+fn serve_caps_concurrent_connections() {
+    use gucr_view::serve::MAX_CONNECTIONS;
+    let dir = fixture::temp_dir("web-connections");
+    let server = Server::bind(ServeOptions {
+        web_dir: web_dir(&dir),
+        map: fixture::write_map(&dir),
+        results: None,
+        gt: None,
+        database: None,
+        port: 0,
+    })
+    .expect("binds");
+    let port = server.port();
+    std::thread::spawn(move || server.run());
+    // Idle connections hold their threads until the read timeout; past the
+    // cap the next one is answered 503 at once.
+    let idle: Vec<TcpStream> = (0..MAX_CONNECTIONS)
+        .map(|_| TcpStream::connect(("127.0.0.1", port)).expect("connects"))
+        .collect();
+    // Once the server has accepted them all (polled: a loaded machine may
+    // take a moment), the next connection is refused.
+    let mut refused = false;
+    for _ in 0..100 {
+        std::thread::sleep(std::time::Duration::from_millis(50));
+        if raw(port, b"GET / HTTP/1.1\r\nHost: 127.0.0.1\r\n\r\n").starts_with("HTTP/1.1 503") {
+            refused = true;
+            break;
+        }
+    }
+    assert!(
+        refused,
+        "connection {} past the cap is answered 503",
+        MAX_CONNECTIONS + 1
+    );
+    drop(idle);
+    // Once they are gone, requests are served again.
+    let mut served = false;
+    for _ in 0..50 {
+        std::thread::sleep(std::time::Duration::from_millis(100));
+        if raw(port, b"GET / HTTP/1.1\r\nHost: 127.0.0.1\r\n\r\n").starts_with("HTTP/1.1 200") {
+            served = true;
+            break;
+        }
+    }
+    assert!(served, "connections freed by closed clients are reused");
 }

@@ -3,12 +3,12 @@
 //! from the map and the flags, and the summary files at the end
 //! ([`conclude`]).
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Instant;
 
-use anyhow::{Context, Result};
+use anyhow::{Context, Result, bail};
 use gucr_core::Camera;
 use gucr_core::label_align::{LabelAlignOptions, refine_localised};
 use gucr_core::localise::{LocaliseOptions, Localised};
@@ -17,7 +17,7 @@ use gucr_core::model::MapLocaliser;
 use gucr_core::pose::{AbsolutePoseOptions, RansacOptions};
 use gucr_core::results::{
     Journal, LabelAlignSummary, MetricsFile, POINTS_PLY, QueryInfo, QueryPoints, QueryRecord,
-    RunManifest, compute_metrics, median_stages,
+    RUN_JSON, RunManifest, compute_metrics, median_stages,
 };
 use indicatif::{ProgressBar, ProgressStyle};
 
@@ -25,14 +25,54 @@ use crate::cli::LocaliseArgs;
 use crate::cmd::Outcome;
 use crate::outputs::{Extras, finalise};
 
-/// The output folder (required for a batch).
-pub(super) fn out_dir(args: &LocaliseArgs) -> Result<&Path> {
-    args.out.as_deref().with_context(|| {
-        format!(
-            "{} is a folder: localising a batch needs --out DIR for poses.jsonl, poses.tum and metrics.json",
-            args.queries.display()
+/// The output folder of a batch: `--out`, else [`default_out`]. The
+/// default folder is refused when it holds an older run, unless `--resume`
+/// (continue it) or `--overwrite` (replace it) says what to do; an explicit
+/// `--out` is replaced by a fresh run, as scripts expect.
+pub(super) fn out_dir(args: &LocaliseArgs) -> Result<PathBuf> {
+    if let Some(out) = &args.out {
+        return Ok(out.clone());
+    }
+    let out = default_out(&args.queries, &args.map)?;
+    if out.join(RUN_JSON).exists() && !args.resume && !args.overwrite {
+        bail!(
+            "{} holds an older run of these queries with this map: pass --resume to continue it, \
+             --overwrite to replace it, or --out DIR for another folder",
+            out.display()
+        );
+    }
+    if !args.quiet {
+        eprintln!(
+            "results: {} (--out DIR to choose another folder)",
+            out.display()
+        );
+    }
+    Ok(out)
+}
+
+/// The default output folder of `gucr localise --map MAP QUERIES`:
+/// `gucr-<queries>-<map>` in the current directory, or beside the query
+/// folder when the current directory lies inside it (results never go
+/// inside the queries, where they would be taken for query images).
+pub(super) fn default_out(queries: &Path, map: &Path) -> Result<PathBuf> {
+    let queries_abs = queries
+        .canonicalize()
+        .with_context(|| format!("cannot open the query folder {}", queries.display()))?;
+    let name_of = |p: &Path| {
+        p.file_stem().map_or_else(
+            || "queries".to_owned(),
+            |s| s.to_string_lossy().into_owned(),
         )
-    })
+    };
+    let map_abs = map.canonicalize().unwrap_or_else(|_| map.to_path_buf());
+    let name = format!("gucr-{}-{}", name_of(&queries_abs), name_of(&map_abs));
+    let cwd = std::env::current_dir().context("cannot read the current directory")?;
+    let cwd_abs = cwd.canonicalize().unwrap_or(cwd);
+    if cwd_abs.starts_with(&queries_abs) {
+        let parent = queries_abs.parent().unwrap_or(&queries_abs);
+        return Ok(parent.join(name));
+    }
+    Ok(PathBuf::from(name))
 }
 
 /// The pose refinement of a run: `--refine`, else the map's default
@@ -222,6 +262,11 @@ impl Batch {
     pub(super) fn end(self) -> Result<(Vec<QueryRecord>, Option<f64>)> {
         let elapsed = self.started.elapsed().as_secs_f64();
         self.progress.finish_and_clear();
+        let synced = self
+            .journal
+            .into_inner()
+            .unwrap_or_else(std::sync::PoisonError::into_inner)
+            .sync();
         if let Some(e) = self
             .error
             .into_inner()
@@ -229,6 +274,7 @@ impl Batch {
         {
             return Err(e);
         }
+        synced?;
         let rate = (!self.todo.is_empty()).then(|| self.todo.len() as f64 / elapsed.max(1e-9));
         let records = self
             .records
@@ -322,7 +368,14 @@ pub(super) fn localise_options(
         } else {
             Some(args.max_correspondences)
         },
+        min_consensus_over_chance: args.min_consensus_over_chance,
     };
+    if !(args.min_consensus_over_chance.is_finite() && args.min_consensus_over_chance >= 0.0) {
+        anyhow::bail!(
+            "--min-consensus-over-chance {}: must be 0 (off) or a positive ratio such as 2",
+            args.min_consensus_over_chance
+        );
+    }
     Ok((ransac, options))
 }
 

@@ -85,7 +85,10 @@ fn open_queries(dir: &Path, gt: Option<&Path>) -> Result<Queries> {
                 .extension()
                 .and_then(|e| e.to_str())
                 .map(str::to_ascii_lowercase);
-            if path.is_file() && ext.is_some_and(|e| IMAGE_EXTENSIONS.contains(&e.as_str())) {
+            // Every entry named as an image is a query, even one that is not
+            // a regular file (a FIFO, a link to a device, a folder): it gets
+            // its own error line instead of vanishing from the batch.
+            if ext.is_some_and(|e| IMAGE_EXTENSIONS.contains(&e.as_str())) {
                 let name = path
                     .file_stem()
                     .map_or_else(String::new, |s| s.to_string_lossy().into_owned());
@@ -425,7 +428,7 @@ pub(super) fn run(args: &LocaliseArgs) -> Result<Outcome> {
         points_per_query: args.points_per_query,
         localiser: &localiser,
     };
-    let batch = Batch::start(out_dir, &manifest, args)?;
+    let batch = Batch::start(&out_dir, &manifest, args)?;
     run_pipeline(
         &batch,
         &queries,
@@ -439,7 +442,7 @@ pub(super) fn run(args: &LocaliseArgs) -> Result<Outcome> {
     conclude(
         "network",
         args,
-        out_dir,
+        &out_dir,
         records,
         rate,
         &infos,

@@ -126,7 +126,7 @@ pub(super) fn run(args: &LocaliseArgs) -> Result<Outcome> {
             truth: Some(dataset.frames()[i].camera_from_world),
         })
         .collect();
-    let batch = Batch::start(out, &manifest, args)?;
+    let batch = Batch::start(&out, &manifest, args)?;
     let view = MapView {
         table: &table,
         cuboids: &cuboids,
@@ -155,7 +155,7 @@ pub(super) fn run(args: &LocaliseArgs) -> Result<Outcome> {
     conclude(
         "oracle",
         args,
-        out,
+        &out,
         records,
         rate,
         &infos,
