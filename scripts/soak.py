@@ -19,7 +19,7 @@ random moments and resumed with `--resume` after each kill. It checks:
 Blank frames (all black, all white) decode; what gucr answers for them is
 printed, not checked: the "not localised" verdict is still open (issue 13).
 
-    python3 scripts/soak.py [--queries 1000] [--kills 3] [--max-rss-mb 1500]
+    python3 scripts/soak.py [--queries 1000] [--kills 3] [--max-rss-mb 400]
 """
 
 from __future__ import annotations
@@ -152,24 +152,30 @@ def main() -> int:
     p.add_argument("--queries", type=int, default=1000)
     p.add_argument("--hostile", type=float, default=0.1, help="fraction of hostile files")
     p.add_argument("--kills", type=int, default=3)
-    p.add_argument("--max-rss-mb", type=float, default=1500.0)
+    p.add_argument("--max-rss-mb", type=float, default=400.0)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--city", help="a gucr synth output whose query images to use (default: render one)")
     args = p.parse_args()
     rng = random.Random(args.seed)
     work = Path(args.work)
     n_hostile = round(args.queries * args.hostile)
     n_good = args.queries - n_hostile
-    city = work / "city"
-    track = city / "queries" / "track"
-    if not (track / "dataset.json").is_file() or len(list((track / "images").glob("*"))) < n_good:
+    city = Path(args.city) if args.city else work / "city"
+    sets = ("track", "missing", "othercam", "yaw")
+    images = sorted(p for s in sets for p in (city / "queries" / s / "images").glob("*.png"))
+    if len(images) < n_good:
+        if args.city:
+            sys.exit(f"soak: {city} has {len(images)} query images, {n_good} needed")
         shutil.rmtree(city, ignore_errors=True)
-        print(f"soak: rendering {n_good} query panoramas of the demo city (seed 7)", flush=True)
+        per_set = -(-n_good // len(sets))
+        print(f"soak: rendering {per_set} panoramas per query set of the demo city (seed 7)", flush=True)
         subprocess.run(
             [args.gucr, "synth", "--preset", "small", "--seed", "7", "--out", str(city),
-             "--database-frames", "4", "--query-frames", str(n_good), "--quiet"],
+             "--database-frames", "4", "--query-frames", str(per_set), "--quiet"],
             check=True,
         )
-    images = sorted((track / "images").iterdir())[:n_good]
+        images = sorted(p for s in sets for p in (city / "queries" / s / "images").glob("*.png"))
+    images = images[:n_good]
     queries = work / "queries"
     shutil.rmtree(queries, ignore_errors=True)
     queries.mkdir(parents=True)

@@ -108,3 +108,15 @@ def test_pose_algebra() -> None:
     assert pose.to_dict()["translation"] == pytest.approx(list(t))
     with pytest.raises(ValueError, match="non-zero"):
         gucr.Pose.from_quaternion([0, 0, 0, 0], t)
+
+
+def test_a_camera_too_large_to_allocate_is_refused_not_aborted() -> None:
+    # 60000 x 30000 bearings are 43 GB: the resource policy refuses the
+    # camera before bearing_image could abort the interpreter.
+    with pytest.raises(gucr.GeometryError, match="GUCR_MAX_IMAGE_SIDE"):
+        gucr.Camera.equirectangular(60000, 30000)
+    with pytest.raises(gucr.GeometryError, match="GUCR_MAX_IMAGE_PIXELS"):
+        gucr.Camera.equirectangular(30000, 15000)
+    with pytest.raises(gucr.GeometryError, match="GUCR_MAX_IMAGE_SIDE"):
+        gucr.Camera.pinhole(1, 4_000_000_000, 1.0, 1.0, 0.5, 0.5)
+    assert gucr.Camera.equirectangular(16384, 8192).width == 16384
