@@ -114,7 +114,7 @@ def test_a_bad_query_is_reported_and_the_batch_goes_on(gucr, city, tmp_path):
     labels[3].write_bytes(b"not a png")
     out = tmp_path / "O"
     run(gucr, "localise", "--oracle", "--map", city / "city.gmap", queries, "--out", out,
-        "--quiet", expect=2)
+        "--quiet", expect=3)
     lines = [json.loads(l) for l in (out / "poses.jsonl").read_text().splitlines()]
     failed = [l for l in lines if l["status"] != "ok"]
     assert len(lines) == 12 and len(failed) == 1

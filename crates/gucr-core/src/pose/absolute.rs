@@ -406,6 +406,26 @@ fn validate(
     Ok(unit)
 }
 
+/// Refuses bearings that all lie within the inlier threshold of one
+/// direction: every pose that puts the points far enough along it "fits"
+/// them all, so any answer would be arbitrary (a query whose every bearing is
+/// the same came out "ok" before, with a position sigma of 1e8 m).
+fn check_bearing_spread(unit: &[Vector3<f64>], threshold_deg: f64) -> Result<(), GeometryError> {
+    let sum: Vector3<f64> = unit.iter().sum();
+    let Some(mean) = sum.try_normalize(1e-12) else {
+        return Ok(()); // bearings in opposite directions: spread
+    };
+    let cos_threshold = threshold_deg.to_radians().cos();
+    if unit.iter().all(|b| b.dot(&mean) >= cos_threshold) {
+        return Err(GeometryError::Degenerate {
+            reason: "every bearing lies within the inlier threshold of one direction, so the \
+                     points fit any pose that puts them along it: a threshold below the \
+                     image's field of view is needed",
+        });
+    }
+    Ok(())
+}
+
 /// Estimates `camera_from_world` from bearings and world points: RANSAC with
 /// a minimal solver and local optimisation (EPnP on the inliers when their
 /// number grew, then a few Levenberg-Marquardt steps), an EPnP refit on the
@@ -432,6 +452,7 @@ pub fn estimate_absolute_pose(
     };
     let required = estimator_probe.max(options.ransac.min_inliers);
     let unit = validate(bearings, points_in_world, required)?;
+    check_bearing_spread(&unit, options.ransac.threshold_deg)?;
     options.refine.residual.validate(&unit)?;
     let estimator = AbsolutePoseEstimator::new(&unit, points_in_world, options);
     let n = points_in_world.len();

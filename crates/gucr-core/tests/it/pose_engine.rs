@@ -610,6 +610,13 @@ fn bad_input_gives_typed_errors() {
         estimate_absolute_pose(b, &collinear, &opts),
         Err(GeometryError::Degenerate { .. })
     ));
+    // Every bearing the same (or within the threshold of one direction):
+    // any pose that puts the points along it fits, so none is returned.
+    let same = vec![Vector3::new(0.0, 0.0, 1.0); x.len()];
+    assert!(matches!(
+        estimate_absolute_pose(&same, x, &opts),
+        Err(GeometryError::Degenerate { reason }) if reason.contains("one direction")
+    ));
     // Pure noise: no model reaches the minimum support.
     let spec = ProblemSpec {
         n: 200,
