@@ -56,13 +56,13 @@ pub enum GeometryError {
         min_inliers: usize,
     },
     /// RANSAC found a pose, but its consensus is no stronger than what the
-    /// same correspondences give with their points shuffled: the image does
-    /// not show the mapped place (blank, noise, somewhere else). See
+    /// same correspondences give with their points shuffled: the predictions
+    /// fit the pixels no better than chance (a blank or noise image). See
     /// [`crate::localise::LocaliseOptions::min_consensus_over_chance`].
     #[error(
         "not localised: {inliers} inliers, against {chance} when the same correspondences are shuffled \
-         ({ratio:.2}x; a pose needs {min_ratio}x): the image does not match the map (blank, noise, or \
-         another place)"
+         ({ratio:.2}x; a pose needs {min_ratio}x): the predictions fit the pixels no better than \
+         chance (a blank or noise image, or a network that does not know this place)"
     )]
     NotLocalised {
         /// Inliers of the pose found.

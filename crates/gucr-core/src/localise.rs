@@ -12,8 +12,10 @@
 //! not [`LocaliseOptions::min_consensus_over_chance`] times what the
 //! shuffled set gives is [`GeometryError::NotLocalised`]. Measured with the
 //! default map (16.5 degree threshold): blank grey and noise images come to
-//! 1.1-1.2x, track queries 6.6-8.8x, queries from another camera 2.4-4x; the
-//! oracle's, whose threshold is tight, far more.
+//! 1.1-1.4x, track queries 6.6-8.8x, queries from another camera 2.4-4x; the
+//! oracle's, whose threshold is tight, far more. It tests the pairing, not
+//! the place: a network shown another city's street still predicts
+//! structured coordinates, and most such poses pass.
 
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
