@@ -673,16 +673,22 @@ fn an_all_sky_query_is_reported_and_the_batch_goes_on() {
     assert!(out_dir.join("points.ply").is_file() && mcap.is_file());
 }
 
-#[test]
-fn a_folder_without_out_goes_to_a_default_folder_that_is_never_overwritten_silently() {
-    let m = maps("default-out");
-    let queries = m.dir.join("queries");
+/// `dir/queries/` holding one 128x64 PNG named `name`.
+fn one_image_folder(dir: &Path, name: &str) -> PathBuf {
+    let queries = dir.join("queries");
     std::fs::create_dir_all(&queries).expect("a folder");
     std::fs::write(
-        queries.join("q.png"),
+        queries.join(name),
         encode_rgb(&rgb(128, 64, 4), ImageFormat::Png),
     )
     .expect("as the test set up");
+    queries
+}
+
+#[test]
+fn a_folder_without_out_goes_to_a_default_folder_that_is_never_overwritten_silently() {
+    let m = maps("default-out");
+    let queries = one_image_folder(&m.dir, "q.png");
     let work = m.dir.join("work");
     std::fs::create_dir_all(&work).expect("a folder");
     let net = m.net.to_str().expect("a UTF-8 path");
@@ -756,13 +762,7 @@ fn a_venv_in_the_working_directory_is_never_searched_for_onnx_runtime() {
 #[test]
 fn hostile_files_in_a_query_folder_each_get_their_own_error_and_the_batch_goes_on() {
     let m = maps("hostile-queries");
-    let queries = m.dir.join("queries");
-    std::fs::create_dir_all(&queries).expect("a folder");
-    std::fs::write(
-        queries.join("good.png"),
-        encode_rgb(&rgb(128, 64, 4), ImageFormat::Png),
-    )
-    .expect("as the test set up");
+    let queries = one_image_folder(&m.dir, "good.png");
     // A FIFO would block a read forever; /dev/zero would never end; a
     // 1 x 40,000 PNG would size the resize buffer from its height.
     let status = Command::new("mkfifo")

@@ -222,6 +222,27 @@ fn serve_without_a_web_build_says_how_to_build_it() {
     assert_eq!(route(&site, "/data/scene.json"), Some(Routed::SceneJson));
 }
 
+/// A server of `dir`'s web build, `map` and `results` on a free port, run
+/// on its own thread; its port.
+fn serve_in_background(
+    dir: &Path,
+    map: std::path::PathBuf,
+    results: Option<std::path::PathBuf>,
+) -> u16 {
+    let server = Server::bind(ServeOptions {
+        web_dir: web_dir(dir),
+        map,
+        results,
+        gt: None,
+        database: None,
+        port: 0,
+    })
+    .expect("binds");
+    let port = server.port();
+    std::thread::spawn(move || server.run());
+    port
+}
+
 /// Sends raw bytes and returns the status line (the server closes after it).
 fn raw(port: u16, request: &[u8]) -> String {
     let mut s = TcpStream::connect(("127.0.0.1", port)).expect("connects");
@@ -246,17 +267,7 @@ fn serve_refuses_links_out_of_its_roots_oversized_requests_and_foreign_hosts() {
     std::fs::write(&secret, b"not for the browser").unwrap();
     std::os::unix::fs::symlink(&secret, results.join("leak.json")).unwrap();
     std::os::unix::fs::symlink("/etc/passwd", results.join("passwd.txt")).unwrap();
-    let server = Server::bind(ServeOptions {
-        web_dir: web_dir(&dir),
-        map,
-        results: Some(results.clone()),
-        gt: None,
-        database: None,
-        port: 0,
-    })
-    .expect("binds");
-    let port = server.port();
-    std::thread::spawn(move || server.run());
+    let port = serve_in_background(&dir, map, Some(results.clone()));
     for path in ["/data/results/leak.json", "/data/results/passwd.txt"] {
         let (head, body) = get(port, path);
         assert!(head.starts_with("HTTP/1.1 404"), "{path}: {head}");
@@ -305,17 +316,7 @@ fn serve_refuses_links_out_of_its_roots_oversized_requests_and_foreign_hosts() {
 fn serve_caps_concurrent_connections() {
     use gucr_view::serve::MAX_CONNECTIONS;
     let dir = fixture::temp_dir("web-connections");
-    let server = Server::bind(ServeOptions {
-        web_dir: web_dir(&dir),
-        map: fixture::write_map(&dir),
-        results: None,
-        gt: None,
-        database: None,
-        port: 0,
-    })
-    .expect("binds");
-    let port = server.port();
-    std::thread::spawn(move || server.run());
+    let port = serve_in_background(&dir, fixture::write_map(&dir), None);
     // Idle connections hold their threads until the read timeout; past the
     // cap the next one is answered 503 at once.
     let idle: Vec<TcpStream> = (0..MAX_CONNECTIONS)
