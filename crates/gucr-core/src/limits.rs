@@ -14,7 +14,7 @@
 //! |---|---|---|
 //! | [`IMAGE_SIDE`]: width or height of an image or camera | 32,768 px | `GUCR_MAX_IMAGE_SIDE` |
 //! | [`IMAGE_PIXELS`]: width x height of an image or camera | 134,217,728 px (16,384 x 8,192) | `GUCR_MAX_IMAGE_PIXELS` |
-//! | [`IMAGE_FILE_BYTES`]: a query image file read whole | 1 GiB | `GUCR_MAX_IMAGE_FILE_BYTES` |
+//! | [`IMAGE_FILE_BYTES`]: an image file read whole (a query, a dataset frame) | 1 GiB | `GUCR_MAX_IMAGE_FILE_BYTES` |
 //! | [`NETWORK_BATCH`]: a network's fixed batch dimension | 256 images | `GUCR_MAX_NETWORK_BATCH` |
 //! | [`RANSAC_ITERATIONS`]: RANSAC's `max_iterations` | 1,000,000 | `GUCR_MAX_RANSAC_ITERATIONS` |
 //!
@@ -98,7 +98,7 @@ pub static IMAGE_PIXELS: Limit = Limit::new(
     16_384 * 8_192,
 );
 
-/// The size of an image file read whole into memory (a query image).
+/// The size of an image file read whole into memory (a query image, a dataset frame).
 pub static IMAGE_FILE_BYTES: Limit = Limit::new(
     "image file size",
     "bytes",

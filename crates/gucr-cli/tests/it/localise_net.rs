@@ -774,6 +774,10 @@ fn hostile_files_in_a_query_folder_each_get_their_own_error_and_the_batch_goes_o
     image::GrayImage::new(1, 40_000)
         .save(queries.join("long.png"))
         .expect("a PNG");
+    // 1 GiB + 1 byte, sparse: refused before it is read into memory.
+    std::fs::File::create(queries.join("huge.png"))
+        .and_then(|f| f.set_len((1 << 30) + 1))
+        .expect("a sparse file");
     let out_dir = m.dir.join("out");
     let out = gucr(&[
         "localise",
@@ -797,11 +801,13 @@ fn hostile_files_in_a_query_folder_each_get_their_own_error_and_the_batch_goes_o
         assert_ne!(r["status"], "ok", "{name}: {r}");
         r["reason"].as_str().unwrap_or_default().to_owned()
     };
-    assert_eq!(records.len(), 4, "{text}");
+    assert_eq!(records.len(), 5, "{text}");
     for name in ["fifo", "zero"] {
         let why = reason(name);
         assert!(why.contains("not a regular file"), "{name}: {why}");
     }
     let why = reason("long");
     assert!(why.contains("GUCR_MAX_IMAGE_SIDE"), "{why}");
+    let why = reason("huge");
+    assert!(why.contains("GUCR_MAX_IMAGE_FILE_BYTES"), "{why}");
 }

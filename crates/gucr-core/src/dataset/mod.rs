@@ -722,7 +722,11 @@ impl Dataset {
                     ),
                 ));
             }
-            _ => {}
+            // Read whole: bounded by the same policy as query images.
+            Ok(meta) => crate::limits::IMAGE_FILE_BYTES
+                .check(meta.len(), what)
+                .map_err(|e| invalid_file(path, e.to_string()))?,
+            Err(_) => {}
         }
         match fs::read(path) {
             Ok(bytes) => Ok(bytes),

@@ -569,6 +569,17 @@ fn an_extreme_image_or_camera_is_refused_by_the_resource_policy() {
     let err = ds.load_rgb(1).unwrap_err();
     names_file(&err, &ds.rgb_path(1));
     assert!(err.to_string().contains("GUCR_MAX_IMAGE_SIDE"), "{err}");
+    // A 1 GiB + 1 byte file (sparse: no disk used) is not read into memory.
+    let depth = ds.depth_path(1);
+    std::fs::File::create(&depth)
+        .and_then(|f| f.set_len((1 << 30) + 1))
+        .unwrap();
+    let err = ds.load_depth(1).unwrap_err();
+    names_file(&err, &depth);
+    assert!(
+        err.to_string().contains("GUCR_MAX_IMAGE_FILE_BYTES"),
+        "{err}"
+    );
     // A camera.json 4e9 pixels wide is refused on open, before any bearing
     // table of its size exists.
     let camera = dir.join("camera.json");
