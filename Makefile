@@ -16,7 +16,7 @@ export PATH := $(HOME)/.cargo/bin:$(PATH)
 export XDG_RUNTIME_DIR ?= /tmp/gucr-runtime-$(shell id -u)
 _xdg := $(shell mkdir -p -m 700 $(XDG_RUNTIME_DIR))
 
-.PHONY: fuzz soak all setup build demo demo-pose test test-rust test-python test-sfm test-web py-wheel lint check-deps check-docs bench bench-pnp bench-pnp-quick bench-pipeline bench-mapping help train-default map
+.PHONY: fuzz soak all setup build demo demo-pose test test-rust test-python test-sfm test-web py-wheel wheel lint check-deps check-docs bench bench-pnp bench-pnp-quick bench-pipeline bench-mapping help train-default map
 
 all: build
 
@@ -28,6 +28,7 @@ help:
 	@echo "make test-web   the web viewer (wasm32) served by gucr view --serve with a tiny city's trail, ground truth and panoramas, checked in headless Chromium"
 	@echo "make fuzz [FUZZ_SECONDS=3600]  mutation fuzzing of every reader (gmap, dataset, COLMAP, OpenSfM, label PNG, npy, PLY, ONNX scan, poses.jsonl, palette, HTTP), FUZZ_SECONDS each"
 	@echo "make soak       gucr localise on 1,000 queries with 10% hostile files, killed 3 times and resumed, against an uninterrupted run"
+	@echo "make wheel      the release wheel and sdist of the gucr Python package into dist/, installed and tested in a clean venv"
 	@echo "make bench      criterion benchmarks of the pose engine"
 	@echo "make map DATA=<database folder> OUT=<map.gmap> [MINUTES=30] [ARGS='trainer options']"
 	@echo "                map a city: statistics, training for MINUTES, export, calibration (python -m gucr_train.map)"
@@ -133,20 +134,37 @@ test-rust:
 	@echo "[test] cargo test --workspace"
 	@$(CARGO) test --workspace
 
-# The Python bindings (crates/gucr-py) installed into .venv with maturin
-# (editable: the compiled module lands in crates/gucr-py/python/gucr/); redone
-# only when a Rust or Python source of the bindings or the core is newer
-# than the stamp.
+# The Python bindings (crates/gucr-py): `maturin build` makes the wheel a
+# user installs (abi3: one file for CPython 3.9+), and .venv gets that same
+# wheel with pip, not an editable build, so that every test runs the package
+# as users install it. Redone only when a Rust or Python source of the
+# bindings or the core is newer than the stamp. `make test` builds it with the
+# dev profile into target/wheels; `make wheel` builds the release wheel and
+# the sdist into dist/ and installs that wheel into a clean venv.
 PY_WHEEL_STAMP := $(VENV)/.gucr-py-installed
 PY_WHEEL_SRC := $(shell find crates/gucr-py/src crates/gucr-py/python crates/gucr-core/src -type f -name '*.rs' -o -type f -name '*.py' -o -type f -name '*.pyi' 2>/dev/null) \
-	crates/gucr-py/Cargo.toml crates/gucr-py/pyproject.toml crates/gucr-core/Cargo.toml Cargo.toml Cargo.lock
+	crates/gucr-py/Cargo.toml crates/gucr-py/pyproject.toml crates/gucr-py/README.md crates/gucr-core/Cargo.toml Cargo.toml Cargo.lock
+PY_WHEEL_DIR := target/wheels
+MATURIN := $(abspath $(VENV))/bin/maturin
 
 py-wheel: $(PY_WHEEL_STAMP)
 
 $(PY_WHEEL_STAMP): $(PY_WHEEL_SRC)
-	@echo "[test] maturin develop (the gucr Python package into $(VENV))"
-	@cd crates/gucr-py && VIRTUAL_ENV="$(abspath $(VENV))" "$(abspath $(VENV))/bin/maturin" develop --quiet
+	@echo "[test] maturin build (the gucr wheel, dev profile) -> $(PY_WHEEL_DIR), pip install it into $(VENV)"
+	@rm -f $(PY_WHEEL_DIR)/gucr-*.whl crates/gucr-py/python/gucr/_gucr*.so
+	@cd crates/gucr-py && "$(MATURIN)" build --quiet --profile dev --out "$(abspath $(PY_WHEEL_DIR))"
+	@$(PY) -m pip install --quiet --force-reinstall --no-deps $(PY_WHEEL_DIR)/gucr-*.whl
 	@touch $@
+
+# The release wheel and the sdist into dist/, then the clean-venv install
+# test on that wheel (tests/test_install.py).
+wheel: setup
+	@echo "[wheel] maturin build --release and maturin sdist -> dist/"
+	@rm -f dist/gucr-*
+	@cd crates/gucr-py && "$(MATURIN)" build --quiet --release --strip --out "$(abspath dist)"
+	@cd crates/gucr-py && "$(MATURIN)" sdist --out "$(abspath dist)"
+	@ls -l dist/
+	@GUCR_WHEEL_DIR=dist $(PY) -m pytest -q tests/test_install.py -p no:cacheprovider
 
 test-python: py-wheel
 	@echo "[test] pytest (end to end through the binary, gmap reader, Python bindings, peer-benchmark helpers, trainer)"

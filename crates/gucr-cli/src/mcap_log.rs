@@ -94,6 +94,10 @@ fn point_data(points: &QueryPoints) -> Vec<u8> {
 }
 
 /// Writes the log of `records` (sorted by index) to `path`, atomically.
+#[allow(
+    clippy::too_many_lines,
+    reason = "one channel per topic, registered and written in sequence, mirroring the MCAP layout Foxglove and Rerun read"
+)]
 pub fn write(
     path: &Path,
     records: &[QueryRecord],

@@ -8,6 +8,11 @@
 //! 1920x960 with every pixel on a building (rays/s), and `.gmap` build,
 //! write and open (MB/s). Uses all cores rayon finds.
 
+#![allow(
+    clippy::too_many_lines,
+    reason = "an example reads as one script, top to bottom"
+)]
+
 use std::error::Error;
 use std::time::Instant;
 

@@ -11,10 +11,16 @@
 //! ```
 //! `RAYON_NUM_THREADS=1` gives the single-thread figures.
 
+#![allow(
+    clippy::too_many_lines,
+    reason = "an example reads as one script, top to bottom"
+)]
+
 use std::hint::black_box;
 use std::path::Path;
 use std::time::Instant;
 
+use gucr_core::dataset::rgb_from_dynamic;
 use gucr_core::model::{
     Edges, InputBatch, Network, NetworkContract, NetworkOptions, OutputLayout, ResizeFilter,
     RgbImage, decode_image, postprocess, preprocess_into,
@@ -51,7 +57,7 @@ fn contract(resize: ResizeFilter, stride: u32) -> NetworkContract {
 }
 
 /// The straightforward way: `image`'s resize, then a per-pixel normalise.
-fn naive_preprocess(image: &RgbImage, c: &NetworkContract, out: &mut [f32]) {
+fn naive_preprocess(image: &image::RgbImage, c: &NetworkContract, out: &mut [f32]) {
     let small = image::imageops::resize(
         image,
         c.input_width,
@@ -95,24 +101,25 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     println!(
         "gucr model stages, 1920x960 panorama -> 512x256 input, 63 labels ({threads} rayon threads)"
     );
-    let pano = RgbImage::from_fn(1920, 960, |x, y| {
+    let pano_image = image::RgbImage::from_fn(1920, 960, |x, y| {
         let v = ((x / 7 + y / 5) % 2) as u8 * 120;
         Rgb([v.wrapping_add((x % 256) as u8), (y % 256) as u8, v])
     });
     let mut jpeg = Vec::new();
     image::codecs::jpeg::JpegEncoder::new_with_quality(&mut jpeg, 90).write_image(
-        pano.as_raw(),
+        pano_image.as_raw(),
         1920,
         960,
         image::ExtendedColorType::Rgb8,
     )?;
     let mut png = Vec::new();
     image::codecs::png::PngEncoder::new(&mut png).write_image(
-        pano.as_raw(),
+        pano_image.as_raw(),
         1920,
         960,
         image::ExtendedColorType::Rgb8,
     )?;
+    let pano: RgbImage = rgb_from_dynamic(pano_image.clone().into());
     let row = |what: &str, ours: f64, naive: Option<f64>| match naive {
         Some(n) => println!(
             "{what:<44} {ours:>8.2} ms   (straightforward {n:>8.2} ms, {:.1}x)",
@@ -144,10 +151,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             preprocess_into(&pano, &c, Edges::WrapHorizontally, &mut out).ok();
         });
         let naive = (filter == ResizeFilter::Bilinear)
-            .then(|| fastest_ms(5, || naive_preprocess(&pano, &c, &mut out)));
+            .then(|| fastest_ms(5, || naive_preprocess(&pano_image, &c, &mut out)));
         row(&format!("resize + normalise ({name})"), ours, naive);
     }
-    let same = RgbImage::from_fn(512, 256, |x, y| Rgb([x as u8, y as u8, 7]));
+    let same: RgbImage = rgb_from_dynamic(
+        image::RgbImage::from_fn(512, 256, |x, y| Rgb([x as u8, y as u8, 7])).into(),
+    );
     let c = contract(ResizeFilter::Area, 4);
     row(
         "normalise only (image already 512x256)",

@@ -228,6 +228,10 @@ struct EdgeIndex {
 /// [`GeometryError::WrongShape`] when `labels` does not fit the camera,
 /// [`GeometryError::MismatchedLengths`] for the prior, and
 /// [`GeometryError::InvalidOption`] for bad options.
+#[allow(
+    clippy::too_many_lines,
+    reason = "the Gauss-Newton loop with its damping, prior and stopping rules in one place, as the method describes it"
+)]
 pub fn align_labels(
     initial: &Pose,
     camera: &Camera,

@@ -206,6 +206,10 @@ mod tests {
     /// A panorama inside a box room of two "instances" (walls in x, the rest
     /// in y): predictions equal to the whitened truth give back the pose.
     #[test]
+    #[allow(
+        clippy::too_many_lines,
+        reason = "one end-to-end scenario, read top to bottom"
+    )]
     fn localises_a_synthetic_panorama() {
         let camera = Camera::equirectangular(128, 64);
         let truth =

@@ -378,6 +378,10 @@ pub fn parse_ply(bytes: &[u8], path: &Path) -> Result<PointCloud, PlyError> {
 
 /// Parses PLY bytes and the named extra per-point properties (see
 /// [`read_ply_with_extras`]); `path` is only used in errors.
+#[allow(
+    clippy::too_many_lines,
+    reason = "a reader that checks the PLY header property by property, each check with its own error"
+)]
 pub fn parse_ply_with_extras(
     bytes: &[u8],
     path: &Path,

@@ -208,8 +208,8 @@ impl Localiser {
                 &[Dim::Any("H"), Dim::Any("W"), Dim::Fixed(3)],
             )?;
             let (h, w) = (a.shape[0] as u32, a.shape[1] as u32);
-            let img = RgbImage::from_raw(w, h, a.slice().to_vec())
-                .ok_or_else(|| errors::value("image must have shape (H, W, 3)"))?;
+            let img = RgbImage::from_rgb_bytes(w, h, a.slice().to_vec())
+                .map_err(|e| errors::value(format!("image: {e}")))?;
             Owned::Decoded(img)
         };
         let camera = camera.map(|c| c.inner);

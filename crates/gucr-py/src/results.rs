@@ -165,7 +165,7 @@ impl Results {
         self.inner
             .metrics
             .as_ref()
-            .map(|m| crate::json::to_python(py, m))
+            .map(|m| crate::json::to_python(py, &m.json))
             .transpose()
     }
 

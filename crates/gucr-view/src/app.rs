@@ -366,6 +366,10 @@ impl ViewerApp {
         }
     }
 
+    #[allow(
+        clippy::too_many_lines,
+        reason = "immediate-mode UI: the panel's widgets top to bottom, as the user sees them"
+    )]
     fn side_panel(&mut self, ui: &mut egui::Ui) {
         ui.heading("gucr view");
         if self.reloadable && ui.button("Reload").clicked() {
@@ -601,6 +605,10 @@ impl ViewerApp {
         }
     }
 
+    #[allow(
+        clippy::too_many_lines,
+        reason = "immediate-mode UI: the panel's widgets top to bottom, as the user sees them"
+    )]
     fn details_panel(&mut self, ui: &mut egui::Ui) {
         let Some(i) = self.settings.selected else {
             return;

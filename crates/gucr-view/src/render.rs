@@ -316,6 +316,10 @@ impl SceneRenderer {
     }
 
     /// Builds the vertex buffers of a scene (again after an *(upload)* setting changed).
+    #[allow(
+        clippy::too_many_lines,
+        reason = "one buffer per layer of the scene (points, trails, lines, cuboids), built and uploaded in sequence"
+    )]
     pub fn upload(&mut self, device: &wgpu::Device, scene: &Scene, settings: &RenderSettings) {
         // Map cloud, shuffled once (seeded) so that a prefix is a uniform subsample.
         let mp = &scene.map_points;

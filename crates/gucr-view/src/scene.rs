@@ -23,7 +23,7 @@ use gucr_core::map::gmap::section;
 use gucr_core::map::{Cuboid, GMap};
 use gucr_core::nalgebra::Vector3;
 use gucr_core::pose::Quality;
-use gucr_core::results::{POSES_JSONL, QueryRecord, parse_records};
+use gucr_core::results::{POSES_JSONL, QueryRecord, RecordedMetrics, parse_records};
 use gucr_core::{Camera, LabelId, LabelTable, Pose};
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
@@ -365,12 +365,8 @@ impl Scene {
             source,
         })?;
         let metrics_path = results.join("metrics.json");
-        if let Some(recorded) = read_metrics(results)
-            .as_ref()
-            .and_then(|m| m.get("map"))
-            .and_then(Value::as_str)
-        {
-            check_same_map(map, &options_map(map), recorded, &metrics_path)?;
+        if let Some(recorded) = read_metrics(results).and_then(|m| m.map) {
+            check_same_map(map, &options_map(map), &recorded, &metrics_path)?;
         }
         self.parse_poses(&text, &poses_path)?;
         self.apply_ground_truth(data, &poses_path);
@@ -598,9 +594,8 @@ pub fn gather_datasets(map: &GMap, options: &LoadOptions) -> Result<Datasets, Vi
     let gt_dir = options.gt.clone().or_else(|| {
         let results = options.results.as_deref()?;
         read_metrics(results)?
-            .get("ground_truth")
-            .and_then(Value::as_str)
-            .and_then(|p| resolve_recorded(p, results))
+            .ground_truth
+            .and_then(|p| resolve_recorded(&p, results))
     });
     let query = gt_dir.as_deref().map(open_dataset).transpose()?;
     if let (Some(dir), Some(q)) = (&gt_dir, &query) {
@@ -622,10 +617,10 @@ fn named_poses(dataset: &Dataset) -> Vec<NamedPose> {
         .collect()
 }
 
-fn read_metrics(results: &Path) -> Option<Value> {
-    std::fs::read_to_string(results.join("metrics.json"))
-        .ok()
-        .and_then(|t| serde_json::from_str(&t).ok())
+/// The results' `metrics.json`, when it has a readable one (the view needs
+/// only the map and ground truth it names, and works without them).
+fn read_metrics(results: &Path) -> Option<RecordedMetrics> {
+    RecordedMetrics::read(results).ok().flatten()
 }
 
 fn options_map(map: &GMap) -> PathBuf {

@@ -34,6 +34,10 @@ pub struct EvalArgs {
 }
 
 /// Runs `gucr eval`.
+#[allow(
+    clippy::too_many_lines,
+    reason = "the command's steps in the order of its output (read, match, score, write, print)"
+)]
 pub fn run(args: &EvalArgs) -> Result<Outcome> {
     let dir = &args.results;
     let manifest = RunManifest::read(dir)?;

@@ -131,6 +131,10 @@ fn print_summary(s: &ImportSummary, out: &std::path::Path) {
 }
 
 /// Runs `gucr import`.
+#[allow(
+    clippy::too_many_lines,
+    reason = "the command's steps in the order the user sees them in its output; each is one call into gucr-core"
+)]
 pub fn run(args: &ImportArgs) -> Result<()> {
     let reconstruction = import::read(&args.reconstruction)?;
     let root = if args.reconstruction.is_file() {

@@ -107,6 +107,10 @@ pub fn run(args: &LabelsArgs) -> Result<()> {
     }
 }
 
+#[allow(
+    clippy::too_many_lines,
+    reason = "the command's steps in the order the user sees them (palette, per-image conversion with progress, summary)"
+)]
 fn convert(args: &ConvertArgs) -> Result<()> {
     let palette = if Path::new(&args.palette).is_file() {
         let text = std::fs::read_to_string(&args.palette)

@@ -1,5 +1,10 @@
 //! `gucr` command-line tests, linked into one binary (one link, not one per file).
 
+#![allow(
+    clippy::too_many_lines,
+    reason = "end-to-end tests read as one scenario, top to bottom"
+)]
+
 mod import_cli;
 mod import_real;
 mod instances_cli;

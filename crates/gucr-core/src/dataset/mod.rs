@@ -556,6 +556,10 @@ impl Dataset {
     /// loaded, so that one missing image fails that frame only (a batch goes
     /// on); [`check_frame_files`](Self::check_frame_files) checks them all
     /// up front.
+    #[allow(
+        clippy::too_many_lines,
+        reason = "a reader that checks the dataset format field by field, each check with its own error naming the file"
+    )]
     pub fn open(root: impl AsRef<Path>) -> Result<Self, DatasetError> {
         let root = root.as_ref().to_path_buf();
         if !root.is_dir() {

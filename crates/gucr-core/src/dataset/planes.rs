@@ -52,6 +52,21 @@ impl<T: Clone> Plane<T> {
 }
 
 impl<T> Plane<T> {
+    /// An image whose pixel `(col, row)` is `f(col, row)`.
+    pub fn from_fn(width: u32, height: u32, mut f: impl FnMut(u32, u32) -> T) -> Self {
+        let mut data = Vec::with_capacity(width as usize * height as usize);
+        for row in 0..height {
+            for col in 0..width {
+                data.push(f(col, row));
+            }
+        }
+        Self {
+            width,
+            height,
+            data,
+        }
+    }
+
     /// An image from its pixels; fails when `data` does not hold exactly
     /// `width * height` pixels.
     pub fn from_vec(width: u32, height: u32, data: Vec<T>) -> Result<Self, GeometryError> {
@@ -121,6 +136,34 @@ impl<T: Clone> Plane<T> {
     }
 }
 
+impl Plane<[u8; 3]> {
+    /// An RGB image from interleaved bytes (`R G B R G B ...`, row by row,
+    /// `3 * width * height` of them), reusing the allocation where it can.
+    pub fn from_rgb_bytes(width: u32, height: u32, bytes: Vec<u8>) -> Result<Self, GeometryError> {
+        let expected = 3 * width as usize * height as usize;
+        if bytes.len() != expected {
+            return Err(GeometryError::WrongShape {
+                what: "RGB image bytes",
+                expected: format!("3 x {width} x {height} = {expected}"),
+                actual: bytes.len().to_string(),
+            });
+        }
+        Self::from_vec(width, height, rgb_pixels(bytes))
+    }
+
+    /// The pixels as interleaved bytes (`R G B R G B ...`, row by row), in place.
+    pub fn as_rgb_bytes(&self) -> &[u8] {
+        self.data.as_flattened()
+    }
+}
+
+/// Interleaved RGB bytes as pixels: the same allocation when its capacity is
+/// a whole number of pixels (as a decoder's buffer is), else one copy.
+fn rgb_pixels(bytes: Vec<u8>) -> Vec<[u8; 3]> {
+    bytemuck::allocation::try_cast_vec::<u8, [u8; 3]>(bytes)
+        .unwrap_or_else(|(_, bytes)| bytes.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect())
+}
+
 /// An RGB image from any decoded image (converted to 8-bit RGB).
 pub fn rgb_from_dynamic(image: DynamicImage) -> RgbImage {
     let rgb = match image {
@@ -128,15 +171,11 @@ pub fn rgb_from_dynamic(image: DynamicImage) -> RgbImage {
         other => other.to_rgb8(),
     };
     let (width, height) = rgb.dimensions();
-    let data = rgb
-        .into_raw()
-        .chunks_exact(3)
-        .map(|c| [c[0], c[1], c[2]])
-        .collect();
+    // `ImageBuffer` holds exactly `3 * width * height` bytes.
     RgbImage {
         width,
         height,
-        data,
+        data: rgb_pixels(rgb.into_raw()),
     }
 }
 

@@ -197,6 +197,10 @@ impl Files {
     }
 }
 
+#[allow(
+    clippy::too_many_lines,
+    reason = "a reader that checks the COLMAP model field by field (cameras, images, points, tracks), each with its own error"
+)]
 fn assemble(
     files: &Files,
     cameras: BTreeMap<u32, Camera>,
@@ -1037,6 +1041,10 @@ fn flush(path: &Path, mut w: BufWriter<fs::File>) -> Result<(), ImportError> {
 ///
 /// Shot names must not contain whitespace: COLMAP's own text reader stops
 /// at the first space (gucr's reader takes the rest of the line).
+#[allow(
+    clippy::too_many_lines,
+    reason = "writes the three COLMAP text files in sequence, each block mirroring COLMAP's own writer"
+)]
 pub fn write_text(dir: &Path, reconstruction: &Reconstruction) -> Result<(), ImportError> {
     let prepared = prepare(reconstruction)?;
     if let Some(shot) = reconstruction

@@ -675,6 +675,10 @@ pub fn built_label_table(max_id: LabelId, first_instance: Option<LabelId>) -> La
 /// [`ConvertError`]: a missing or wrong-size label PNG or image (named),
 /// a label id outside the table, several cameras, no shots, an existing
 /// dataset in `out`.
+#[allow(
+    clippy::too_many_lines,
+    reason = "the import's documented steps (cameras, poses, labels, targets, write) in sequence, each with its own progress and error context"
+)]
 pub fn import_dataset(
     reconstruction: &Reconstruction,
     source: &Path,

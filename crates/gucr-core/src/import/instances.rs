@@ -253,6 +253,10 @@ impl UnionFind {
 /// # Errors
 /// [`InstanceError::Mismatch`] when the slices differ in length,
 /// [`InstanceError::InvalidOption`] for a bad option.
+#[allow(
+    clippy::too_many_lines,
+    reason = "the clustering algorithm as one loop (seed, grow, merge), documented step by step"
+)]
 pub fn cluster_points(
     points: &[Vector3<f32>],
     is_building: &[bool],
@@ -395,6 +399,10 @@ pub struct ImageInstanceCounts {
 /// # Errors
 /// [`InstanceError::Mismatch`] for a label image of another size than the
 /// camera or slices of different lengths.
+#[allow(
+    clippy::too_many_lines,
+    reason = "the per-image derivation as one documented sequence (project, vote, fill, clean)"
+)]
 pub fn derive_image_instances(
     camera: &Camera,
     pose: &Pose,
@@ -1059,6 +1067,10 @@ pub enum DeriveError {
 /// [`DeriveError`]: no point cloud, no pixel or point of the class, a
 /// `truth` with other frames or size, an existing dataset at `out`, or a
 /// file that cannot be read or written (named).
+#[allow(
+    clippy::too_many_lines,
+    reason = "one pass per step of the documented pipeline (read, cluster, relabel, write), each with its own progress and error context"
+)]
 pub fn derive_instances_dataset(
     source: &Dataset,
     out: &Path,

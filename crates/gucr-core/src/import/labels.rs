@@ -308,6 +308,10 @@ impl<'a> LabelVoter<'a> {
     /// [`GeometryError::WrongShape`] when the label image does not have its
     /// camera's size, [`GeometryError::InvalidOption`] for an unknown shot
     /// or camera.
+    #[allow(
+        clippy::too_many_lines,
+        reason = "the projection rule as one loop over points and splat pixels, kept together for the hot path"
+    )]
     pub fn add_image(&mut self, shot: usize, labels: &LabelImage) -> Result<(), GeometryError> {
         let reconstruction = self.reconstruction;
         let Some(s) = reconstruction.shots.get(shot) else {

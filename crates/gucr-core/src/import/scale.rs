@@ -374,6 +374,10 @@ pub const MIN_GROUND_POINTS: usize = 20;
 /// # Errors
 /// [`ScaleError`]: too few ground points for camera-height, an unknown
 /// frame name, coincident cameras, cameras on the plane.
+#[allow(
+    clippy::too_many_lines,
+    reason = "one branch per documented scale source, each with its own checks"
+)]
 pub fn similarity_for(
     reconstruction: &Reconstruction,
     ground: &[Vector3<f64>],

@@ -365,6 +365,10 @@ fn find<'a>(
 /// Static dimensions must match; dynamic ones are checked on every run.
 /// Refuses a mismatch with [`ModelError::ContractMismatch`], naming what the
 /// contract says and what the model declares.
+#[allow(
+    clippy::too_many_lines,
+    reason = "checks the ONNX graph's inputs and outputs against the contract field by field, each with its own error"
+)]
 pub fn check_model(
     contract: &NetworkContract,
     inputs: &[TensorInfo],

@@ -63,8 +63,9 @@ pub use ortlib::{FoundLibrary, LibraryError, LibrarySource};
 pub use postprocess::{Prediction, postprocess, postprocess_layout};
 pub use preprocess::{Edges, InputBatch, decode_image, preprocess_into, read_image};
 
-/// Re-export of the image type that pre-processing takes.
-pub use image::RgbImage;
+/// The image type that pre-processing takes: the dataset's 8-bit RGB
+/// [`Plane`](crate::dataset::Plane), one type for every RGB image in gucr.
+pub use crate::dataset::RgbImage;
 
 /// Errors of loading and running a network and of pre-processing images.
 #[derive(Debug, Error)]

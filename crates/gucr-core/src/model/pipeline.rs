@@ -265,7 +265,7 @@ pub fn prepare_image(
     };
     timings.decode_secs = started.elapsed().as_secs_f64();
 
-    let image_size = (image.width(), image.height());
+    let image_size = (image.width, image.height);
     let query = match camera {
         Some(c) => {
             if (c.width(), c.height()) != image_size {

@@ -12,12 +12,13 @@
 use std::io::Cursor;
 use std::path::Path;
 
-use image::{ImageReader, RgbImage};
+use image::ImageReader;
 use rayon::prelude::*;
 
 use super::ModelError;
 use super::contract::{ChannelOrder, NetworkContract, ResizeFilter};
 use crate::camera::Camera;
+use crate::dataset::{RgbImage, rgb_from_dynamic};
 
 /// Decodes a PNG or JPEG (or any format `image` was built with) to 8-bit RGB.
 ///
@@ -44,7 +45,7 @@ pub fn decode_image(bytes: &[u8], name: &str) -> Result<RgbImage, ModelError> {
         name: name.to_owned(),
         reason: e.to_string(),
     })?;
-    Ok(image.into_rgb8())
+    Ok(rgb_from_dynamic(image))
 }
 
 /// Reads and decodes an image file ([`decode_image`]). Only a regular file
@@ -206,7 +207,7 @@ pub fn preprocess_into(
             actual: format!("{} floats", out.len()),
         });
     }
-    let (sw, sh) = (image.width() as usize, image.height() as usize);
+    let (sw, sh) = (image.width as usize, image.height as usize);
     if sw == 0 || sh == 0 {
         return Err(ModelError::WrongShape {
             what: "image",
@@ -215,7 +216,7 @@ pub fn preprocess_into(
         });
     }
     let (scale, offset, source_of_plane) = normalisation(contract);
-    let src = image.as_raw();
+    let src = image.as_rgb_bytes();
     let (p0, rest) = out.split_at_mut(w * h);
     let (p1, p2) = rest.split_at_mut(w * h);
     let planes = p0

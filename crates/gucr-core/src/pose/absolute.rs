@@ -440,6 +440,10 @@ fn check_bearing_spread(unit: &[Vector3<f64>], threshold_deg: f64) -> Result<(),
 /// let result = estimate_absolute_pose(&problem.bearings, &problem.points, &AbsolutePoseOptions::default()).unwrap();
 /// assert!(result.pose.rotation_error_deg(&problem.pose) < 0.05);
 /// ```
+#[allow(
+    clippy::too_many_lines,
+    reason = "the estimator's stages (checks, minimal solver, RANSAC, refinement, verdict) in order, as PoseLib's estimate_absolute_pose"
+)]
 pub fn estimate_absolute_pose(
     bearings: &[Vector3<f64>],
     points_in_world: &[Vector3<f64>],

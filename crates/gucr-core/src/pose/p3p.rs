@@ -27,6 +27,10 @@ const DOUBLE_ROOT_TOLERANCE: f64 = 1e-12;
 /// `bearings` need not be normalised. Degenerate input (coincident or
 /// collinear points, parallel bearings) yields no or few solutions; it never
 /// panics.
+#[allow(
+    clippy::too_many_lines,
+    reason = "Persson and Nordberg's Lambda Twist as one function, step for step with the paper (as PoseLib writes it)"
+)]
 pub fn p3p(bearings: &[Vector3<f64>; 3], points: &[Vector3<f64>; 3], out: &mut Vec<Pose>) -> usize {
     let start = out.len();
     let y = [

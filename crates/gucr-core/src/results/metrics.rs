@@ -1,11 +1,12 @@
 //! `metrics.json`: the paper's figures of a batch, pooled from its records.
 
 use std::collections::BTreeMap;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use serde::Serialize;
+use serde_json::Value;
 
-use super::QueryRecord;
+use super::{METRICS_JSON, QueryRecord, ResultsError, io_error};
 use crate::Pose;
 use crate::label_align::LabelAlignReport;
 use crate::metrics::{
@@ -53,13 +54,73 @@ pub struct MetricsFile {
     pub non_inference_pct_of_inference: Option<f64>,
     /// The oracle's noise.
     #[serde(skip_serializing_if = "Option::is_none")]
-    pub oracle_noise: Option<serde_json::Value>,
+    pub oracle_noise: Option<Value>,
     /// RANSAC settings.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub ransac: Option<RansacOptions>,
     /// The label refinement over the batch (absent when it did not run).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub label_align: Option<LabelAlignSummary>,
+}
+
+/// A `metrics.json` read back: the fields that say which run it describes,
+/// typed, and the whole file (the figures) as written. Files of older
+/// versions read too: a field they lack is `None`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RecordedMetrics {
+    /// `oracle`, `network` or `eval`.
+    pub mode: Option<String>,
+    /// The map the run used, as written (relative to where it ran).
+    pub map: Option<String>,
+    /// The query folder, as written.
+    pub queries: Option<String>,
+    /// The ground truth the errors are against, as written.
+    pub ground_truth: Option<String>,
+    /// The whole file.
+    pub json: Value,
+}
+
+impl RecordedMetrics {
+    /// The metrics of a JSON object (`None` when `json` is not an object).
+    pub fn from_json(json: Value) -> Option<Self> {
+        if !json.is_object() {
+            return None;
+        }
+        let field = |k: &str| json.get(k).and_then(Value::as_str).map(str::to_owned);
+        Some(Self {
+            mode: field("mode"),
+            map: field("map"),
+            queries: field("queries"),
+            ground_truth: field("ground_truth"),
+            json,
+        })
+    }
+
+    /// The `metrics.json` of the results folder `dir`: `None` when it has
+    /// none; an error naming the file when it cannot be read or is not a
+    /// JSON object.
+    pub fn read(dir: &Path) -> Result<Option<Self>, ResultsError> {
+        let path = dir.join(METRICS_JSON);
+        let text = match std::fs::read_to_string(&path) {
+            Ok(t) => t,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+            Err(e) => return Err(io_error(format!("cannot read {}", path.display()))(e)),
+        };
+        let bad = |reason: String| ResultsError::BadMetrics {
+            path: path.clone(),
+            reason,
+        };
+        let json: Value = serde_json::from_str(&text).map_err(|e| bad(e.to_string()))?;
+        Self::from_json(json)
+            .map(Some)
+            .ok_or_else(|| bad("not a JSON object".into()))
+    }
+
+    /// A number of the file (`n_queries`, `median_position_m`, ...); `None`
+    /// when absent or null.
+    pub fn figure(&self, key: &str) -> Option<f64> {
+        self.json.get(key).and_then(Value::as_f64)
+    }
 }
 
 /// How the label refinement went over a batch.

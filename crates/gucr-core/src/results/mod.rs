@@ -29,7 +29,9 @@ use thiserror::Error;
 
 pub use journal::{Journal, SYNC_EVERY, SYNC_EVERY_QUERIES, partial_path, write_atomic};
 pub use manifest::RunManifest;
-pub use metrics::{LabelAlignSummary, MetricsFile, QueryInfo, compute_metrics, median_stages};
+pub use metrics::{
+    LabelAlignSummary, MetricsFile, QueryInfo, RecordedMetrics, compute_metrics, median_stages,
+};
 pub use points::QueryPoints;
 pub use read::{Results, parse_records, read_points, read_records};
 pub use record::{QueryRecord, Timing};
@@ -104,6 +106,14 @@ pub enum ResultsError {
         path: PathBuf,
         /// The first difference.
         difference: String,
+    },
+    /// `metrics.json` is not a JSON object.
+    #[error("{} is not a metrics file ({reason}): recompute it with `gucr eval`", .path.display())]
+    BadMetrics {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong with it.
+        reason: String,
     },
     /// `poses.jsonl` holds a query that the manifest does not name.
     #[error("{} holds query {name:?}, not of this batch", .path.display())]

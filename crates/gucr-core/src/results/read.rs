@@ -8,8 +8,8 @@ use std::path::{Path, PathBuf};
 
 use super::journal::truncate;
 use super::{
-    POINTS_PARTIAL, POSES_JSONL, QueryPoints, QueryRecord, RUN_JSON, ResultsError, RunManifest,
-    io_error,
+    POINTS_PARTIAL, POSES_JSONL, QueryPoints, QueryRecord, RUN_JSON, RecordedMetrics, ResultsError,
+    RunManifest, io_error,
 };
 
 /// Adds `r` to `records`: a query run again (its points were lost on a
@@ -125,8 +125,9 @@ pub struct Results {
     pub manifest: Option<RunManifest>,
     /// The records of `poses.jsonl`, sorted by index.
     pub records: Vec<QueryRecord>,
-    /// Its `metrics.json`, when present and JSON.
-    pub metrics: Option<serde_json::Value>,
+    /// Its `metrics.json`, when present and a JSON object (a damaged one
+    /// is left out: `gucr eval` recomputes it from the records).
+    pub metrics: Option<RecordedMetrics>,
 }
 
 impl Results {
@@ -140,9 +141,7 @@ impl Results {
         } else {
             None
         };
-        let metrics = fs::read_to_string(dir.join(super::METRICS_JSON))
-            .ok()
-            .and_then(|t| serde_json::from_str(&t).ok());
+        let metrics = RecordedMetrics::read(dir).ok().flatten();
         Ok(Self {
             dir: dir.to_path_buf(),
             manifest,

@@ -613,6 +613,10 @@ fn clear_of_roads(
 
 impl City {
     /// Generates a city from parameters and a seed.
+    #[allow(
+        clippy::too_many_lines,
+        reason = "a generator: one step per element of the city (roads, blocks, buildings, facades) in the order they depend on each other"
+    )]
     pub fn generate(params: &CityParams, seed: u64) -> Result<Self, SynthError> {
         params.validate()?;
         let mut rng = Rng::fork(seed, 1);

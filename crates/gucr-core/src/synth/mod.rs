@@ -320,6 +320,10 @@ struct SetJob<'a> {
 /// `out/queries/{track,missing,othercam}/` (see the module docs) and
 /// `out/city.json` (the [`City`] itself: roads, boxes, trees, looks).
 /// `progress(done, total)` is called after every frame, from worker threads.
+#[allow(
+    clippy::too_many_lines,
+    reason = "a generator: city, trajectories, renders and query sets in the order they depend on each other"
+)]
 pub fn generate(
     config: &SynthConfig,
     seed: u64,

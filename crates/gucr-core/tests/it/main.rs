@@ -1,6 +1,11 @@
 //! gucr-core integration tests, linked into one binary: one link instead of
 //! one per file keeps debug builds small and CI fast.
 
+#![allow(
+    clippy::too_many_lines,
+    reason = "integration tests read as one scenario, top to bottom"
+)]
+
 mod import_common;
 mod map_common;
 mod model_support;

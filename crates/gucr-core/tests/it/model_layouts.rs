@@ -7,6 +7,7 @@
 use crate::model_support::{contract, fixtures, load, matrix, scene_stats, sidecar, vector};
 use gucr_core::Pose;
 use gucr_core::camera::Camera;
+use gucr_core::dataset::RgbImage;
 use gucr_core::error::GeometryError;
 use gucr_core::model::pipeline::{
     ImageInput, ImageLocaliseOptions, UNLABELLED, localise_image, scene_points,
@@ -14,7 +15,6 @@ use gucr_core::model::pipeline::{
 use gucr_core::model::{ModelError, Network, NetworkContract, NetworkOptions, OutputLayout};
 use gucr_core::nalgebra::{Quaternion, UnitQuaternion, Vector3};
 use gucr_core::unwhiten::InstanceTable;
-use image::{Rgb, RgbImage};
 
 fn truth() -> Pose {
     let scene = &sidecar()["scene"];
@@ -25,7 +25,7 @@ fn truth() -> Pose {
 }
 
 fn image() -> RgbImage {
-    RgbImage::from_fn(64, 32, |x, y| Rgb([(3 * x) as u8, (5 * y) as u8, 40]))
+    RgbImage::from_fn(64, 32, |x, y| [(3 * x) as u8, (5 * y) as u8, 40])
 }
 
 fn count(key: &str) -> usize {

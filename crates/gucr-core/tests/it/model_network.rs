@@ -7,18 +7,17 @@ use gucr_core::camera::Camera;
 use gucr_core::model::{
     Edges, InputBatch, ModelError, Network, NetworkContract, NetworkOptions, RgbImage,
 };
-use image::Rgb;
 
 const L: usize = 4;
 
 fn images() -> Vec<RgbImage> {
     vec![
-        RgbImage::from_fn(8, 4, |x, y| Rgb([(30 * x) as u8, (60 * y) as u8, 128])),
+        RgbImage::from_fn(8, 4, |x, y| [(30 * x) as u8, (60 * y) as u8, 128]),
         RgbImage::from_fn(8, 4, |x, y| {
-            Rgb([255 - (20 * y) as u8, (x * y * 9) as u8, (31 * x) as u8])
+            [255 - (20 * y) as u8, (x * y * 9) as u8, (31 * x) as u8]
         }),
         // Larger than the input: resized on the way in.
-        RgbImage::from_fn(24, 12, |x, y| Rgb([(x * 10) as u8, (y * 20) as u8, 7])),
+        RgbImage::from_fn(24, 12, |x, y| [(x * 10) as u8, (y * 20) as u8, 7]),
     ]
 }
 
@@ -292,7 +291,7 @@ fn a_fixed_batch_model_runs_any_number_of_images() {
     let mut net = load("scene");
     assert_eq!(net.static_batch(), Some(1));
     let c = net.contract().clone();
-    let grey = RgbImage::from_pixel(64, 32, Rgb([100, 100, 100]));
+    let grey = RgbImage::filled(64, 32, [100, 100, 100]);
     let batch = batch_of(&c, &[grey.clone(), grey.clone(), grey]);
     let predictions = net.run(&batch).unwrap();
     assert_eq!(predictions.len(), 3);

@@ -6,11 +6,12 @@
 use crate::model_support::{TempDir, load, matrix, scene_stats, sidecar, vector};
 use gucr_core::Pose;
 use gucr_core::camera::Camera;
+use gucr_core::dataset::RgbImage;
 use gucr_core::error::GeometryError;
 use gucr_core::model::ModelError;
 use gucr_core::model::pipeline::{ImageInput, ImageLocaliseOptions, localise_image};
 use gucr_core::unwhiten::InstanceTable;
-use image::{ImageEncoder, Rgb, RgbImage};
+use image::ImageEncoder;
 
 fn truth() -> Pose {
     let scene = &sidecar()["scene"];
@@ -29,11 +30,16 @@ fn count(key: &str) -> usize {
 
 /// A PNG of a panorama twice the network input (it is resized on the way in).
 fn query_png(dir: &TempDir) -> std::path::PathBuf {
-    let image = RgbImage::from_fn(128, 64, |x, y| Rgb([(2 * x) as u8, (4 * y) as u8, 90]));
+    let image = RgbImage::from_fn(128, 64, |x, y| [(2 * x) as u8, (4 * y) as u8, 90]);
     let path = dir.path().join("query.png");
     let file = std::fs::File::create(&path).expect("create query.png");
     image::codecs::png::PngEncoder::new(file)
-        .write_image(image.as_raw(), 128, 64, image::ExtendedColorType::Rgb8)
+        .write_image(
+            image.as_rgb_bytes(),
+            128,
+            64,
+            image::ExtendedColorType::Rgb8,
+        )
         .expect("encode query.png");
     path
 }
@@ -118,7 +124,7 @@ fn the_true_pose_comes_back_from_an_image_file() {
 #[test]
 fn failures_to_localise_are_results_and_bad_input_is_an_error() {
     let mut net = load("scene");
-    let image = RgbImage::from_pixel(64, 32, Rgb([0, 0, 0]));
+    let image = RgbImage::filled(64, 32, [0, 0, 0]);
     // A map without these instances: nothing to localise from.
     let out = localise_image(
         &mut net,

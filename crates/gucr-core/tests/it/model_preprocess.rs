@@ -7,7 +7,7 @@ use gucr_core::model::{
     ChannelOrder, Edges, InputBatch, ModelError, NetworkContract, ResizeFilter, RgbImage,
     decode_image, preprocess_into, read_image,
 };
-use image::{ImageEncoder, Rgb};
+use image::ImageEncoder;
 
 /// A contract whose normalisation leaves raw 0..255 values.
 fn raw_contract(width: u32, height: u32, resize: ResizeFilter) -> NetworkContract {
@@ -24,11 +24,11 @@ fn raw_contract(width: u32, height: u32, resize: ResizeFilter) -> NetworkContrac
 
 fn pattern(width: u32, height: u32) -> RgbImage {
     RgbImage::from_fn(width, height, |x, y| {
-        Rgb([
+        [
             (10 * x) as u8,
             (20 * y + 3) as u8,
             (255 - (7 * x + y) % 256) as u8,
-        ])
+        ]
     })
 }
 
@@ -42,9 +42,9 @@ fn png_bytes(image: &RgbImage) -> Vec<u8> {
     let mut bytes = Vec::new();
     image::codecs::png::PngEncoder::new(&mut bytes)
         .write_image(
-            image.as_raw(),
-            image.width(),
-            image.height(),
+            image.as_rgb_bytes(),
+            image.width,
+            image.height,
             image::ExtendedColorType::Rgb8,
         )
         .expect("encode a PNG");
@@ -59,7 +59,7 @@ fn normalisation_and_nchw_order() {
     let hw = 32;
     for y in 0..4u32 {
         for x in 0..8u32 {
-            let px = image.get_pixel(x, y).0;
+            let px = image.get(x, y);
             for plane in 0..3 {
                 let want = (f32::from(px[plane]) / 255.0 - c.mean[plane]) / c.std[plane];
                 let got = out[plane * hw + (y * 8 + x) as usize];
@@ -76,7 +76,7 @@ fn normalisation_and_nchw_order() {
         ..c.clone()
     };
     let out = run(&image, &bgr, Edges::Clamp);
-    let px = image.get_pixel(5, 2).0;
+    let px = image.get(5, 2);
     let want = (f32::from(px[2]) / 255.0 - c.mean[0]) / c.std[0];
     assert!((out[2 * 8 + 5] - want).abs() < 1e-6);
 }
@@ -91,7 +91,7 @@ fn area_resize_of_an_integer_factor_averages_blocks() {
             for plane in 0..3 {
                 let mut sum = 0.0;
                 for (dx, dy) in [(0, 0), (1, 0), (0, 1), (1, 1)] {
-                    sum += f32::from(image.get_pixel(2 * x + dx, 2 * y + dy).0[plane]);
+                    sum += f32::from(image.get(2 * x + dx, 2 * y + dy)[plane]);
                 }
                 let got = out[plane * 32 + (y * 8 + x) as usize];
                 assert!((got - sum / 4.0).abs() < 1e-4, "{got} vs {}", sum / 4.0);
@@ -102,7 +102,7 @@ fn area_resize_of_an_integer_factor_averages_blocks() {
 
 #[test]
 fn area_resize_of_any_factor_keeps_constants_and_the_mean() {
-    let grey = RgbImage::from_pixel(37, 19, Rgb([200, 100, 50]));
+    let grey = RgbImage::filled(37, 19, [200, 100, 50]);
     let c = raw_contract(8, 4, ResizeFilter::Area);
     let out = run(&grey, &c, Edges::Clamp);
     for (i, v) in out.iter().enumerate() {
@@ -117,7 +117,7 @@ fn area_resize_of_any_factor_keeps_constants_and_the_mean() {
         Edges::Clamp,
     );
     for plane in 0..3 {
-        let src: f64 = image.pixels().map(|p| f64::from(p.0[plane])).sum::<f64>() / 800.0;
+        let src: f64 = image.data.iter().map(|p| f64::from(p[plane])).sum::<f64>() / 800.0;
         let dst: f64 = out[plane * 128..(plane + 1) * 128]
             .iter()
             .map(|&v| f64::from(v))
@@ -130,7 +130,7 @@ fn area_resize_of_any_factor_keeps_constants_and_the_mean() {
 #[test]
 fn enlarging_a_panorama_wraps_around_its_seam() {
     // Four columns 0, 40, 80, 120 (red), rows alike; enlarge to 8x4.
-    let image = RgbImage::from_fn(4, 2, |x, _| Rgb([(40 * x) as u8, 0, 0]));
+    let image = RgbImage::from_fn(4, 2, |x, _| [(40 * x) as u8, 0, 0]);
     let c = raw_contract(8, 4, ResizeFilter::Bilinear);
     let wrapped = run(&image, &c, Edges::WrapHorizontally);
     let clamped = run(&image, &c, Edges::Clamp);
@@ -161,7 +161,7 @@ fn enlarging_a_panorama_wraps_around_its_seam() {
 #[test]
 fn resizing_matches_opencv_and_pil() {
     let image = read_image(&fixtures().join("resize_in.png")).expect("resize_in.png");
-    assert_eq!(image.dimensions(), (35, 17));
+    assert_eq!((image.width, image.height), (35, 17));
     for (name, width, height, filter, tolerance) in [
         ("area_16x8", 16, 8, ResizeFilter::Area, 1e-4),
         ("bilinear_16x8", 16, 8, ResizeFilter::Bilinear, 1e-3),
@@ -189,16 +189,16 @@ fn png_and_jpeg_decode() {
     let image = pattern(8, 4);
     let decoded = decode_image(&png_bytes(&image), "pattern.png").unwrap();
     assert_eq!(decoded, image);
-    let flat = RgbImage::from_pixel(16, 16, Rgb([90, 160, 30]));
+    let flat = RgbImage::filled(16, 16, [90, 160, 30]);
     let mut jpeg = Vec::new();
     image::codecs::jpeg::JpegEncoder::new_with_quality(&mut jpeg, 95)
-        .write_image(flat.as_raw(), 16, 16, image::ExtendedColorType::Rgb8)
+        .write_image(flat.as_rgb_bytes(), 16, 16, image::ExtendedColorType::Rgb8)
         .unwrap();
     let decoded = decode_image(&jpeg, "flat.jpg").unwrap();
-    assert_eq!(decoded.dimensions(), (16, 16));
-    for p in decoded.pixels() {
-        for c in 0..3 {
-            assert!((i32::from(p.0[c]) - i32::from(flat.get_pixel(0, 0).0[c])).abs() <= 3);
+    assert_eq!((decoded.width, decoded.height), (16, 16));
+    for p in &decoded.data {
+        for (got, want) in p.iter().zip(flat.get(0, 0)) {
+            assert!((i32::from(*got) - i32::from(*want)).abs() <= 3);
         }
     }
 }
@@ -257,7 +257,7 @@ fn batches_check_their_shapes() {
         preprocess_into(&pattern(8, 4), &c, Edges::Clamp, &mut short),
         Err(ModelError::WrongShape { .. })
     ));
-    let empty = RgbImage::new(0, 0);
+    let empty = RgbImage::filled(0, 0, [0; 3]);
     let mut out = vec![0f32; 96];
     assert!(preprocess_into(&empty, &c, Edges::Clamp, &mut out).is_err());
 }

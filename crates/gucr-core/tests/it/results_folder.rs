@@ -11,8 +11,9 @@ use gucr_core::metrics::SceneCoordCounts;
 use gucr_core::nalgebra::{Rotation3, Vector3};
 use gucr_core::pose::Quality;
 use gucr_core::results::{
-    Journal, METRICS_JSON, POINTS_PLY, POSES_JSONL, POSES_TUM, QueryPoints, QueryRecord, Results,
-    ResultsError, RunManifest, Timing, parse_records, read_points, read_records,
+    Journal, METRICS_JSON, MetricsFile, POINTS_PLY, POSES_JSONL, POSES_TUM, QueryPoints,
+    QueryRecord, RecordedMetrics, Results, ResultsError, RunManifest, Timing, compute_metrics,
+    parse_records, read_points, read_records, write_atomic,
 };
 
 fn temp_dir(name: &str) -> PathBuf {
@@ -222,8 +223,13 @@ fn a_results_folder_of_gucr_0_1_0_still_reads() {
     assert!(results.len() >= 3);
     let metrics = results.metrics.as_ref().expect("metrics.json");
     let failed = results.records.iter().filter(|r| !r.ok()).count();
-    assert_eq!(metrics["n_queries"].as_u64(), Some(results.len() as u64));
-    assert_eq!(metrics["n_failed"].as_u64(), Some(failed as u64));
+    assert_eq!(
+        metrics.json["n_queries"].as_u64(),
+        Some(results.len() as u64)
+    );
+    assert_eq!(metrics.json["n_failed"].as_u64(), Some(failed as u64));
+    assert_eq!(metrics.mode.as_deref(), Some("oracle"));
+    assert!(metrics.map.as_deref().is_some_and(|m| m.contains("gmap")));
     for (k, r) in results.records.iter().enumerate() {
         assert_eq!(r.index, k);
         assert_eq!(r.name, manifest.query_names[k]);
@@ -247,7 +253,7 @@ fn a_results_folder_of_gucr_0_1_0_still_reads() {
         .collect();
     errors.sort_by(f64::total_cmp);
     let median = gucr_core::metrics::percentile(&errors, 50.0);
-    let recorded = metrics["median_position_error_m"]
+    let recorded = metrics.json["median_position_error_m"]
         .as_f64()
         .expect("a median");
     assert!(
@@ -274,5 +280,65 @@ fn a_fresh_run_clears_an_older_runs_summaries_and_a_resume_keeps_them() {
     assert!(done.is_empty());
     for s in summaries {
         assert!(!dir.join(s).exists(), "{s} of the older run is still there");
+    }
+}
+
+#[test]
+fn metrics_read_back_typed_and_damage_is_named() {
+    let dir = temp_dir("metrics");
+    assert_eq!(
+        RecordedMetrics::read(&dir).unwrap(),
+        None,
+        "no metrics.json is no metrics"
+    );
+
+    // What `gucr localise` writes, read back through the same types.
+    let (records, _) = records();
+    let (poses, scene) = compute_metrics(&records, &[]);
+    let file = MetricsFile {
+        mode: "network".into(),
+        map: "maps/default.gmap".into(),
+        queries: "q/track".into(),
+        ground_truth: Some("q/track".into()),
+        poses,
+        scene,
+        queries_per_s: Some(12.5),
+        median_stage_ms: std::collections::BTreeMap::new(),
+        non_inference_pct_of_inference: None,
+        oracle_noise: None,
+        ransac: None,
+        label_align: None,
+    };
+    write_atomic(
+        &dir.join(METRICS_JSON),
+        &serde_json::to_vec_pretty(&file).unwrap(),
+    )
+    .unwrap();
+    let read = RecordedMetrics::read(&dir).unwrap().expect("metrics.json");
+    assert_eq!(read.mode.as_deref(), Some("network"));
+    assert_eq!(read.map.as_deref(), Some("maps/default.gmap"));
+    assert_eq!(read.queries.as_deref(), Some("q/track"));
+    assert_eq!(read.ground_truth.as_deref(), Some("q/track"));
+    assert_eq!(read.figure("queries_per_s"), Some(12.5));
+    assert_eq!(read.json, serde_json::to_value(&file).unwrap());
+
+    // An older file without the identity fields still reads.
+    std::fs::write(dir.join(METRICS_JSON), r#"{"n_queries": 3}"#).unwrap();
+    let old = RecordedMetrics::read(&dir).unwrap().expect("metrics.json");
+    assert_eq!(
+        (old.figure("n_queries"), old.mode, old.map),
+        (Some(3.0), None, None)
+    );
+
+    for bad in ["{\"n_queries\": 3", "[1, 2]"] {
+        std::fs::write(dir.join(METRICS_JSON), bad).unwrap();
+        let e = RecordedMetrics::read(&dir).unwrap_err().to_string();
+        assert!(
+            e.contains("metrics.json") && e.contains("gucr eval"),
+            "{bad}: {e}"
+        );
+        // The folder reader leaves a damaged summary out instead of failing.
+        assert!(std::fs::write(dir.join("poses.jsonl"), "").is_ok());
+        assert!(Results::open(&dir).unwrap().metrics.is_none());
     }
 }

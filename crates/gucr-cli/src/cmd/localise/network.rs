@@ -331,7 +331,7 @@ fn prepare(
             timing.decode = Some(ms(started));
             let camera = query
                 .camera
-                .unwrap_or_else(|| cx.map_camera.resized(image.width(), image.height()));
+                .unwrap_or_else(|| cx.map_camera.resized(image.width, image.height));
             prepare_image(contract, ImageInput::Decoded(&image), Some(&camera))
                 .map_err(|e| format!("{}: {e}", query.path.display()))
         });
@@ -347,6 +347,10 @@ fn prepare(
 }
 
 /// Runs `gucr localise` without `--oracle`.
+#[allow(
+    clippy::too_many_lines,
+    reason = "the batch's stages (open, resume, pipeline, journal, outputs) in the order of a run; each is a call into gucr-core or a sibling module"
+)]
 pub(super) fn run(args: &LocaliseArgs) -> Result<Outcome> {
     let map = GMap::open(&args.map)?;
     MapLocaliser::check(&map, args.min_probability).map_err(open_error)?;
@@ -482,9 +486,7 @@ pub(super) fn run_single(args: &LocaliseArgs) -> Result<Outcome> {
     let options = localiser.image_options(localise);
     let path = &args.queries;
     let image = read_image(path)?;
-    let camera = localiser
-        .map_camera()
-        .resized(image.width(), image.height());
+    let camera = localiser.map_camera().resized(image.width, image.height);
     let mut out = localiser
         .localise(ImageInput::Decoded(&image), Some(&camera), &options)
         .with_context(|| format!("localising {}", path.display()))?;

@@ -24,6 +24,10 @@ use crate::cli::LocaliseArgs;
 use crate::cmd::Outcome;
 
 /// Runs `gucr localise --oracle`.
+#[allow(
+    clippy::too_many_lines,
+    reason = "the oracle batch's stages (open, resume, per-query simulation and pose, outputs) in the order of a run"
+)]
 pub(super) fn run(args: &LocaliseArgs) -> Result<Outcome> {
     let map = GMap::open(&args.map)?;
     let dataset = Dataset::open(&args.queries).with_context(|| {
