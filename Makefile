@@ -143,7 +143,7 @@ test-rust:
 # the sdist into dist/ and installs that wheel into a clean venv.
 PY_WHEEL_STAMP := $(VENV)/.gucr-py-installed
 PY_WHEEL_SRC := $(shell find crates/gucr-py/src crates/gucr-py/python crates/gucr-core/src -type f -name '*.rs' -o -type f -name '*.py' -o -type f -name '*.pyi' 2>/dev/null) \
-	crates/gucr-py/Cargo.toml crates/gucr-py/pyproject.toml crates/gucr-py/README.md crates/gucr-core/Cargo.toml Cargo.toml Cargo.lock
+	crates/gucr-py/Cargo.toml crates/gucr-py/pyproject.toml crates/gucr-core/Cargo.toml Cargo.toml Cargo.lock
 PY_WHEEL_DIR := target/wheels
 MATURIN := $(abspath $(VENV))/bin/maturin
 

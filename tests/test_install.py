@@ -93,7 +93,8 @@ def test_the_wheel_declares_what_it_needs(venv: Path, tmp_path: Path) -> None:
     info = json.loads(out)
     assert str(ROOT) not in info["file"], f"gucr was imported from the source tree: {info['file']}"
     requires = " ".join(info["requires"])
-    assert "numpy" in requires and "onnxruntime" in requires and 'extra == "onnx"' in requires, requires
+    assert "numpy" in requires, requires
+    assert re.search(r"onnxruntime\S* ; extra == ['\"]onnx['\"]", requires), requires
     want = re.search(r'\[workspace\.package\][^\[]*?version = "([^"]+)"', (ROOT / "Cargo.toml").read_text(), re.S)
     assert want and info["version"] == want.group(1)
 
