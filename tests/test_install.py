@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import os
 import re
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -121,9 +122,12 @@ def test_the_readme_example_localises_against_the_default_map(venv: Path, tmp_pa
 def test_the_trainer_installs_beside_the_wheel_and_depends_on_it(venv: Path, tmp_path: Path) -> None:
     # torch is too large for this test's wheelhouse: the trainer is installed
     # without its dependencies, and its metadata must name the engine's wheel.
+    # A copy: setuptools builds in the project folder (build/, *.egg-info).
+    source = tmp_path / "train"
+    shutil.copytree(ROOT / "train", source, ignore=shutil.ignore_patterns("build", "*.egg-info", "__pycache__"))
     _run(
         [sys.executable, "-m", "pip", "wheel", "--quiet", "--no-deps", "--no-build-isolation", "--wheel-dir",
-         tmp_path / "w", ROOT / "train"],
+         tmp_path / "w", source],
         cwd=tmp_path, env=None,
     )
     (trainer,) = (tmp_path / "w").glob("gucr_train-*.whl")

@@ -199,6 +199,15 @@ pub struct LocaliseArgs {
     /// all pixels).
     #[arg(long)]
     pub min_probability: Option<f32>,
+    /// A mask of the query frames (grey PNG of any size over the whole
+    /// frame, 0 = masked: the ego vehicle, a mount): masked pixels give no
+    /// correspondence and are not scored. Default: the mask of the query
+    /// dataset (or of --gt), when its dataset.json lists one.
+    #[arg(long, conflicts_with_all = ["no_mask", "oracle"])]
+    pub mask: Option<PathBuf>,
+    /// Use no mask, not even the dataset's.
+    #[arg(long)]
+    pub no_mask: bool,
     /// Output folder for poses.jsonl, poses.tum, metrics.json, points.ply
     /// and run.json (default for a folder of queries: gucr-<queries>-<map>
     /// in the current directory, beside the queries when it lies inside

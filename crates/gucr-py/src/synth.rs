@@ -37,7 +37,8 @@ fn remove_old(out: &Path) -> PyResult<()> {
 /// `out`: `database/` and `queries/{track,missing,othercam,yaw}/`, as
 /// `gucr synth` does (same options, same bytes for the same seed).
 ///
-/// `preset`: `"tiny"` (tests), `"small"` or `"large"`; `width`/`height`,
+/// `preset`: `"tiny"` (tests), `"small"`, `"large"` or `"xlarge"` (10,000
+/// buildings, for scale tests); `width`/`height`,
 /// `database_frames`, `query_frames`, `point_density` (map points per m² of
 /// building surface) and `jpeg` (quality 1-100 for JPEG instead of PNG)
 /// override the preset. Refuses to write over existing datasets unless

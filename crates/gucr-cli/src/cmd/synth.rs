@@ -12,7 +12,9 @@ use indicatif::{ProgressBar, ProgressStyle};
 #[derive(Debug, Args)]
 pub struct SynthArgs {
     /// City and dataset size: tiny (tests), small (~100 buildings, 1,146
-    /// database frames) or large (~800 buildings, 6,774 frames).
+    /// database frames), large (~800 buildings, 6,774 frames) or xlarge
+    /// (~10,000 buildings, for scale tests: 85,000 frames unless
+    /// --database-frames says fewer).
     #[arg(long, default_value = "small")]
     pub preset: Preset,
     /// Random seed: the same seed gives the same bytes.

@@ -388,6 +388,60 @@ fn a_dataset_folder_gives_pose_and_scene_coordinate_metrics() {
     );
     assert!(query.iter().all(|&q| q == 0.0 || q == 1.0));
     assert!(error.iter().all(|e| e.is_finite()));
+
+    // Masks: `--mask` (any size over the frame) drops its pixels from the
+    // correspondences and the scores, and run.json says which mask ran.
+    let all_pixels = metrics["n_pixels"].as_u64().expect("n_pixels");
+    let quarter = m.dir.join("quarter.png");
+    image::GrayImage::from_fn(16, 8, |col, _| image::Luma([if col < 4 { 0 } else { 255 }]))
+        .save(&quarter)
+        .expect("a mask");
+    let masked_dir = m.dir.join("out-masked");
+    let localise = |extra: &[&str], out: &Path| {
+        let mut a = vec![
+            "localise",
+            "--map",
+            m.net.to_str().expect("a UTF-8 path"),
+            root.to_str().expect("a UTF-8 path"),
+            "--out",
+            out.to_str().expect("a UTF-8 path"),
+            "--quiet",
+        ];
+        a.extend_from_slice(extra);
+        gucr(&a)
+    };
+    let out = localise(&["--mask", quarter.to_str().expect("UTF-8")], &masked_dir);
+    assert_eq!(out.status.code(), Some(3), "{}", stderr(&out));
+    let read_json = |path: PathBuf| -> Value {
+        serde_json::from_str(&std::fs::read_to_string(path).expect("a JSON file")).expect("JSON")
+    };
+    let masked = read_json(masked_dir.join("metrics.json"));
+    let scored = masked["n_pixels"].as_u64().expect("n_pixels");
+    assert!(
+        scored > 0 && scored < all_pixels,
+        "{scored} of {all_pixels}"
+    );
+    let run = read_json(masked_dir.join("run.json"));
+    assert_eq!(run["options"]["mask"], quarter.display().to_string());
+
+    // The dataset's own mask applies by default; --no-mask turns it off.
+    image::GrayImage::new(128, 64)
+        .save(root.join("mask.png"))
+        .expect("a mask");
+    let mut info = read_json(root.join("dataset.json"));
+    info["mask"] = "mask.png".into();
+    std::fs::write(root.join("dataset.json"), info.to_string()).expect("dataset.json");
+    let out = localise(&[], &m.dir.join("out-dataset-mask"));
+    assert_eq!(out.status.code(), Some(3), "{}", stderr(&out));
+    let records = lines(&m.dir.join("out-dataset-mask").join("poses.jsonl"));
+    assert!(
+        records.iter().all(|r| r["status"] == "failed"),
+        "{records:?}"
+    );
+    let out = localise(&["--no-mask"], &m.dir.join("out-no-mask"));
+    assert_eq!(out.status.code(), Some(3), "{}", stderr(&out));
+    let again = read_json(m.dir.join("out-no-mask").join("metrics.json"));
+    assert_eq!(again["n_pixels"].as_u64(), Some(all_pixels));
 }
 
 #[test]

@@ -101,7 +101,7 @@ fn bad_flags_are_refused() {
         .output()
         .unwrap();
     assert!(!result.status.success());
-    assert!(String::from_utf8_lossy(&result.stderr).contains("tiny, small or large"));
+    assert!(String::from_utf8_lossy(&result.stderr).contains("tiny, small, large or xlarge"));
     let result = gucr()
         .args(["synth", "--preset", "tiny", "--width", "0", "--out"])
         .arg(&out)

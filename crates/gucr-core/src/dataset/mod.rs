@@ -368,6 +368,23 @@ fn describe_file_type(file_type: fs::FileType) -> &'static str {
 /// [`DatasetError::Missing`], [`DatasetError::Decode`] or
 /// [`DatasetError::WrongSize`], naming the file.
 pub fn read_mask(path: &Path, width: u32, height: u32) -> Result<MaskImage, DatasetError> {
+    let mask = read_mask_any_size(path)?;
+    if (mask.width, mask.height) != (width, height) {
+        return Err(DatasetError::WrongSize {
+            path: path.to_path_buf(),
+            expected_width: width,
+            expected_height: height,
+            actual_width: mask.width,
+            actual_height: mask.height,
+        });
+    }
+    Ok(mask)
+}
+
+/// Reads a mask PNG of any size (as [`read_mask`], without the size check):
+/// for a mask given beside query images, which is sampled at each grid
+/// over the frame ([`Plane::sample_nearest`]).
+pub fn read_mask_any_size(path: &Path) -> Result<MaskImage, DatasetError> {
     let img = image::ImageReader::open(path)
         .map_err(|source| {
             if source.kind() == std::io::ErrorKind::NotFound {
@@ -385,19 +402,10 @@ pub fn read_mask(path: &Path, width: u32, height: u32) -> Result<MaskImage, Data
         .with_guessed_format()
         .map_err(io_err(path))?;
     let img = decode_within_limits(img, path, "mask image")?;
-    if (img.width(), img.height()) != (width, height) {
-        return Err(DatasetError::WrongSize {
-            path: path.to_path_buf(),
-            expected_width: width,
-            expected_height: height,
-            actual_width: img.width(),
-            actual_height: img.height(),
-        });
-    }
     let grey = img.to_luma8();
     Ok(MaskImage {
-        width,
-        height,
+        width: grey.width(),
+        height: grey.height(),
         data: grey.into_raw(),
     })
 }

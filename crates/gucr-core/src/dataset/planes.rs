@@ -85,6 +85,39 @@ impl<T> Plane<T> {
         })
     }
 
+    /// The image resampled to `width x height` by nearest neighbour: pixel
+    /// `(col, row)` takes the source pixel under its centre (the rule
+    /// [`super::scene_coordinates_at`] uses for depth), so that a mask or a
+    /// label image of the full frame lines up with any grid over the same
+    /// frame. An empty source gives an empty image.
+    pub fn sample_nearest(&self, width: u32, height: u32) -> Self
+    where
+        T: Clone,
+    {
+        let (sw, sh) = (u64::from(self.width), u64::from(self.height));
+        if sw == 0 || sh == 0 {
+            return Self {
+                width: 0,
+                height: 0,
+                data: Vec::new(),
+            };
+        }
+        let (w, h) = (u64::from(width), u64::from(height));
+        let mut data = Vec::with_capacity(width as usize * height as usize);
+        for row in 0..h {
+            let sr = ((2 * row + 1) * sh / (2 * h)).min(sh - 1);
+            for col in 0..w {
+                let sc = ((2 * col + 1) * sw / (2 * w)).min(sw - 1);
+                data.push(self.data[(sr * sw + sc) as usize].clone());
+            }
+        }
+        Self {
+            width,
+            height,
+            data,
+        }
+    }
+
     /// The pixel at `(col, row)`; panics outside the image.
     #[inline]
     pub fn get(&self, col: u32, row: u32) -> &T {

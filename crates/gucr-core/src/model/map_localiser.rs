@@ -298,6 +298,7 @@ impl MapLocaliser {
     /// `min_probability`.
     pub fn image_options(&self, localise: LocaliseOptions) -> ImageLocaliseOptions {
         ImageLocaliseOptions {
+            mask: None,
             localise,
             min_probability: self.min_probability,
         }

@@ -169,6 +169,12 @@ pub struct ImageLocaliseOptions {
     /// filter does not apply to them (callers that take it from a user
     /// should refuse it there).
     pub min_probability: Option<f32>,
+    /// Pixels that never give a correspondence (0 = masked), e.g. the ego
+    /// vehicle and its mount: a mask of the query frame at any size, sampled
+    /// at the network's output grid ([`crate::dataset::Plane::sample_nearest`]).
+    /// Not serialised: callers record where it came from.
+    #[serde(skip)]
+    pub mask: Option<std::sync::Arc<crate::dataset::MaskImage>>,
 }
 
 /// Seconds spent in each stage of [`localise_image`].
@@ -367,10 +373,18 @@ pub fn localise_inferred(
         };
     }
     let post_started = Instant::now();
-    let keep = options
+    let confident = options
         .min_probability
         .filter(|_| layout.has_labels())
         .map(|p| prediction.confident(p));
+    let unmasked = options.mask.as_deref().map(|mask| {
+        let grid = mask.sample_nearest(output_camera.width(), output_camera.height());
+        grid.data.iter().map(|&v| v != 0).collect::<Vec<bool>>()
+    });
+    let keep = match (confident, unmasked) {
+        (Some(a), Some(b)) => Some(a.iter().zip(&b).map(|(&x, &y)| x && y).collect()),
+        (a, b) => a.or(b),
+    };
     let kept_pixels = keep
         .as_ref()
         .map_or(prediction.pixels(), |k| k.iter().filter(|&&b| b).count());

@@ -102,6 +102,147 @@ impl Soa {
     }
 }
 
+/// Data per lane group of the scoring loop: lane `k` of a chunk sums data
+/// `k`, `k + LANES`, ...; the lanes are summed in a fixed order at the end
+/// of each chunk. Independent lanes let the compiler keep the loop in
+/// vector registers (a single running sum would serialise the additions),
+/// and the fixed order gives the same cost, bit for bit, whatever the
+/// instruction set: the AVX2 build and the portable one agree.
+const LANES: usize = 8;
+/// Data scored between two checks of the bounds (a multiple of [`LANES`];
+/// [`PREFIX_LEN`] is a multiple of it).
+const CHUNK: usize = 16;
+const _: () = assert!(CHUNK.is_multiple_of(LANES) && PREFIX_LEN.is_multiple_of(CHUNK));
+
+/// [`score_lanes`] compiled for AVX2 (4 `f64` per instruction instead of
+/// SSE2's 2); chosen at run time.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn score_avx2(e: &AbsolutePoseEstimator, model: &Pose, bound: &ScoreBound) -> Option<Score> {
+    score_lanes(e, model, bound)
+}
+
+/// MSAC score of `model` with the early exits of [`ScoreBound`].
+#[allow(
+    clippy::inline_always,
+    reason = "inlined into each build (portable, AVX2) so that each is compiled for its instruction set"
+)]
+#[inline(always)]
+fn score_lanes(e: &AbsolutePoseEstimator, model: &Pose, bound: &ScoreBound) -> Option<Score> {
+    let r = model.rotation.matrix();
+    let rot = [
+        [r[(0, 0)], r[(0, 1)], r[(0, 2)]],
+        [r[(1, 0)], r[(1, 1)], r[(1, 2)]],
+        [r[(2, 0)], r[(2, 1)], r[(2, 2)]],
+    ];
+    let t = [
+        model.translation.x,
+        model.translation.y,
+        model.translation.z,
+    ];
+    let thr = e.threshold_sin2;
+    let n = e.order.len();
+    let data = [
+        &e.points.x[..n],
+        &e.points.y[..n],
+        &e.points.z[..n],
+        &e.bearings.x[..n],
+        &e.bearings.y[..n],
+        &e.bearings.z[..n],
+    ];
+    let mut inliers = 0usize;
+    let mut cost = 0.0f64;
+    let mut start = 0;
+    while start + CHUNK <= n {
+        let mut lane_cost = [0.0f64; LANES];
+        let mut lane_inliers = [0u64; LANES];
+        for group in 0..CHUNK / LANES {
+            let at = start + group * LANES;
+            let [px, py, pz, bx, by, bz] = data.map(|d| &d[at..at + LANES]);
+            for k in 0..LANES {
+                let (c, inlier) =
+                    residual(&rot, &t, thr, [px[k], py[k], pz[k]], [bx[k], by[k], bz[k]]);
+                lane_cost[k] += c;
+                lane_inliers[k] += u64::from(inlier);
+            }
+        }
+        cost += lane_cost.iter().sum::<f64>();
+        inliers += lane_inliers.iter().sum::<u64>() as usize;
+        start += CHUNK;
+        if cost > bound.max_cost {
+            return None;
+        }
+        if start == PREFIX_LEN && inliers < bound.prefix_min_inliers {
+            return None;
+        }
+    }
+    // The tail (fewer than CHUNK data), lane by lane as above.
+    let mut lane_cost = [0.0f64; LANES];
+    for i in start..n {
+        let (c, inlier) = residual(
+            &rot,
+            &t,
+            thr,
+            [data[0][i], data[1][i], data[2][i]],
+            [data[3][i], data[4][i], data[5][i]],
+        );
+        lane_cost[(i - start) % LANES] += c;
+        inliers += usize::from(inlier);
+    }
+    cost += lane_cost.iter().sum::<f64>();
+    // (The prefix test has run: with PREFIX_LEN data or more, the full
+    // chunks above reach it.)
+    if cost > bound.max_cost {
+        return None;
+    }
+    Some(Score { inliers, cost })
+}
+
+/// One datum's MSAC cost (`sin²` of the angle between the bearing and the
+/// transformed point, capped at the threshold; the threshold when behind)
+/// and whether it is an inlier. Branch-free so that it vectorises.
+#[allow(
+    clippy::inline_always,
+    reason = "the loop body of score_lanes: must inline to vectorise"
+)]
+#[inline(always)]
+fn residual(rot: &[[f64; 3]; 3], t: &[f64; 3], thr: f64, p: [f64; 3], b: [f64; 3]) -> (f64, bool) {
+    let qx = rot[0][0] * p[0] + rot[0][1] * p[1] + rot[0][2] * p[2] + t[0];
+    let qy = rot[1][0] * p[0] + rot[1][1] * p[1] + rot[1][2] * p[2] + t[1];
+    let qz = rot[2][0] * p[0] + rot[2][1] * p[1] + rot[2][2] * p[2] + t[2];
+    let dot = b[0] * qx + b[1] * qy + b[2] * qz;
+    let cx = b[1] * qz - b[2] * qy;
+    let cy = b[2] * qx - b[0] * qz;
+    let cz = b[0] * qy - b[1] * qx;
+    let cross2 = cx * cx + cy * cy + cz * cz;
+    let norm2 = qx * qx + qy * qy + qz * qz;
+    // sin² θ < thr  ⇔  |b × q|² < thr |q|², and in front: b·q > 0 (an
+    // inlier has norm2 > 0, so the division is only used where defined).
+    #[allow(
+        clippy::needless_bitwise_bool,
+        reason = "`&` evaluates both sides: no branch in the vectorised loop"
+    )]
+    let inlier = (dot > 0.0) & (cross2 < thr * norm2);
+    let sin2 = cross2 / norm2;
+    (if inlier { sin2 } else { thr }, inlier)
+}
+
+/// Whether scoring may use its AVX2 build (`GUCR_NO_AVX2` set: never, to
+/// compare the two builds).
+fn cpu_has_avx2() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        static AVX2: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+        *AVX2.get_or_init(|| {
+            std::env::var_os("GUCR_NO_AVX2").is_none() && std::is_x86_feature_detected!("avx2")
+        })
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
 /// Absolute pose from bearings and world points, for [`ransac`].
 ///
 /// World points are stored relative to their centroid so that scoring in
@@ -123,6 +264,9 @@ pub struct AbsolutePoseEstimator {
     /// calls local optimisation in a fixed order, so this stays
     /// deterministic and independent of the thread count).
     epnp_support: AtomicUsize,
+    /// Whether the CPU has AVX2: scoring then runs its AVX2 build (same
+    /// results, bit for bit; see [`LANES`]).
+    avx2: bool,
 }
 
 impl AbsolutePoseEstimator {
@@ -154,6 +298,7 @@ impl AbsolutePoseEstimator {
                 ..options.refine.clone()
             },
             epnp_support: AtomicUsize::new(0),
+            avx2: cpu_has_avx2(),
         }
     }
 
@@ -260,65 +405,14 @@ impl Estimator for AbsolutePoseEstimator {
     }
 
     fn score(&self, model: &Pose, bound: &ScoreBound) -> Option<Score> {
-        let r = model.rotation.matrix();
-        let (r00, r01, r02) = (r[(0, 0)], r[(0, 1)], r[(0, 2)]);
-        let (r10, r11, r12) = (r[(1, 0)], r[(1, 1)], r[(1, 2)]);
-        let (r20, r21, r22) = (r[(2, 0)], r[(2, 1)], r[(2, 2)]);
-        let (tx, ty, tz) = (
-            model.translation.x,
-            model.translation.y,
-            model.translation.z,
-        );
-        let thr = self.threshold_sin2;
-        let n = self.order.len();
-        let (px, py, pz) = (
-            &self.points.x[..n],
-            &self.points.y[..n],
-            &self.points.z[..n],
-        );
-        let (bx, by, bz) = (
-            &self.bearings.x[..n],
-            &self.bearings.y[..n],
-            &self.bearings.z[..n],
-        );
-
-        let mut inliers = 0usize;
-        let mut cost = 0.0f64;
-        // Chunks keep the loop branch-free so that it vectorises; the bounds
-        // are checked between chunks.
-        const CHUNK: usize = 16;
-        let mut start = 0;
-        while start < n {
-            let end = (start + CHUNK).min(n);
-            let mut chunk_cost = 0.0;
-            let mut chunk_inliers = 0usize;
-            for i in start..end {
-                let qx = r00 * px[i] + r01 * py[i] + r02 * pz[i] + tx;
-                let qy = r10 * px[i] + r11 * py[i] + r12 * pz[i] + ty;
-                let qz = r20 * px[i] + r21 * py[i] + r22 * pz[i] + tz;
-                let dot = bx[i] * qx + by[i] * qy + bz[i] * qz;
-                let cx = by[i] * qz - bz[i] * qy;
-                let cy = bz[i] * qx - bx[i] * qz;
-                let cz = bx[i] * qy - by[i] * qx;
-                let cross2 = cx * cx + cy * cy + cz * cz;
-                let norm2 = qx * qx + qy * qy + qz * qz;
-                // sin² θ < thr  ⇔  |b × q|² < thr |q|², and in front: b·q > 0.
-                let inlier = dot > 0.0 && cross2 < thr * norm2;
-                let sin2 = if norm2 > 0.0 { cross2 / norm2 } else { thr };
-                chunk_cost += if inlier { sin2 } else { thr };
-                chunk_inliers += usize::from(inlier);
-            }
-            cost += chunk_cost;
-            inliers += chunk_inliers;
-            if cost > bound.max_cost {
-                return None;
-            }
-            if end == PREFIX_LEN && inliers < bound.prefix_min_inliers {
-                return None;
-            }
-            start = end;
+        #[cfg(target_arch = "x86_64")]
+        if self.avx2 {
+            #[allow(unsafe_code, reason = "calls the AVX2 build of the scoring loop")]
+            // SAFETY: `avx2` is set only when the CPU reports AVX2
+            // (`is_x86_feature_detected!` in `new`).
+            return unsafe { score_avx2(self, model, bound) };
         }
-        Some(Score { inliers, cost })
+        score_lanes(self, model, bound)
     }
 
     fn refine(&self, model: &Pose, step: usize) -> Option<Pose> {
@@ -606,5 +700,73 @@ fn sigmas(
         (position, rotation)
     } else {
         (f64::INFINITY, f64::INFINITY)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::pose::problems::{ProblemSpec, generate};
+
+    /// The scoring loop's builds agree bit for bit, so that a pose does not
+    /// depend on the CPU it was computed on; and its lanes give the
+    /// sequential sum of the per-datum costs up to rounding.
+    #[test]
+    fn scoring_builds_agree_and_match_the_definition() {
+        for n in [0usize, 5, 16, 63, 64, 65, 1000, 2003] {
+            let problem = generate(
+                &ProblemSpec {
+                    n,
+                    outlier_ratio: 0.4,
+                    ..ProblemSpec::default()
+                },
+                n as u64,
+            );
+            let options = AbsolutePoseOptions::default();
+            let e = AbsolutePoseEstimator::new(&problem.bearings, &problem.points, &options);
+            let mut rng = Rng::new(3);
+            for k in 0..20 {
+                // The truth (shifted into the centred frame), then perturbed poses.
+                let mut model = problem.pose.compose(&Pose::from_centre(
+                    nalgebra::Rotation3::identity(),
+                    -e.centroid,
+                ));
+                if k > 0 {
+                    let d = Vector3::new(rng.unit_f64(), rng.unit_f64(), rng.unit_f64())
+                        - Vector3::repeat(0.5);
+                    model = Pose::from_axis_angle(d * 1e-3 * f64::from(k), d * 0.01 * f64::from(k))
+                        .compose(&model);
+                }
+                let portable = score_lanes(&e, &model, &ScoreBound::NONE).expect("no bound");
+                #[cfg(target_arch = "x86_64")]
+                if std::is_x86_feature_detected!("avx2") {
+                    #[allow(unsafe_code, reason = "the test checks the AVX2 build")]
+                    // SAFETY: the CPU has AVX2 (checked on the line above).
+                    let avx2 =
+                        unsafe { score_avx2(&e, &model, &ScoreBound::NONE) }.expect("no bound");
+                    assert_eq!(avx2.inliers, portable.inliers);
+                    assert_eq!(
+                        avx2.cost.to_bits(),
+                        portable.cost.to_bits(),
+                        "n = {n}, pose {k}"
+                    );
+                }
+                let (mut cost, mut inliers) = (0.0, 0);
+                for i in 0..n {
+                    match e.sin2_error(&model, i) {
+                        Some(s) if s < e.threshold_sin2 => {
+                            cost += s;
+                            inliers += 1;
+                        }
+                        _ => cost += e.threshold_sin2,
+                    }
+                }
+                assert_eq!(portable.inliers, inliers, "n = {n}, pose {k}");
+                assert!(
+                    (portable.cost - cost).abs() <= 1e-12 * (1.0 + cost),
+                    "n = {n}, pose {k}"
+                );
+            }
+        }
     }
 }

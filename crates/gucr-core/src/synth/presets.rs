@@ -1,5 +1,6 @@
 //! City and dataset sizes: `tiny` for tests, `small` and `large` like the
-//! paper's Small and Large `SceneCity`.
+//! paper's Small and Large `SceneCity`, `xlarge` (10,000 buildings) for
+//! scale tests of the map and the engine.
 
 use std::fmt;
 use std::str::FromStr;
@@ -25,11 +26,16 @@ pub enum Preset {
     /// Like Large `SceneCity`: about 800 buildings, 6,774 database frames,
     /// 1,000 queries per set, 512x256.
     Large,
+    /// For scale tests: about 10,000 buildings on a 41 x 40 block grid, with
+    /// database frames at Large's spacing along its drive (85,000: pass
+    /// `--database-frames` for a map-scale test that does not render them
+    /// all), 1,000 queries per set, 512x256.
+    Xlarge,
 }
 
 impl Preset {
     /// All presets.
-    pub const ALL: [Self; 3] = [Self::Tiny, Self::Small, Self::Large];
+    pub const ALL: [Self; 4] = [Self::Tiny, Self::Small, Self::Large, Self::Xlarge];
 
     /// The preset's name.
     pub fn name(self) -> &'static str {
@@ -37,6 +43,7 @@ impl Preset {
             Self::Tiny => "tiny",
             Self::Small => "small",
             Self::Large => "large",
+            Self::Xlarge => "xlarge",
         }
     }
 
@@ -119,6 +126,20 @@ impl Preset {
                 query_frames: 1000,
                 ..base
             },
+            Self::Xlarge => SynthConfig {
+                city: CityParams {
+                    blocks_x: 41,
+                    blocks_y: 40,
+                    missing_fraction: 0.12,
+                    diagonals: 60,
+                    target_buildings: 10_000,
+                    max_floors: 10,
+                    ..base_city
+                },
+                database_frames: 85_000,
+                query_frames: 1000,
+                ..base
+            },
         }
     }
 }
@@ -136,6 +157,6 @@ impl FromStr for Preset {
         Self::ALL
             .into_iter()
             .find(|p| p.name() == s)
-            .ok_or_else(|| format!("unknown preset {s:?}: use tiny, small or large"))
+            .ok_or_else(|| format!("unknown preset {s:?}: use tiny, small, large or xlarge"))
     }
 }

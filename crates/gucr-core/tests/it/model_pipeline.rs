@@ -122,6 +122,58 @@ fn the_true_pose_comes_back_from_an_image_file() {
 }
 
 #[test]
+fn a_mask_of_any_size_drops_its_pixels_before_ransac() {
+    let tmp = TempDir::new("pipeline-mask");
+    let path = query_png(&tmp);
+    let mut net = load("scene");
+    let table = InstanceTable::new(&scene_stats());
+    // An 8x4 mask of the frame, its left half masked: at the 32x16 output
+    // grid, columns 0..16 go.
+    let mask = gucr_core::dataset::MaskImage::from_fn(8, 4, |col, _| if col < 4 { 0 } else { 255 });
+    let options = ImageLocaliseOptions {
+        mask: Some(std::sync::Arc::new(mask)),
+        ..ImageLocaliseOptions::default()
+    };
+    let out = localise_image(&mut net, ImageInput::Path(&path), None, &table, &options).unwrap();
+    assert_eq!(out.kept_pixels, 32 * 16 / 2);
+    let all = localise_image(
+        &mut net,
+        ImageInput::Path(&path),
+        None,
+        &table,
+        &ImageLocaliseOptions::default(),
+    )
+    .unwrap();
+    let right = |i: usize| i % 32 >= 16;
+    let expected = all
+        .localised
+        .as_ref()
+        .unwrap()
+        .scene_points
+        .iter()
+        .filter(|p| right(p.pixel_index))
+        .count();
+    match &out.localised {
+        Ok(l) => {
+            assert_eq!(l.scene_points.len(), expected);
+            assert!(l.scene_points.iter().all(|p| right(p.pixel_index)));
+        }
+        // Half the correspondences may not be enough for the verdict; then
+        // the failure is a result, and still no masked pixel was used.
+        Err(e) => assert!(expected < 64, "{e}"),
+    }
+    // With the confidence filter too, both apply.
+    let both = ImageLocaliseOptions {
+        min_probability: Some(0.5),
+        ..options
+    };
+    let out = localise_image(&mut net, ImageInput::Path(&path), None, &table, &both).unwrap();
+    let confident = all.prediction.confident(0.5);
+    let kept = (0..32 * 16).filter(|&i| right(i) && confident[i]).count();
+    assert_eq!(out.kept_pixels, kept);
+}
+
+#[test]
 fn failures_to_localise_are_results_and_bad_input_is_an_error() {
     let mut net = load("scene");
     let image = RgbImage::filled(64, 32, [0, 0, 0]);

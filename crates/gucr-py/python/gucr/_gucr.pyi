@@ -438,7 +438,7 @@ def pose_metrics(estimates: Any, truths: Any) -> dict[str, Any]: ...
 def synth(
     out: _PathLike,
     *,
-    preset: Literal["tiny", "small", "large"] = "small",
+    preset: Literal["tiny", "small", "large", "xlarge"] = "small",
     seed: int = 0,
     width: Optional[int] = None,
     height: Optional[int] = None,

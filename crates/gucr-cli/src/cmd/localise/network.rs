@@ -15,7 +15,9 @@ use std::sync::Mutex;
 use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
-use gucr_core::dataset::{Dataset, DatasetError, scene_coordinates_at};
+use gucr_core::dataset::{
+    Dataset, DatasetError, MaskImage, read_mask_any_size, scene_coordinates_at,
+};
 use gucr_core::map::GMap;
 use gucr_core::metrics::SceneCoordAccumulator;
 use gucr_core::model::pipeline::{
@@ -53,6 +55,28 @@ struct Queries {
 }
 
 const IMAGE_EXTENSIONS: [&str; 3] = ["png", "jpg", "jpeg"];
+
+/// The mask of the query frames and where it came from: `--mask FILE`,
+/// else the ground-truth dataset's (the query dataset, or --gt), else none.
+fn query_mask(args: &LocaliseArgs, truth: Option<&Dataset>) -> Result<Option<(String, MaskImage)>> {
+    if args.no_mask {
+        return Ok(None);
+    }
+    if let Some(path) = &args.mask {
+        let mask = read_mask_any_size(path).with_context(|| {
+            format!(
+                "--mask {}: a grey PNG of the query frame, 0 = masked",
+                path.display()
+            )
+        })?;
+        return Ok(Some((path.display().to_string(), mask)));
+    }
+    let Some(d) = truth else { return Ok(None) };
+    Ok(d.load_mask()?.map(|m| {
+        let rel = d.info().mask.clone().unwrap_or_default();
+        (d.root().join(rel).display().to_string(), m)
+    }))
+}
 
 fn open_queries(dir: &Path, gt: Option<&Path>) -> Result<Queries> {
     let dataset = if dir.join("dataset.json").exists() {
@@ -368,9 +392,11 @@ pub(super) fn run(args: &LocaliseArgs) -> Result<Outcome> {
         );
     }
     let (ransac, localise) = localise_options(args, &map)?;
+    let mask = query_mask(args, truth.as_ref().map(|(_, d)| d))?;
     let options = ImageLocaliseOptions {
         localise,
         min_probability: args.min_probability,
+        mask: mask.as_ref().map(|(_, m)| std::sync::Arc::new(m.clone())),
     };
     let cores = std::thread::available_parallelism().map_or(1, std::num::NonZero::get);
     let workers = args.networks.max(1).min(queries.len()).max(1);
@@ -411,6 +437,7 @@ pub(super) fn run(args: &LocaliseArgs) -> Result<Outcome> {
         serde_json::json!({
             "min_probability": args.min_probability,
             "gt": args.gt.as_ref().map(|g| g.display().to_string()),
+            "mask": mask.as_ref().map(|(source, _)| source),
             "output_layout": contract.output_layout,
         }),
     )?;
@@ -483,7 +510,8 @@ pub(super) fn run_single(args: &LocaliseArgs) -> Result<Outcome> {
     )
     .map_err(open_error)?;
     let (_, localise) = localise_options(args, &map)?;
-    let options = localiser.image_options(localise);
+    let mut options = localiser.image_options(localise);
+    options.mask = query_mask(args, None)?.map(|(_, m)| std::sync::Arc::new(m));
     let path = &args.queries;
     let image = read_image(path)?;
     let camera = localiser.map_camera().resized(image.width, image.height);
