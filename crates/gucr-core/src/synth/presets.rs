@@ -26,7 +26,7 @@ pub enum Preset {
     /// Like Large `SceneCity`: about 800 buildings, 6,774 database frames,
     /// 1,000 queries per set, 512x256.
     Large,
-    /// For scale tests: about 10,000 buildings on a 41 x 40 block grid, with
+    /// For scale tests: about 10,000 buildings on a 44 x 43 block grid, with
     /// database frames at Large's spacing along its drive (85,000: pass
     /// `--database-frames` for a map-scale test that does not render them
     /// all), 1,000 queries per set, 512x256.
@@ -128,8 +128,8 @@ impl Preset {
             },
             Self::Xlarge => SynthConfig {
                 city: CityParams {
-                    blocks_x: 41,
-                    blocks_y: 40,
+                    blocks_x: 44,
+                    blocks_y: 43,
                     missing_fraction: 0.12,
                     diagonals: 60,
                     target_buildings: 10_000,
