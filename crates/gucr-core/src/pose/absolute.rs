@@ -106,28 +106,15 @@ impl Soa {
 /// `k`, `k + LANES`, ...; the lanes are summed in a fixed order at the end
 /// of each chunk. Independent lanes let the compiler keep the loop in
 /// vector registers (a single running sum would serialise the additions),
-/// and the fixed order gives the same cost, bit for bit, whatever the
-/// instruction set: the AVX2 build and the portable one agree.
+/// and the fixed order keeps the cost deterministic.
 const LANES: usize = 8;
 /// Data scored between two checks of the bounds (a multiple of [`LANES`];
 /// [`PREFIX_LEN`] is a multiple of it).
 const CHUNK: usize = 16;
 const _: () = assert!(CHUNK.is_multiple_of(LANES) && PREFIX_LEN.is_multiple_of(CHUNK));
 
-/// [`score_lanes`] compiled for AVX2 (4 `f64` per instruction instead of
-/// SSE2's 2); chosen at run time.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-fn score_avx2(e: &AbsolutePoseEstimator, model: &Pose, bound: &ScoreBound) -> Option<Score> {
-    score_lanes(e, model, bound)
-}
-
 /// MSAC score of `model` with the early exits of [`ScoreBound`].
-#[allow(
-    clippy::inline_always,
-    reason = "inlined into each build (portable, AVX2) so that each is compiled for its instruction set"
-)]
-#[inline(always)]
+#[inline]
 fn score_lanes(e: &AbsolutePoseEstimator, model: &Pose, bound: &ScoreBound) -> Option<Score> {
     let r = model.rotation.matrix();
     let rot = [
@@ -227,22 +214,6 @@ fn residual(rot: &[[f64; 3]; 3], t: &[f64; 3], thr: f64, p: [f64; 3], b: [f64; 3
     (if inlier { sin2 } else { thr }, inlier)
 }
 
-/// Whether scoring may use its AVX2 build (`GUCR_NO_AVX2` set: never, to
-/// compare the two builds).
-fn cpu_has_avx2() -> bool {
-    #[cfg(target_arch = "x86_64")]
-    {
-        static AVX2: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
-        *AVX2.get_or_init(|| {
-            std::env::var_os("GUCR_NO_AVX2").is_none() && std::is_x86_feature_detected!("avx2")
-        })
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    {
-        false
-    }
-}
-
 /// Absolute pose from bearings and world points, for [`ransac`].
 ///
 /// World points are stored relative to their centroid so that scoring in
@@ -264,9 +235,6 @@ pub struct AbsolutePoseEstimator {
     /// calls local optimisation in a fixed order, so this stays
     /// deterministic and independent of the thread count).
     epnp_support: AtomicUsize,
-    /// Whether the CPU has AVX2: scoring then runs its AVX2 build (same
-    /// results, bit for bit; see [`LANES`]).
-    avx2: bool,
 }
 
 impl AbsolutePoseEstimator {
@@ -298,7 +266,6 @@ impl AbsolutePoseEstimator {
                 ..options.refine.clone()
             },
             epnp_support: AtomicUsize::new(0),
-            avx2: cpu_has_avx2(),
         }
     }
 
@@ -405,13 +372,6 @@ impl Estimator for AbsolutePoseEstimator {
     }
 
     fn score(&self, model: &Pose, bound: &ScoreBound) -> Option<Score> {
-        #[cfg(target_arch = "x86_64")]
-        if self.avx2 {
-            #[allow(unsafe_code, reason = "calls the AVX2 build of the scoring loop")]
-            // SAFETY: `avx2` is set only when the CPU reports AVX2
-            // (`is_x86_feature_detected!` in `new`).
-            return unsafe { score_avx2(self, model, bound) };
-        }
         score_lanes(self, model, bound)
     }
 
@@ -708,11 +668,10 @@ mod tests {
     use super::*;
     use crate::pose::problems::{ProblemSpec, generate};
 
-    /// The scoring loop's builds agree bit for bit, so that a pose does not
-    /// depend on the CPU it was computed on; and its lanes give the
-    /// sequential sum of the per-datum costs up to rounding.
+    /// The scoring loop's lanes give the sequential sum of the per-datum
+    /// costs up to rounding, and its inlier count exactly.
     #[test]
-    fn scoring_builds_agree_and_match_the_definition() {
+    fn scoring_matches_the_definition() {
         for n in [0usize, 5, 16, 63, 64, 65, 1000, 2003] {
             let problem = generate(
                 &ProblemSpec {
@@ -738,19 +697,6 @@ mod tests {
                         .compose(&model);
                 }
                 let portable = score_lanes(&e, &model, &ScoreBound::NONE).expect("no bound");
-                #[cfg(target_arch = "x86_64")]
-                if std::is_x86_feature_detected!("avx2") {
-                    #[allow(unsafe_code, reason = "the test checks the AVX2 build")]
-                    // SAFETY: the CPU has AVX2 (checked on the line above).
-                    let avx2 =
-                        unsafe { score_avx2(&e, &model, &ScoreBound::NONE) }.expect("no bound");
-                    assert_eq!(avx2.inliers, portable.inliers);
-                    assert_eq!(
-                        avx2.cost.to_bits(),
-                        portable.cost.to_bits(),
-                        "n = {n}, pose {k}"
-                    );
-                }
                 let (mut cost, mut inliers) = (0.0, 0);
                 for i in 0..n {
                     match e.sin2_error(&model, i) {
