@@ -23,20 +23,6 @@ pub struct Map {
     pub inner: GMap,
 }
 
-fn mat_rows(m: &nalgebra::Matrix3<f64>) -> [f64; 9] {
-    [
-        m[(0, 0)],
-        m[(0, 1)],
-        m[(0, 2)],
-        m[(1, 0)],
-        m[(1, 1)],
-        m[(1, 2)],
-        m[(2, 0)],
-        m[(2, 1)],
-        m[(2, 2)],
-    ]
-}
-
 /// Reads and checks the network with ONNX Runtime, then writes `out`: the
 /// map with the network (shared by `Map.add_network`).
 fn add_network(
@@ -291,7 +277,7 @@ impl Map {
             .inner
             .instances()
             .iter()
-            .flat_map(|s| mat_rows(&s.unwhitening))
+            .flat_map(|s| gucr_core::map::gmap::row_major(&s.unwhitening))
             .collect();
         arrays::to_numpy(py, flat, &[self.inner.instances().len(), 3, 3])
     }
@@ -303,7 +289,7 @@ impl Map {
             .inner
             .instances()
             .iter()
-            .flat_map(|s| mat_rows(&s.whitening))
+            .flat_map(|s| gucr_core::map::gmap::row_major(&s.whitening))
             .collect();
         arrays::to_numpy(py, flat, &[self.inner.instances().len(), 3, 3])
     }

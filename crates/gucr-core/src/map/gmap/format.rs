@@ -1,6 +1,7 @@
 //! The format's constants, section names and manifest types (version 1;
 //! `docs/gmap.md` is the specification).
 
+use nalgebra::Matrix3;
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
 
@@ -297,6 +298,15 @@ fn utc_timestamp(unix_s: u64) -> String {
     )
 }
 
+/// A 3x3 matrix as the 9 values of its rows, the layout of the
+/// `instances.unwhitening` and `instances.whitening` sections.
+pub fn row_major(m: &Matrix3<f64>) -> [f64; 9] {
+    let mut out = [0.0; 9];
+    // nalgebra stores columns: the transpose's storage is the rows.
+    out.copy_from_slice(m.transpose().as_slice());
+    out
+}
+
 /// Whether `length` bytes hold an array of this dtype and shape.
 pub(super) fn shape_matches(dtype: Dtype, shape: &[u64], length: u64) -> bool {
     match dtype {
@@ -324,6 +334,13 @@ mod tests {
         assert_eq!(utc_timestamp(0), "1970-01-01T00:00:00Z");
         assert_eq!(utc_timestamp(951_782_400), "2000-02-29T00:00:00Z");
         assert_eq!(utc_timestamp(1_796_083_199), "2026-11-30T23:59:59Z");
+    }
+
+    #[test]
+    fn row_major_lists_the_rows() {
+        let m = Matrix3::new(1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 9.0);
+        assert_eq!(row_major(&m), [1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 9.0]);
+        assert_eq!(Matrix3::from_row_slice(&row_major(&m)), m);
     }
 
     #[test]

@@ -54,7 +54,7 @@ use crate::unwhiten::{InstanceStats, InstanceTable};
 
 pub use format::{
     ALIGNMENT, Dtype, FORMAT_NAME, FORMAT_VERSION, HEADER_LEN, MAGIC, Manifest, MapInfo,
-    NetworkInput, SectionInfo, provenance_now, section,
+    NetworkInput, SectionInfo, provenance_now, row_major, section,
 };
 pub use write::GMapBuilder;
 

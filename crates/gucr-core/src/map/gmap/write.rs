@@ -4,7 +4,7 @@
 
 use std::path::PathBuf;
 
-use nalgebra::{Matrix3, Vector3};
+use nalgebra::Vector3;
 use serde::Serialize;
 use serde_json::Value;
 
@@ -14,7 +14,7 @@ use super::check::{
 };
 use super::format::{
     ALIGNMENT, Dtype, FORMAT_NAME, FORMAT_VERSION, HEADER_LEN, MAGIC, Manifest, NetworkInput,
-    SectionInfo, align_up, section, shape_matches,
+    SectionInfo, align_up, row_major, section, shape_matches,
 };
 use crate::camera::Camera;
 use crate::labels::LabelTable;
@@ -126,20 +126,6 @@ fn u16_owned(name: &'static str, values: impl Iterator<Item = u16>) -> Pending<'
         shape: vec![bytes.len() as u64 / 2],
         payload: Payload::Owned(bytes),
     }
-}
-
-fn row_major(m: &Matrix3<f64>) -> [f64; 9] {
-    [
-        m[(0, 0)],
-        m[(0, 1)],
-        m[(0, 2)],
-        m[(1, 0)],
-        m[(1, 1)],
-        m[(1, 2)],
-        m[(2, 0)],
-        m[(2, 1)],
-        m[(2, 2)],
-    ]
 }
 
 /// Assembles the file: header, manifest, aligned sections.
