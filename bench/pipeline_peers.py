@@ -59,7 +59,6 @@ import numpy as np
 
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO / "bench"))
-sys.path.insert(0, str(REPO / "crates" / "gucr-py" / "python"))
 sys.path.insert(0, str(REPO / "crates" / "gucr-core" / "tests" / "fixtures"))
 
 import pnp_peers as pp  # noqa: E402  (cube rig, conversions)
