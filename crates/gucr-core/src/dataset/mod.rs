@@ -390,7 +390,7 @@ pub fn read_mask_any_size(path: &Path) -> Result<MaskImage, DatasetError> {
             if source.kind() == std::io::ErrorKind::NotFound {
                 DatasetError::Missing {
                     path: path.to_path_buf(),
-                    what: "mask image (8-bit grey PNG of the frame size, 0 = masked)".into(),
+                    what: "mask image (8-bit grey PNG, 0 = masked)".into(),
                 }
             } else {
                 DatasetError::Io {
