@@ -173,6 +173,11 @@ class TrainConfig:
             "(0: off; for equal-time comparisons; not bit-reproducible)"
         },
     )
+    checkpoint_every_s: float = field(
+        default=600.0,
+        metadata={"help": "also write the checkpoint every N seconds within an epoch (0: only at epoch ends), so that "
+                          "a stopped run of long epochs loses at most this much; --resume continues mid-epoch exactly"},
+    )
     # --- augmentation ---
     roll: bool = field(
         default=False,

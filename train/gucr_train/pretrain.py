@@ -10,7 +10,8 @@ caches are merged into one label table -- classes of the same name shared,
 each city's building instances its own labels (the per-label readouts keep one
 regressor per building, as ACE keeps one head per scene) -- and the ``fast``
 network is trained on the merged frames for the time budget, with a
-checkpoint every epoch (``--resume`` continues it). The per-city step then
+checkpoint every epoch and every 10 minutes within one (``--resume``
+continues it exactly, mid-epoch too). The per-city step then
 starts from it:
 
     python -m gucr_train.map CITY OUT.gmap --minutes 30 --init-from DIR/checkpoint.pt --freeze-encoder

@@ -241,12 +241,15 @@ def prepare_cache(config: TrainConfig, rank: int = 0, world: int = 1) -> Path:
     return path
 
 
-def train(config: TrainConfig, stop_after_epoch: int | None = None) -> dict:
+def train(config: TrainConfig, stop_after_epoch: int | None = None, stop_after_step: int | None = None) -> dict:
     """Runs training; returns ``{"model", "data", "config", "history", "checkpoint"}``.
 
     ``stop_after_epoch`` ends the run after that epoch's checkpoint (the schedule
     is unchanged), so that ``--resume`` can continue it exactly: the checkpoint
     holds the optimiser state and the global torch generator (dropout).
+    ``stop_after_step`` does the same within an epoch: the checkpoint then also
+    holds the position in the epoch's order, the augmentation generator and the
+    epoch's partial loss (as the ``--checkpoint-every-s`` checkpoints do).
     """
     config.validate()
     rank, world, distributed = _dist_info()
@@ -291,6 +294,8 @@ def train(config: TrainConfig, stop_after_epoch: int | None = None) -> dict:
         model.load_state_dict(resume_state["model"])
         optimiser.load_state_dict(resume_state["optimiser"])
         step, first_epoch = resume_state["step"], resume_state["epoch"] + 1
+        if resume_state.get("within_epoch") is not None:
+            first_epoch = resume_state["epoch"]
         elapsed0 = resume_state.get("elapsed_s", 0.0)
         torch.set_rng_state(resume_state["torch_rng"])
         history = resume_state.get("history", [])
@@ -321,14 +326,21 @@ def train(config: TrainConfig, stop_after_epoch: int | None = None) -> dict:
         for group in optimiser.param_groups:
             group["lr"] = config.lr * schedule(0.0)
     done = step >= max_steps
+    within = resume_state.get("within_epoch") if resume_state is not None else None
+    last_save, stopped = time.time(), False
     for epoch in range(first_epoch, epochs):
         if done:
             break
         gen = torch.Generator().manual_seed(config.seed * 1_000_003 + epoch)
         order = torch.from_numpy(data.train_idx)[torch.randperm(len(data.train_idx), generator=gen)]
         order = order[rank::world]
-        loss_sum, loss_n = 0.0, 0
-        for start in range(0, len(order), config.batch_size):
+        loss_sum, loss_n, first_start = 0.0, 0, 0
+        if within is not None:
+            # A mid-epoch checkpoint: the same order, continued where it stopped.
+            gen.set_state(within["generator"])
+            loss_sum, loss_n, first_start = within["loss_sum"], within["loss_n"], within["next_start"]
+            within = None
+        for start in range(first_start, len(order), config.batch_size):
             if done:
                 break
             ids = order[start : start + config.batch_size]
@@ -366,6 +378,19 @@ def train(config: TrainConfig, stop_after_epoch: int | None = None) -> dict:
             if show:
                 bar.update(int(trained) - bar.n if by_time else 1)
                 bar.set_postfix(loss=f"{float(loss):.3f}", lr=f"{lr:.2e}", epoch=epoch, step=step)
+            next_start = start + config.batch_size
+            stop_here = stop_after_step is not None and step >= stop_after_step
+            timed = config.checkpoint_every_s > 0 and time.time() - last_save >= config.checkpoint_every_s
+            mid_epoch = not done and next_start < len(order)
+            if rank == 0 and mid_epoch and (stop_here or timed):
+                within_state = {"next_start": next_start, "generator": gen.get_state(), "loss_sum": loss_sum, "loss_n": loss_n}
+                save_checkpoint(ckpt_path, model, optimiser, config, step, epoch, trained, history, data, within_state)
+                last_save = time.time()
+            if stop_here and mid_epoch:
+                stopped = True
+                break
+        if stopped:
+            break
         if rank == 0:
             row = {
                 "epoch": epoch,
@@ -386,6 +411,7 @@ def train(config: TrainConfig, stop_after_epoch: int | None = None) -> dict:
                     f"{row['holdout_pct_within_0_5m']:.1f}% within 0.5 m, labels {row['holdout_label_accuracy']:.1f}%"
                 )
             save_checkpoint(ckpt_path, model, optimiser, config, step, epoch, row["elapsed_s"], history, data)
+            last_save = time.time()
         if stop_after_epoch is not None and epoch >= stop_after_epoch:
             break
     if show:
@@ -418,8 +444,15 @@ def load_matching_weights(model: torch.nn.Module, checkpoint: str | Path) -> int
     return len(matched)
 
 
-def save_checkpoint(path: Path, model, optimiser, config: TrainConfig, step: int, epoch: int, elapsed: float, history, data: Data) -> None:
-    """Writes the checkpoint atomically (model, optimiser, schedule, config, progress)."""
+def save_checkpoint(
+    path: Path, model, optimiser, config: TrainConfig, step: int, epoch: int, elapsed: float, history, data: Data,
+    within_epoch: dict | None = None,
+) -> None:
+    """Writes the checkpoint atomically (model, optimiser, schedule, config, progress).
+
+    ``within_epoch`` (a checkpoint taken inside ``epoch``) holds where the
+    epoch's order continues, its augmentation generator and its partial loss.
+    """
     tmp = path.with_suffix(".tmp")
     torch.save(
         {
@@ -433,6 +466,7 @@ def save_checkpoint(path: Path, model, optimiser, config: TrainConfig, step: int
             "num_labels": data.num_labels,
             "torch_rng": torch.get_rng_state(),
             "normalisation": data.normalisation(),
+            "within_epoch": within_epoch,
         },
         tmp,
     )

@@ -78,6 +78,24 @@ def test_resume_continues_the_run_exactly(tiny_city, tiny_cache, tmp_path):
         assert torch.equal(a, b)
 
 
+def test_resume_continues_a_run_stopped_within_an_epoch(tiny_city, tiny_cache, tmp_path):
+    # Batches of 2 give several steps per epoch; the stop falls inside the second epoch.
+    kwargs = {"epochs": 2, "batch_size": 2}
+    whole = train(_config(tiny_city, tiny_cache, tmp_path / "whole", **kwargs))
+    per_epoch = whole["history"][0]["step"]
+    assert per_epoch >= 3
+    stop = per_epoch + 1
+    train(_config(tiny_city, tiny_cache, tmp_path / "split", **kwargs), stop_after_step=stop)
+    ckpt = tmp_path / "split" / "checkpoint.pt"
+    state = torch.load(ckpt, weights_only=False)
+    assert state["step"] == stop and state["epoch"] == 1 and state["within_epoch"]["next_start"] == 2
+    resumed = train(_config(tiny_city, tiny_cache, tmp_path / "split", **kwargs, resume=str(ckpt)))
+    assert [r["step"] for r in resumed["history"]] == [r["step"] for r in whole["history"]]
+    assert resumed["history"][-1]["train_loss"] == pytest.approx(whole["history"][-1]["train_loss"])
+    for a, b in zip(whole["model"].state_dict().values(), resumed["model"].state_dict().values()):
+        assert torch.equal(a, b)
+
+
 def test_export_matches_pytorch_and_the_map_localises(tiny_city, tiny_cache, tmp_path, gucr):
     config = _config(tiny_city, tiny_cache, tmp_path, max_steps=6)
     result = train(config)
