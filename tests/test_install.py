@@ -136,3 +136,6 @@ def test_the_trainer_installs_beside_the_wheel_and_depends_on_it(venv: Path, tmp
     requires = _run([venv, "-c", script], cwd=tmp_path, env=_clean_env()).stdout.split("\n")
     assert any(r.startswith("gucr[onnx]") or r.startswith("gucr") and "onnx" in r for r in requires), requires
     assert (venv.parent / "gucr-train").is_file(), "the gucr-train command was not installed"
+    # The one-time encoder that every per-city mapping run starts from ships inside the package.
+    script = "import importlib.resources as r; print((r.files('gucr_train') / 'encoders' / 'fast-6cities.pt').is_file())"
+    assert _run([venv, "-c", script], cwd=tmp_path, env=_clean_env()).stdout.strip() == "True"
