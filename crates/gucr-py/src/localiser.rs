@@ -4,6 +4,9 @@
 //! pose is taken as it is).
 
 use std::path::PathBuf;
+use std::sync::Arc;
+
+use gucr_core::dataset::{MaskImage, read_mask_any_size};
 
 use gucr_core::label_align::Refine;
 use gucr_core::localise::LocaliseOptions;
@@ -18,6 +21,67 @@ use crate::arrays::{self, Dim};
 use crate::compute::PoseResult;
 use crate::errors;
 use crate::geometry::Camera;
+
+/// `Localiser.localise`'s image, copied out of Python so that the GIL can
+/// be released while it is localised.
+enum OwnedImage {
+    Path(PathBuf),
+    Bytes(Vec<u8>),
+    Decoded(RgbImage),
+}
+
+impl OwnedImage {
+    /// A path (str or os.PathLike), encoded `bytes`, or an `(H, W, 3)` uint8 array.
+    fn from_python(image: &Bound<'_, PyAny>) -> PyResult<Self> {
+        if let Ok(b) = image.cast::<PyBytes>() {
+            return Ok(Self::Bytes(b.as_bytes().to_vec()));
+        }
+        if let Ok(path) = image.extract::<PathBuf>() {
+            return Ok(Self::Path(path));
+        }
+        let a = arrays::exact::<u8>(
+            image,
+            "image",
+            "uint8",
+            &[Dim::Any("H"), Dim::Any("W"), Dim::Fixed(3)],
+        )?;
+        let (h, w) = (a.shape[0] as u32, a.shape[1] as u32);
+        let img = RgbImage::from_rgb_bytes(w, h, a.slice().to_vec())
+            .map_err(|e| errors::value(format!("image: {e}")))?;
+        Ok(Self::Decoded(img))
+    }
+}
+
+/// `Localiser.localise`'s `mask`: a grey PNG's path, or a bool / uint8
+/// `(H, W)` array (0 or `False` = masked).
+fn mask_image(obj: &Bound<'_, PyAny>) -> PyResult<MaskImage> {
+    if let Ok(path) = obj.extract::<PathBuf>() {
+        return read_mask_any_size(&path).map_err(|e| errors::dataset(&e));
+    }
+    let dims = [Dim::Any("H"), Dim::Any("W")];
+    let (shape, keep): (Vec<usize>, Vec<u8>) =
+        if let Ok(a) = arrays::exact::<bool>(obj, "mask", "bool", &dims) {
+            (
+                a.shape.clone(),
+                a.slice().iter().map(|&k| u8::from(k) * 255).collect(),
+            )
+        } else {
+            let a = arrays::exact::<u8>(obj, "mask", "bool or uint8", &dims)?;
+            (a.shape.clone(), a.slice().to_vec())
+        };
+    if shape[0] == 0 || shape[1] == 0 {
+        return Err(errors::value(format!(
+            "mask has shape ({}, {}): give at least one pixel",
+            shape[0], shape[1]
+        )));
+    }
+    let too_large = |_| errors::value("mask: too large".to_string());
+    let (h, w) = (
+        u32::try_from(shape[0]).map_err(too_large)?,
+        u32::try_from(shape[1]).map_err(too_large)?,
+    );
+    MaskImage::from_vec(w, h, keep).map_err(|e| errors::geometry(&e))
+}
 
 /// A loaded map with its network, ready to localise images.
 #[pyclass(name = "Localiser", module = "gucr._gucr", frozen)]
@@ -182,49 +246,45 @@ impl Localiser {
     /// Localises one image: a path (str or os.PathLike), encoded PNG/JPEG
     /// `bytes`, or a `(H, W, 3)` uint8 RGB array. `camera` is the query's
     /// camera at the image's size (`None`: an equirectangular panorama).
+    /// `mask`: pixels that never give a correspondence (the ego vehicle, the
+    /// rig), as `gucr localise --mask`: a grey PNG's path (0 = masked) or an
+    /// `(H, W)` bool (`False` = masked) or uint8 (0 = masked) array, of any
+    /// size (sampled at the network's output grid).
     /// A query that does not localise gives `status == "failed"` with the
     /// reason; unreadable images and network errors raise.
-    #[pyo3(signature = (image, camera = None))]
+    #[pyo3(signature = (image, camera = None, mask = None))]
     fn localise(
         &self,
         py: Python<'_>,
         image: &Bound<'_, PyAny>,
         camera: Option<Camera>,
+        mask: Option<&Bound<'_, PyAny>>,
     ) -> PyResult<LocaliseResult> {
-        enum Owned {
-            Path(PathBuf),
-            Bytes(Vec<u8>),
-            Decoded(RgbImage),
-        }
-        let owned = if let Ok(b) = image.cast::<PyBytes>() {
-            Owned::Bytes(b.as_bytes().to_vec())
-        } else if let Ok(path) = image.extract::<PathBuf>() {
-            Owned::Path(path)
-        } else {
-            let a = arrays::exact::<u8>(
-                image,
-                "image",
-                "uint8",
-                &[Dim::Any("H"), Dim::Any("W"), Dim::Fixed(3)],
-            )?;
-            let (h, w) = (a.shape[0] as u32, a.shape[1] as u32);
-            let img = RgbImage::from_rgb_bytes(w, h, a.slice().to_vec())
-                .map_err(|e| errors::value(format!("image: {e}")))?;
-            Owned::Decoded(img)
-        };
+        let owned = OwnedImage::from_python(image)?;
         let camera = camera.map(|c| c.inner);
         let name = self.path.display().to_string();
+        let masked;
+        let options = match mask {
+            None => &self.options,
+            Some(m) => {
+                masked = ImageLocaliseOptions {
+                    mask: Some(Arc::new(mask_image(m)?)),
+                    ..self.options.clone()
+                };
+                &masked
+            }
+        };
         let mut out = py
             .detach(|| {
                 let input = match &owned {
-                    Owned::Path(p) => ImageInput::Path(p),
-                    Owned::Bytes(b) => ImageInput::Bytes {
+                    OwnedImage::Path(p) => ImageInput::Path(p),
+                    OwnedImage::Bytes(b) => ImageInput::Bytes {
                         bytes: b,
                         name: "<bytes>",
                     },
-                    Owned::Decoded(img) => ImageInput::Decoded(img),
+                    OwnedImage::Decoded(img) => ImageInput::Decoded(img),
                 };
-                self.inner.localise(input, camera.as_ref(), &self.options)
+                self.inner.localise(input, camera.as_ref(), options)
             })
             .map_err(|e| {
                 errors::ModelError::new_err(format!("localising with the map {name}: {e}"))

@@ -94,3 +94,31 @@ def test_world_coordinates_are_the_scene_coordinates(city: Path, tmp_path: Path)
     np.testing.assert_array_equal(r.scene_coordinates.reshape(-1, 3), np.broadcast_to(point, (16 * 32, 3)))
     # One point seen by every pixel determines no pose: a reason, not an exception.
     assert r.status == "failed" and r.reason
+
+
+def test_a_mask_of_any_size_drops_its_pixels(city: Path, tmp_path: Path) -> None:
+    pytest.importorskip("onnxruntime")
+    m = gucr.Map.open(city / "city.gmap")
+    contract = one_by_one_conv(tmp_path / "world.onnx", 0, 32, 16)
+    contract.update(output_layout="xyz_world_nchw", num_labels=len(m.labels))
+    gucr.Map.add_network(city / "city.gmap", tmp_path / "world.onnx", contract, tmp_path / "world.gmap")
+    loc = gucr.Localiser(tmp_path / "world.gmap", intra_threads=1)
+    image = gucr.Dataset(city / "queries" / "track").load_rgb(0)
+    assert loc.localise(image).kept_pixels == 32 * 16
+    # The left half masked, at 4x the output grid: a bool array, a uint8 array and a PNG agree.
+    keep = np.ones((64, 128), bool)
+    keep[:, :64] = False
+    assert loc.localise(image, mask=keep).kept_pixels == 16 * 16
+    assert loc.localise(image, mask=keep.astype(np.uint8) * 255).kept_pixels == 16 * 16
+    from PIL import Image
+
+    Image.fromarray(keep.astype(np.uint8) * 255).save(tmp_path / "mask.png")
+    assert loc.localise(image, mask=tmp_path / "mask.png").kept_pixels == 16 * 16
+    everything = loc.localise(image, mask=np.zeros((8, 8), bool))
+    assert everything.kept_pixels == 0 and everything.status == "failed"
+    with pytest.raises(ValueError, match="mask must have dtype bool or uint8"):
+        loc.localise(image, mask=keep.astype(np.float32))
+    with pytest.raises(ValueError, match="shape"):
+        loc.localise(image, mask=np.ones((4, 4, 3), np.uint8))
+    with pytest.raises(gucr.DatasetError, match="missing.png"):
+        loc.localise(image, mask=tmp_path / "missing.png")

@@ -321,8 +321,12 @@ class Localiser:
     def layout(self) -> Literal["labels_then_xyz_nchw", "labels_then_xyz_world_nchw", "xyz_world_nchw", "pose_nc"]:
         """The network contract's output layout (every layout runs)."""
     def localise(
-        self, image: Union[_PathLike, bytes, npt.NDArray[np.uint8]], camera: Optional[Camera] = None
-    ) -> LocaliseResult: ...
+        self,
+        image: Union[_PathLike, bytes, npt.NDArray[np.uint8]],
+        camera: Optional[Camera] = None,
+        mask: Union[_PathLike, npt.NDArray[np.bool_], npt.NDArray[np.uint8], None] = None,
+    ) -> LocaliseResult:
+        """``mask``: pixels that give no correspondence (0 / ``False``), any size, as ``gucr localise --mask``."""
 
 class Results:
     """A results folder of ``gucr localise --out``, one row per query in batch order."""
