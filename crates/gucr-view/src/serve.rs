@@ -8,7 +8,11 @@
 //! (database trail, ground truth, panorama URLs; built once, at bind, by
 //! [`gather_datasets`], the desktop viewer's dataset reader);
 //! `/data/query/<name>.<ext>` the panorama of the query frame `<name>` of the
-//! ground-truth dataset. Nothing else is readable (no `..`, no sub-folders:
+//! ground-truth dataset, and `/data/query/<name>.<ext>?size=W` the same
+//! scaled to at most `W` pixels wide (a PNG, made once and kept in memory
+//! within [`THUMBNAIL_CACHE_BYTES`]; `scene.json`'s panorama URLs ask for
+//! [`THUMBNAIL_WIDTH`], so the page of a 1,000-query run never fetches a
+//! full-size panorama). Nothing else is readable (no `..`, no sub-folders:
 //! query panoramas are looked up in a table of the dataset's frames, never
 //! joined from the request).
 //!
@@ -26,8 +30,8 @@ use std::collections::HashMap;
 use std::io::{BufRead, BufReader, Read, Write};
 use std::net::{Ipv4Addr, SocketAddr, TcpListener, TcpStream};
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
 use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use gucr_core::map::GMap;
@@ -47,6 +51,13 @@ pub const RESULTS_ROUTE: &str = "data/results";
 pub const SCENE_ROUTE: &str = "data/scene.json";
 /// The folder of query panoramas.
 pub const QUERY_ROUTE: &str = "data/query";
+
+/// The width of the panoramas `scene.json` points the page at.
+pub const THUMBNAIL_WIDTH: u32 = 1024;
+/// The `?size=` a thumbnail request may ask for.
+pub const THUMBNAIL_SIZES: std::ops::RangeInclusive<u32> = 16..=8192;
+/// The encoded thumbnails kept in memory (bytes); beyond it the cache starts over.
+pub const THUMBNAIL_CACHE_BYTES: usize = 256 << 20;
 
 /// The longest request line read (bytes); longer is answered 414.
 pub const MAX_REQUEST_LINE: usize = 8 * 1024;
@@ -88,6 +99,15 @@ pub struct Site {
     /// Canonical folders a served file must lie in, and the canonical map.
     roots: Vec<PathBuf>,
     map_file: Option<PathBuf>,
+    /// Encoded thumbnails by (file, width).
+    thumbnails: Arc<Mutex<ThumbnailCache>>,
+}
+
+/// Thumbnails made so far, and their bytes.
+#[derive(Debug, Default)]
+struct ThumbnailCache {
+    made: HashMap<(PathBuf, u32), Arc<Vec<u8>>>,
+    bytes: usize,
 }
 
 impl Site {
@@ -118,7 +138,7 @@ impl Site {
                 panoramas.insert(url.clone(), file);
                 scene.panoramas.push(PanoramaRef {
                     name: frame.name.clone(),
-                    url,
+                    url: format!("{url}?size={THUMBNAIL_WIDTH}"),
                 });
             }
         }
@@ -140,7 +160,30 @@ impl Site {
             panoramas,
             roots,
             map_file,
+            thumbnails: Arc::default(),
         })
+    }
+
+    /// The PNG of `file` (a routed panorama) scaled to at most `width`
+    /// pixels wide, keeping its aspect ratio; `None` when the file is not
+    /// servable (see [`Site::open_servable`]); an error message when it does
+    /// not decode. A panorama no wider than `width` is encoded as it is.
+    pub fn thumbnail(&self, file: &Path, width: u32) -> Option<Result<Arc<Vec<u8>>, String>> {
+        let key = (file.to_path_buf(), width);
+        if let Some(done) = self.thumbnails.lock().ok()?.made.get(&key) {
+            return Some(Ok(Arc::clone(done)));
+        }
+        let (opened, _) = self.open_servable(file)?;
+        let made = make_thumbnail(opened, file, width).map(Arc::new);
+        if let (Ok(bytes), Ok(mut cache)) = (&made, self.thumbnails.lock()) {
+            if cache.bytes + bytes.len() > THUMBNAIL_CACHE_BYTES {
+                cache.made.clear();
+                cache.bytes = 0;
+            }
+            cache.bytes += bytes.len();
+            cache.made.insert(key, Arc::clone(bytes));
+        }
+        Some(made)
     }
 
     /// `path` (a routed file) opened for serving, with its length, if it is
@@ -157,6 +200,38 @@ impl Site {
         let meta = file.metadata().ok()?;
         meta.is_file().then_some((file, meta.len()))
     }
+}
+
+/// Decodes `file` (within the image limits), scales it down to `width`
+/// (triangle filter: every source pixel contributes) and encodes a PNG.
+fn make_thumbnail(opened: std::fs::File, file: &Path, width: u32) -> Result<Vec<u8>, String> {
+    let what = file.display().to_string();
+    let reader = image::ImageReader::new(BufReader::new(opened))
+        .with_guessed_format()
+        .map_err(|e| format!("{what}: {e}"))?;
+    let image = gucr_core::limits::decode_image(reader, &what)
+        .map_err(|e| match e {
+            gucr_core::limits::DecodeFailure::Limit(limit) => limit.to_string(),
+            gucr_core::limits::DecodeFailure::Image(e) => format!("{what}: {e}"),
+        })?
+        .into_rgb8();
+    let image = if image.width() > width {
+        let height =
+            (u64::from(image.height()) * u64::from(width) / u64::from(image.width())).max(1);
+        let height = u32::try_from(height).unwrap_or(u32::MAX);
+        image::imageops::resize(&image, width, height, image::imageops::FilterType::Triangle)
+    } else {
+        image
+    };
+    let mut png = Vec::new();
+    image
+        .write_with_encoder(image::codecs::png::PngEncoder::new_with_quality(
+            &mut png,
+            image::codecs::png::CompressionType::Fast,
+            image::codecs::png::FilterType::Adaptive,
+        ))
+        .map_err(|e| format!("{what}: {e}"))?;
+    Ok(png)
 }
 
 /// A request's method, target and `Host` header.
@@ -290,6 +365,15 @@ pub enum Routed {
     File(PathBuf),
     /// `/data/scene.json`.
     SceneJson,
+    /// A query panorama scaled to at most `width` pixels wide.
+    Thumbnail {
+        /// The panorama's file.
+        file: PathBuf,
+        /// The largest width asked for.
+        width: u32,
+    },
+    /// A request for a served thing with a malformed query: answered 400.
+    BadRequest(String),
 }
 
 /// The web build folder: `explicit` if given, else `$GUCR_WEB_DIR`, else
@@ -426,9 +510,10 @@ impl Server {
 }
 
 /// What a request path maps to, if anything.
-pub fn route(site: &Site, path: &str) -> Option<Routed> {
+pub fn route(site: &Site, target: &str) -> Option<Routed> {
     let options = &site.options;
-    let path = path.split(['?', '#']).next().unwrap_or("");
+    let target = target.split('#').next().unwrap_or("");
+    let (path, query) = target.split_once('?').unwrap_or((target, ""));
     let path = path.strip_prefix('/')?;
     let plain = |name: &str| {
         !name.is_empty()
@@ -446,7 +531,19 @@ pub fn route(site: &Site, path: &str) -> Option<Routed> {
         return Some(Routed::SceneJson);
     }
     if path.starts_with(QUERY_ROUTE) {
-        return site.panoramas.get(path).cloned().map(Routed::File);
+        let file = site.panoramas.get(path).cloned()?;
+        let size = query.split('&').find_map(|kv| kv.strip_prefix("size="));
+        return Some(match size {
+            None => Routed::File(file),
+            Some(text) => match text.parse::<u32>() {
+                Ok(width) if THUMBNAIL_SIZES.contains(&width) => Routed::Thumbnail { file, width },
+                _ => Routed::BadRequest(format!(
+                    "size={text}: give the largest width in pixels, {} to {}",
+                    THUMBNAIL_SIZES.start(),
+                    THUMBNAIL_SIZES.end()
+                )),
+            },
+        });
     }
     if let Some(name) = path
         .strip_prefix(RESULTS_ROUTE)
@@ -522,6 +619,30 @@ fn handle(stream: TcpStream, site: &Site, port: u16) -> std::io::Result<()> {
                 with_body,
             );
         }
+        Some(Routed::BadRequest(reason)) => {
+            let body = format!("{reason}\n");
+            return respond(
+                &mut stream,
+                "400 Bad Request",
+                "text/plain",
+                body.as_bytes(),
+                true,
+            );
+        }
+        Some(Routed::Thumbnail { file, width }) => match site.thumbnail(&file, width) {
+            Some(Ok(png)) => return respond(&mut stream, "200 OK", "image/png", &png, with_body),
+            Some(Err(reason)) => {
+                let body = format!("{reason}\n");
+                return respond(
+                    &mut stream,
+                    "500 Internal Server Error",
+                    "text/plain",
+                    body.as_bytes(),
+                    true,
+                );
+            }
+            None => None,
+        },
         Some(Routed::File(f)) => site.open_servable(&f).map(|open| (f, open)),
         None => None,
     };

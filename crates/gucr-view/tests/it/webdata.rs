@@ -84,9 +84,9 @@ fn scene_json_holds_the_trail_the_ground_truth_and_panorama_urls() {
     assert_eq!(
         urls,
         [
-            "data/query/q000.png",
-            "data/query/q001.png",
-            "data/query/q002.png"
+            "data/query/q000.png?size=1024",
+            "data/query/q001.png?size=1024",
+            "data/query/q002.png?size=1024"
         ]
     );
     assert!(scene.warnings.is_empty(), "{:?}", scene.warnings);
@@ -227,6 +227,39 @@ fn query_routes_serve_only_the_datasets_panoramas() {
         let (head, _) = get(port, outside);
         assert!(head.starts_with("HTTP/1.1 404"), "{outside}: {head}");
     }
+
+    // Thumbnails: scaled to the width asked for, aspect kept; a width at or
+    // above the panorama's gives it at full size; a bad size is a 400 that
+    // says what to give; the route table still decides what is served.
+    let full = image::load_from_memory(&std::fs::read(&rgb).expect("png")).expect("decodes");
+    for (size, want) in [(16, (16, 8)), (48, (48, 24)), (1024, (64, 32))] {
+        let (head, body) = get(port, &format!("/data/query/q001.png?size={size}"));
+        assert!(
+            head.starts_with("HTTP/1.1 200") && head.contains("image/png"),
+            "{head}"
+        );
+        let thumb = image::load_from_memory(&body).expect("a PNG");
+        assert_eq!((thumb.width(), thumb.height()), want, "size={size}");
+        if size == 1024 {
+            assert_eq!(thumb.to_rgb8(), full.to_rgb8());
+        }
+    }
+    for bad in ["0", "8", "99999", "wide", ""] {
+        let (head, body) = get(port, &format!("/data/query/q001.png?size={bad}"));
+        assert!(head.starts_with("HTTP/1.1 400"), "size={bad}: {head}");
+        assert!(
+            String::from_utf8_lossy(&body).contains("16 to 8192"),
+            "size={bad}"
+        );
+    }
+    assert_eq!(route(&site, "/data/query/q999.png?size=64"), None);
+    assert_eq!(
+        route(&site, "/data/query/q001.png?size=64"),
+        Some(Routed::Thumbnail {
+            file: rgb.clone(),
+            width: 64
+        })
+    );
 }
 
 fn app_with_urls(d: &Data) -> Harness<'static, ViewerApp> {
@@ -255,11 +288,14 @@ fn app_with_urls(d: &Data) -> Harness<'static, ViewerApp> {
 fn the_app_asks_for_the_selected_panorama_and_shows_what_it_gets() {
     let d = data("webdata-app");
     let mut h = app_with_urls(&d);
-    assert_eq!(h.state().wanted_panorama(), Some("data/query/q000.png"));
+    assert_eq!(
+        h.state().wanted_panorama(),
+        Some("data/query/q000.png?size=1024")
+    );
     assert!(!h.state().panorama_shown());
     let png = std::fs::read(rgb_file(&d, 0)).expect("png");
     h.state_mut()
-        .provide_panorama("data/query/q000.png", Ok(&png));
+        .provide_panorama("data/query/q000.png?size=1024", Ok(&png));
     h.run();
     assert!(h.state().panorama_shown());
     assert_eq!(h.state().wanted_panorama(), None);
@@ -267,14 +303,14 @@ fn the_app_asks_for_the_selected_panorama_and_shows_what_it_gets() {
     // A failed fetch or a corrupt image shows a message, no panic, no retry loop.
     let mut h = app_with_urls(&d);
     h.state_mut()
-        .provide_panorama("data/query/q000.png", Ok(b"not an image"));
+        .provide_panorama("data/query/q000.png?size=1024", Ok(b"not an image"));
     h.run();
     assert!(!h.state().panorama_shown());
     assert_eq!(h.state().wanted_panorama(), None);
     h.get_by_label_contains("not a PNG or JPEG");
     let mut h = app_with_urls(&d);
     h.state_mut()
-        .provide_panorama("data/query/q000.png", Err("HTTP 404".into()));
+        .provide_panorama("data/query/q000.png?size=1024", Err("HTTP 404".into()));
     h.run();
     h.get_by_label_contains("HTTP 404");
 }
