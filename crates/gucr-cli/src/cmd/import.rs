@@ -6,11 +6,14 @@ use anyhow::{Context, Result, bail};
 use clap::Args;
 use gucr_core::dataset::split::{QuerySelection, split_dataset};
 use gucr_core::dataset::{Dataset, read_mask};
-use gucr_core::import::dataset::{ImportOptions, ImportSummary, import_dataset};
+use gucr_core::import::dataset::{
+    ImportOptions, ImportStage, ImportSummary, import_dataset_with_progress,
+};
 use gucr_core::import::scale::{ScaleFrom, parse_similarity};
 use gucr_core::import::{self};
 use gucr_core::labels::{LabelId, LabelTable};
 use gucr_core::targets::TargetOptions;
+use indicatif::{ProgressBar, ProgressStyle};
 
 /// Flags of `gucr import`.
 #[derive(Debug, Args)]
@@ -68,6 +71,55 @@ pub struct ImportArgs {
     /// queries/).
     #[arg(long)]
     pub out: PathBuf,
+    /// No progress bar.
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+/// Imports with a progress bar per pass (voting, then frames).
+fn import_with_progress(
+    reconstruction: &import::Reconstruction,
+    args: &ImportArgs,
+    images: &std::path::Path,
+    out: &std::path::Path,
+    options: &ImportOptions,
+) -> Result<ImportSummary> {
+    let bar = if args.quiet {
+        ProgressBar::hidden()
+    } else {
+        ProgressBar::new(0)
+    };
+    bar.set_style(
+        ProgressStyle::with_template(
+            "{prefix} {bar:40} {pos}/{len} frames  {per_sec}  (eta {eta})",
+        )
+        .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    let stage = std::sync::Mutex::new(None::<ImportStage>);
+    let progress = |now: ImportStage, done: usize, total: usize| {
+        if let Ok(mut seen) = stage.lock()
+            && *seen != Some(now)
+        {
+            *seen = Some(now);
+            bar.reset();
+            bar.set_prefix(now.describe());
+            bar.set_length(total as u64);
+        }
+        if done as u64 > bar.position() {
+            bar.set_position(done as u64);
+        }
+    };
+    let summary = import_dataset_with_progress(
+        reconstruction,
+        &args.reconstruction,
+        &args.labels,
+        images,
+        out,
+        options,
+        &progress,
+    );
+    bar.finish_and_clear();
+    Ok(summary?)
 }
 
 /// Parses `--scale-from` (reading a similarity file).
@@ -106,17 +158,25 @@ fn print_summary(s: &ImportSummary, out: &std::path::Path) {
         .iter()
         .map(|(r, c)| format!("r={r}: {:.1}%", 100.0 * c))
         .collect();
-    println!(
-        "splat radius {} px ({}); added target error <= {:.3}% of the distance ({:.1} cm at 10 m)",
-        s.splat.radius,
-        if s.splat.auto {
-            format!("chosen from the cloud's density: {}", measured.join(", "))
-        } else {
-            "given".to_string()
-        },
-        100.0 * s.splat.error_bound_rel,
-        1000.0 * s.splat.error_bound_rel
-    );
+    if s.instance_pixels == 0 {
+        println!(
+            "no building instances in the labels (class labels only), so no targets yet: derive \
+             them with `gucr instances {}`, which also chooses the splat radius",
+            out.display()
+        );
+    } else {
+        println!(
+            "splat radius {} px ({}); added target error <= {:.3}% of the distance ({:.1} cm at 10 m)",
+            s.splat.radius,
+            if s.splat.auto {
+                format!("chosen from the cloud's density: {}", measured.join(", "))
+            } else {
+                "given".to_string()
+            },
+            100.0 * s.splat.error_bound_rel,
+            1000.0 * s.splat.error_bound_rel
+        );
+    }
     if s.ignore_pixels > 0 || s.masked_pixels > 0 || s.labels_resized > 0 {
         println!(
             "{} void (ignore) pixels and {} masked pixels without targets; {} label images \
@@ -213,14 +273,7 @@ pub fn run(args: &ImportArgs) -> Result<()> {
         ..ImportOptions::default()
     };
     let Some(selection) = selection else {
-        let s = import_dataset(
-            &reconstruction,
-            &args.reconstruction,
-            &args.labels,
-            &images,
-            &args.out,
-            &options,
-        )?;
+        let s = import_with_progress(&reconstruction, args, &images, &args.out, &options)?;
         print_summary(&s, &args.out);
         return Ok(());
     };
@@ -238,14 +291,7 @@ pub fn run(args: &ImportArgs) -> Result<()> {
         std::fs::remove_dir_all(&all)
             .with_context(|| format!("{}: cannot remove a left-over import", all.display()))?;
     }
-    let s = import_dataset(
-        &reconstruction,
-        &args.reconstruction,
-        &args.labels,
-        &images,
-        &all,
-        &options,
-    )?;
+    let s = import_with_progress(&reconstruction, args, &images, &all, &options)?;
     print_summary(&s, &args.out);
     let dataset = Dataset::open(&all)?;
     let split = split_dataset(&dataset, &selection, &args.out, &|| {})?;

@@ -7,7 +7,9 @@ use std::path::PathBuf;
 use anyhow::{Context, Result};
 use clap::Args;
 use gucr_core::dataset::Dataset;
-use gucr_core::import::instances::{DeriveOptions, InstanceOptions, derive_instances_dataset};
+use gucr_core::import::instances::{
+    DeriveOptions, DeriveSummary, InstanceOptions, derive_instances_dataset,
+};
 use gucr_core::targets::TargetOptions;
 
 /// Flags of `gucr instances`.
@@ -38,9 +40,13 @@ pub struct InstancesArgs {
     #[arg(long)]
     pub cell_px: Option<u32>,
     /// Each point also competes for the pixels within this many pixels
-    /// when the new targets are projected.
-    #[arg(long, default_value_t = 0)]
-    pub splat_radius: u32,
+    /// when the new targets are projected (0: the paper's one-pixel rule).
+    /// Without it the radius is chosen from the cloud's density as `gucr
+    /// import` chooses it: the smallest of 0, 1, 2, 3, 4, 6, 8 whose targets
+    /// cover 75% of the derived instance pixels of 8 sample frames (8 if
+    /// none does); the added error bound is printed.
+    #[arg(long)]
+    pub splat_radius: Option<u32>,
     /// A dataset with the true instances (same frames): prints how the
     /// derived instances compare (one-to-one pixels, over- and
     /// under-segmentation).
@@ -77,14 +83,25 @@ pub fn run(args: &InstancesArgs) -> Result<()> {
             ..InstanceOptions::default()
         },
         targets: TargetOptions {
-            splat_radius: args.splat_radius,
+            splat_radius: args.splat_radius.unwrap_or(0),
         },
+        auto_splat: args.splat_radius.is_none(),
     };
     let progress = super::targets::frame_progress(source.len(), args.quiet);
     let tick = || progress.inc(1);
     let s = derive_instances_dataset(&source, &args.out, &options, truth.as_ref(), &tick)
         .with_context(|| format!("deriving the instances of {}", args.dataset.display()))?;
     progress.finish_and_clear();
+    print_summary(&s, args);
+    let report = args.out.join("instances.json");
+    let text = serde_json::to_string_pretty(&s)?;
+    std::fs::write(&report, text + "\n")
+        .with_context(|| format!("cannot write {}", report.display()))?;
+    Ok(())
+}
+
+/// The summary lines of a derivation.
+fn print_summary(s: &DeriveSummary, args: &InstancesArgs) {
     println!(
         "{} instances of {:?} from {} points (link {:.2} m, {} noise points, {} links cut by the \
          terrace rule{})",
@@ -117,6 +134,25 @@ pub fn run(args: &InstancesArgs) -> Result<()> {
         s.target_pixels,
         args.out.display()
     );
+    println!(
+        "targets: splat radius {} px ({}), adding at most {:.2}% of a target's distance",
+        s.splat.radius,
+        if s.splat.auto {
+            let measured: Vec<String> = s
+                .splat
+                .measured
+                .iter()
+                .map(|(r, c)| format!("{r} px: {:.0}%", 100.0 * c))
+                .collect();
+            format!(
+                "chosen from the cloud's density; coverage {}",
+                measured.join(", ")
+            )
+        } else {
+            "given".to_string()
+        },
+        100.0 * s.splat.error_bound_rel
+    );
     if let Some(c) = &s.comparison {
         println!(
             "against the truth: {:.1}% of {} instance pixels one-to-one ({} of {} true instances \
@@ -133,9 +169,4 @@ pub fn run(args: &InstancesArgs) -> Result<()> {
             100.0 * c.share
         );
     }
-    let report = args.out.join("instances.json");
-    let text = serde_json::to_string_pretty(&s)?;
-    std::fs::write(&report, text + "\n")
-        .with_context(|| format!("cannot write {}", report.display()))?;
-    Ok(())
 }

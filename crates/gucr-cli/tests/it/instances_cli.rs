@@ -36,6 +36,10 @@ fn p(path: &Path) -> &str {
 /// The tiny city at 256x128 with 2 points per m² (its default 0.5 is too
 /// sparse to tell buildings 1.5 m apart by distance alone).
 fn city(name: &str) -> PathBuf {
+    city_with_density(name, "2")
+}
+
+fn city_with_density(name: &str, density: &str) -> PathBuf {
     let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR"))
         .join("instances_cli")
         .join(name);
@@ -50,7 +54,7 @@ fn city(name: &str) -> PathBuf {
         "--width",
         "256",
         "--point-density",
-        "2",
+        density,
         "--query-frames",
         "2",
         "--out",
@@ -110,6 +114,66 @@ fn derived_instances_match_the_true_buildings_and_make_a_map() {
     assert_eq!(info["instances"], report["instances"], "{info}");
     assert_eq!(info["instances_with_stats"], report["instances"], "{info}");
     assert!(report["target_pixels"].as_u64().unwrap() > 0);
+}
+
+#[test]
+fn a_sparse_cloud_gets_its_splat_radius_from_its_density() {
+    let dir = city_with_density("sparse", "0.3");
+    let db = dir.join("database");
+    let report = |out: &Path| -> serde_json::Value {
+        serde_json::from_slice(&std::fs::read(out.join("instances.json")).unwrap()).unwrap()
+    };
+    let (auto_out, zero_out) = (dir.join("auto"), dir.join("zero"));
+    let stdout = ok(&gucr(&[
+        "instances",
+        p(&db),
+        "--out",
+        p(&auto_out),
+        "--quiet",
+    ]));
+    assert!(
+        stdout.contains("chosen from the cloud's density"),
+        "{stdout}"
+    );
+    ok(&gucr(&[
+        "instances",
+        p(&db),
+        "--out",
+        p(&zero_out),
+        "--splat-radius",
+        "0",
+        "--quiet",
+    ]));
+    let (auto, zero) = (report(&auto_out), report(&zero_out));
+    let splat = &auto["splat"];
+    assert_eq!(splat["auto"], true, "{auto}");
+    assert_eq!(zero["splat"]["auto"], false);
+    let radius = splat["radius"].as_u64().unwrap();
+    // The rule: the smallest radius tried whose coverage reaches 75%, or 8.
+    let measured = splat["measured"].as_array().unwrap();
+    let last = measured.last().unwrap().as_array().unwrap();
+    assert_eq!(last[0].as_u64(), Some(radius), "{splat}");
+    assert!(last[1].as_f64().unwrap() >= 0.75 || radius == 8, "{splat}");
+    assert!(
+        measured[..measured.len() - 1]
+            .iter()
+            .all(|m| m[1].as_f64().unwrap() < 0.75),
+        "{splat}"
+    );
+    // 0.3 points per m² leaves most instance pixels without a point of their own.
+    assert!(radius > 0, "{splat}");
+    let targets = |r: &serde_json::Value| r["target_pixels"].as_u64().unwrap();
+    assert!(
+        targets(&auto) > 2 * targets(&zero),
+        "{} vs {}",
+        targets(&auto),
+        targets(&zero)
+    );
+    let info = Dataset::open(&auto_out).unwrap();
+    assert_eq!(
+        info.info().generator["splat"]["radius"].as_u64(),
+        Some(radius)
+    );
 }
 
 #[test]

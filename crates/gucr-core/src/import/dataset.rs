@@ -675,10 +675,6 @@ pub fn built_label_table(max_id: LabelId, first_instance: Option<LabelId>) -> La
 /// [`ConvertError`]: a missing or wrong-size label PNG or image (named),
 /// a label id outside the table, several cameras, no shots, an existing
 /// dataset in `out`.
-#[allow(
-    clippy::too_many_lines,
-    reason = "the import's documented steps (cameras, poses, labels, targets, write) in sequence, each with its own progress and error context"
-)]
 pub fn import_dataset(
     reconstruction: &Reconstruction,
     source: &Path,
@@ -687,6 +683,56 @@ pub fn import_dataset(
     out: &Path,
     options: &ImportOptions,
 ) -> Result<ImportSummary, ConvertError> {
+    import_dataset_with_progress(
+        reconstruction,
+        source,
+        labels_dir,
+        images_dir,
+        out,
+        options,
+        &|_, _, _| {},
+    )
+}
+
+/// The passes of [`import_dataset_with_progress`], in order.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ImportStage {
+    /// Pass 1: each label image votes a class for the points it sees.
+    Voting,
+    /// Pass 2: each frame's targets are projected and the frame is written.
+    Frames,
+}
+
+impl ImportStage {
+    /// What the stage does, for a progress line.
+    pub fn describe(self) -> &'static str {
+        match self {
+            Self::Voting => "voting point labels",
+            Self::Frames => "projecting targets, writing frames",
+        }
+    }
+}
+
+/// [`import_dataset`], calling `progress(stage, done, total)` after each
+/// image of each pass (from several threads in [`ImportStage::Frames`]; the
+/// counts only grow).
+///
+/// # Errors
+/// As [`import_dataset`].
+#[allow(
+    clippy::too_many_lines,
+    reason = "the import's documented steps (cameras, poses, labels, targets, write) in sequence, each with its own progress and error context"
+)]
+pub fn import_dataset_with_progress(
+    reconstruction: &Reconstruction,
+    source: &Path,
+    labels_dir: &Path,
+    images_dir: &Path,
+    out: &Path,
+    options: &ImportOptions,
+    progress: &(dyn Fn(ImportStage, usize, usize) + Sync),
+) -> Result<ImportSummary, ConvertError> {
+    let shots = reconstruction.shots.len();
     let unsupported = |reason: String| ConvertError::Unsupported {
         path: source.to_path_buf(),
         reason,
@@ -764,6 +810,7 @@ pub fn import_dataset(
     let mut max_id: LabelId = 0;
     let mut load_error = None;
     let mut labels_resized = 0usize;
+    let mut voted = 0usize;
     let votes = label_points(reconstruction, votes_options, |_, shot| {
         let (mut labels, resized) =
             match read_labels(labels_dir, shot, &camera, options.resize_labels) {
@@ -795,6 +842,8 @@ pub fn import_dataset(
         }
         max_id = max_id.max(image_max);
         apply_mask(&mut labels.data, mask);
+        voted += 1;
+        progress(ImportStage::Voting, voted, shots);
         Ok(Some(labels))
     });
     let votes = match (votes, load_error) {
@@ -901,6 +950,7 @@ pub fn import_dataset(
     let target_pixels = AtomicUsize::new(0);
     let ignore_pixels = AtomicUsize::new(0);
     let masked_pixels = AtomicUsize::new(0);
+    let written = AtomicUsize::new(0);
     reconstruction.shots.par_iter().zip(&frames).try_for_each(
         |(shot, frame)| -> Result<(), ConvertError> {
             let (labels, _) = read_labels(labels_dir, shot, &camera, options.resize_labels)?;
@@ -929,6 +979,11 @@ pub fn import_dataset(
             let depth = targets_to_depth(&targets, &shot.pose.centre_in_world());
             let n = writer.write_frame(&frame.name, &rgb, &labels, &depth)?;
             bytes.fetch_add(n, Ordering::Relaxed);
+            progress(
+                ImportStage::Frames,
+                written.fetch_add(1, Ordering::Relaxed) + 1,
+                shots,
+            );
             Ok(())
         },
     )?;

@@ -41,7 +41,10 @@ use std::path::{Path, PathBuf};
 use nalgebra::Vector3;
 use rayon::prelude::*;
 
-use super::dataset::targets_to_depth;
+use super::dataset::{
+    AUTO_SPLAT_FRAMES, ConvertError, SplatChoice, choose_splat_radius, splat_error_bound_rel,
+    targets_to_depth,
+};
 use crate::camera::Camera;
 use crate::dataset::{Dataset, DatasetError, DatasetSpec, DatasetWriter, ImageFormat, Plane};
 use crate::error::GeometryError;
@@ -984,6 +987,12 @@ pub struct DeriveOptions {
     pub instances: InstanceOptions,
     /// How the new targets are projected.
     pub targets: TargetOptions,
+    /// Choose the splat radius from the cloud's density as `gucr import`
+    /// does ([`super::dataset::choose_splat_radius`], measured on the
+    /// derived instance pixels of sample frames) instead of
+    /// `targets.splat_radius`: a sparse SfM cloud then still gives most
+    /// instance pixels a target.
+    pub auto_splat: bool,
 }
 
 impl Default for DeriveOptions {
@@ -992,6 +1001,7 @@ impl Default for DeriveOptions {
             class: "building".into(),
             instances: InstanceOptions::default(),
             targets: TargetOptions::default(),
+            auto_splat: false,
         }
     }
 }
@@ -1019,6 +1029,8 @@ pub struct DeriveSummary {
     pub instance_pixels: usize,
     /// Pixels with a target (the new depth).
     pub target_pixels: usize,
+    /// The splat radius of the new targets and how it was chosen.
+    pub splat: SplatChoice,
     /// The comparison with a true dataset, if one was given.
     pub comparison: Option<ComparisonSummary>,
 }
@@ -1201,6 +1213,59 @@ pub fn derive_instances_dataset(
         "instances": clustering.instances,
         "gucr_version": env!("CARGO_PKG_VERSION"),
     });
+    let camera = source.camera();
+    let derive_frame = |i: usize| -> Result<(Vec<LabelId>, ImageInstanceCounts), DeriveError> {
+        let labels = source.load_labels(i)?;
+        let classes: Vec<LabelId> = labels.data.iter().map(|&l| remap[usize::from(l)]).collect();
+        Ok(derive_image_instances(
+            camera,
+            &source.frames()[i].camera_from_world,
+            &classes,
+            class_id,
+            &seed_points,
+            &seed_labels,
+            &options.instances,
+        )?)
+    };
+    let splat = if options.auto_splat {
+        let picks: Vec<usize> = if source.len() <= AUTO_SPLAT_FRAMES {
+            (0..source.len()).collect()
+        } else {
+            (0..AUTO_SPLAT_FRAMES)
+                .map(|k| k * (source.len() - 1) / (AUTO_SPLAT_FRAMES - 1))
+                .collect()
+        };
+        let samples = picks
+            .iter()
+            .map(|&i| derive_frame(i).map(|(labels, _)| (i, labels)))
+            .collect::<Result<Vec<_>, _>>()?;
+        choose_splat_radius(&prepared, camera, samples.len(), |k| {
+            let (i, labels) = &samples[k];
+            let frame = &source.frames()[*i];
+            Ok((frame.name.clone(), frame.camera_from_world, labels.clone()))
+        })
+        .map_err(|e| match e {
+            ConvertError::Geometry { shot, source } => DeriveError::Geometry {
+                frame: shot,
+                source,
+            },
+            other => DeriveError::Unusable {
+                path: source.root().to_path_buf(),
+                reason: other.to_string(),
+            },
+        })?
+    } else {
+        SplatChoice {
+            radius: options.targets.splat_radius,
+            auto: false,
+            measured: Vec::new(),
+            error_bound_rel: splat_error_bound_rel(camera, options.targets.splat_radius),
+        }
+    };
+    generator["splat"] = serde_json::to_value(&splat).unwrap_or(serde_json::Value::Null);
+    let target_options = TargetOptions {
+        splat_radius: splat.radius,
+    };
     let writer = DatasetWriter::create(
         out,
         DatasetSpec {
@@ -1213,7 +1278,6 @@ pub fn derive_instances_dataset(
             generator,
         },
     )?;
-    let camera = source.camera();
     let derived_mask = table.instance_mask();
     let truth_masks = truth.map(|t| {
         let mut m = t.labels().instance_mask();
@@ -1229,20 +1293,10 @@ pub fn derive_instances_dataset(
         .into_par_iter()
         .map(|i| -> Result<PerFrame, DeriveError> {
             let frame = &source.frames()[i];
-            let labels = source.load_labels(i)?;
-            let classes: Vec<LabelId> =
-                labels.data.iter().map(|&l| remap[usize::from(l)]).collect();
-            let (derived, counts) = derive_image_instances(
-                camera,
-                &frame.camera_from_world,
-                &classes,
-                class_id,
-                &seed_points,
-                &seed_labels,
-                &options.instances,
-            )?;
+            let (width, height) = (camera.width(), camera.height());
+            let (derived, counts) = derive_frame(i)?;
             let targets = prepared
-                .project(camera, &frame.camera_from_world, &derived, &options.targets)
+                .project(camera, &frame.camera_from_world, &derived, &target_options)
                 .map_err(|source| DeriveError::Geometry {
                     frame: frame.name.clone(),
                     source,
@@ -1259,8 +1313,8 @@ pub fn derive_instances_dataset(
                 _ => None,
             };
             let plane = Plane {
-                width: labels.width,
-                height: labels.height,
+                width,
+                height,
                 data: derived,
             };
             writer.write_frame(&frame.name, &rgb, &plane, &depth)?;
@@ -1280,6 +1334,7 @@ pub fn derive_instances_dataset(
         class_pixels: 0,
         instance_pixels: 0,
         target_pixels: 0,
+        splat,
         comparison: None,
     };
     let mut total = truth.map(|_| InstanceComparison::default());
