@@ -385,7 +385,8 @@ pub(super) fn run(args: &LocaliseArgs) -> Result<Outcome> {
     {
         bail!(
             "the ground truth in {name} uses another label table than the map {} ({} labels against {}): \
-             it belongs to another city; localise queries of the map's city",
+             it belongs to another city, or its instances were derived apart from the map's database \
+             (run `gucr instances` once on the whole dataset, then `gucr dataset split`: docs/own-data.md)",
             args.map.display(),
             d.labels().len(),
             map.labels().len()
