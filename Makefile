@@ -100,10 +100,13 @@ map: build py-wheel
 	@PYTHONPATH=train $(PY) -m gucr_train.map $(DATA) $(OUT) --minutes $(MINUTES) --overwrite $(ARGS)
 
 # The committed default map: make map on the demo city's database (30
-# minutes), then gucr localise on its track queries.
+# minutes), then gucr localise on its track queries. It was trained from
+# random weights, before make map started from the shipped encoder; the
+# encoder's pretraining saw this city, so a map from it is not a test of
+# unseen cities (bench-mapping is).
 TRAIN_DEFAULT := out/train-default
 train-default: demo
-	@$(MAKE) --no-print-directory map DATA=$(DEMO_CITY)/database OUT=$(TRAIN_DEFAULT)/default.gmap MINUTES=30
+	@$(MAKE) --no-print-directory map DATA=$(DEMO_CITY)/database OUT=$(TRAIN_DEFAULT)/default.gmap MINUTES=30 ARGS='--encoder none $(ARGS)'
 	@mkdir -p maps && cp $(TRAIN_DEFAULT)/default.gmap maps/default.gmap
 	@$(GUCR) localise --map maps/default.gmap $(DEMO_CITY)/queries/track --out out/default \
 	  --gt $(DEMO_CITY)/queries/track --quiet || $(PARTIAL_OK)
