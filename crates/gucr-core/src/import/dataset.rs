@@ -386,6 +386,18 @@ pub struct SplatChoice {
     pub error_bound_rel: f64,
 }
 
+impl SplatChoice {
+    /// A radius given by the caller (not chosen from the density).
+    pub fn given(camera: &Camera, radius: u32) -> Self {
+        Self {
+            radius,
+            auto: false,
+            measured: Vec::new(),
+            error_bound_rel: splat_error_bound_rel(camera, radius),
+        }
+    }
+}
+
 /// The largest added error of splat radius `radius` as a fraction of the
 /// distance (see [`SplatChoice::error_bound_rel`]).
 pub fn splat_error_bound_rel(camera: &Camera, radius: u32) -> f64 {
@@ -912,12 +924,7 @@ pub fn import_dataset_with_progress(
             Ok((shot.name.clone(), shot.pose, labels.data))
         })?
     } else {
-        SplatChoice {
-            radius: options.targets.splat_radius,
-            auto: false,
-            measured: Vec::new(),
-            error_bound_rel: splat_error_bound_rel(&camera, options.targets.splat_radius),
-        }
+        SplatChoice::given(&camera, options.targets.splat_radius)
     };
     generator["splat"] = serde_json::to_value(&splat).unwrap_or(serde_json::Value::Null);
     let target_options = TargetOptions {

@@ -42,8 +42,7 @@ use nalgebra::Vector3;
 use rayon::prelude::*;
 
 use super::dataset::{
-    AUTO_SPLAT_FRAMES, ConvertError, SplatChoice, choose_splat_radius, splat_error_bound_rel,
-    targets_to_depth,
+    AUTO_SPLAT_FRAMES, ConvertError, SplatChoice, choose_splat_radius, targets_to_depth,
 };
 use crate::camera::Camera;
 use crate::dataset::{Dataset, DatasetError, DatasetSpec, DatasetWriter, ImageFormat, Plane};
@@ -1255,12 +1254,7 @@ pub fn derive_instances_dataset(
             },
         })?
     } else {
-        SplatChoice {
-            radius: options.targets.splat_radius,
-            auto: false,
-            measured: Vec::new(),
-            error_bound_rel: splat_error_bound_rel(camera, options.targets.splat_radius),
-        }
+        SplatChoice::given(camera, options.targets.splat_radius)
     };
     generator["splat"] = serde_json::to_value(&splat).unwrap_or(serde_json::Value::Null);
     let target_options = TargetOptions {
