@@ -160,7 +160,8 @@ CAMVID11 = {
 #: The walkthrough's stated result: more than this share of the held-out frames localised
 #: within WALKTHROUGH_M and WALKTHROUGH_DEG of their SfM poses (in metres after the camera-height
 #: scaling). Measured 2026-12-17 in two runs (8 minutes of training beside another run on 2
-#: cores): 35 and 34 of 50, medians 1.07 m / 1.86 deg and 1.56 m / 2.43 deg, all 50 localised. The SfM cloud of the untextured synthetic facades is sparse (5,104 building
+#: cores): 35 and 34 of 50, medians 1.07 m / 1.86 deg and 1.56 m / 2.43 deg, all 50 localised,
+#: from the 160-minute encoder; 45 of 50, median 0.76 m / 1.15 deg from the shipped 260-minute one. The SfM cloud of the untextured synthetic facades is sparse (5,104 building
 #: points, 30 derived instances for 10 buildings; the automatic splat radius, 8 px, gives a
 #: target to 51% of the instance pixels), so the network is coarser than on the synthetic
 #: ground truth.
