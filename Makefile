@@ -82,6 +82,10 @@ demo: build py-wheel
 	@echo "[demo] picture of the network's run (off-screen viewer) -> out/demo.png"
 	@$(GUCR) view --screenshot out/demo.png --map $(DEMO_CITY)/city.gmap --results $(DEMO_OUT) \
 	  --gt $(DEMO_CITY)/queries/track --width 1280 --height 720
+	@echo "[demo] the network and the oracle on both maps side by side (red, black, blue) -> out/demo-methods.png"
+	@$(GUCR) view --screenshot out/demo-methods.png --map $(DEMO_CITY)/city.gmap --gt $(DEMO_CITY)/queries/track \
+	  --results $(DEMO_OUT) --label network --results $(DEMO_OUT)/oracle --label oracle \
+	  --results $(DEMO_OUT)/cuboids --label "oracle, cuboid map" --width 1280 --height 720
 	@echo "[demo] network results: $(DEMO_OUT)/metrics.json, poses.jsonl, poses.tum, points.ply, demo.mcap (Foxglove, Rerun); picture: out/demo.png"
 
 # The pose engine alone on generated problems with a known pose.

@@ -20,21 +20,58 @@ use crate::view_camera::ViewCamera;
 /// Points drawn from the map while the camera moves (level of detail).
 pub const MOVING_POINT_BUDGET: usize = 2_000_000;
 
-/// Columns the query list sorts by.
+/// Columns the query list sorts by; a method's columns carry its index in
+/// [`Scene::methods`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum SortKey {
-    /// Order in `poses.jsonl`.
+    /// Order of the rows (the first results' `poses.jsonl`).
     Index,
     /// Frame name.
     Name,
-    /// Failed first.
-    Status,
-    /// Position error.
-    PositionError,
-    /// Rotation error.
-    RotationError,
-    /// Inlier count.
-    Inliers,
+    /// A method's failures first.
+    Status(usize),
+    /// A method's position error.
+    PositionError(usize),
+    /// A method's rotation error.
+    RotationError(usize),
+    /// A method's inlier count.
+    Inliers(usize),
+}
+
+impl SortKey {
+    /// The value row `row` sorts by (a method without a query of the row
+    /// sorts last).
+    pub fn value(self, scene: &Scene, row: usize) -> f64 {
+        let of =
+            |m: usize, f: &dyn Fn(&QueryView) -> f64| scene.entry(row, m).map_or(f64::INFINITY, f);
+        match self {
+            Self::Index | Self::Name => row as f64,
+            Self::Status(m) => of(m, &|q| f64::from(u8::from(q.ok))),
+            Self::PositionError(m) => of(m, &|q| {
+                q.position_error_m.filter(|_| q.ok).unwrap_or(f64::INFINITY)
+            }),
+            Self::RotationError(m) => of(m, &|q| {
+                q.rotation_error_deg
+                    .filter(|_| q.ok)
+                    .unwrap_or(f64::INFINITY)
+            }),
+            Self::Inliers(m) => of(m, &|q| q.num_inliers.map_or(-1.0, |n| n as f64)),
+        }
+    }
+}
+
+/// The rows of `scene` in the order of `key` (descending if asked).
+pub fn sorted_rows(scene: &Scene, key: SortKey, descending: bool) -> Vec<usize> {
+    let mut order: Vec<usize> = (0..scene.rows.len()).collect();
+    if key == SortKey::Name {
+        order.sort_by(|&a, &b| scene.rows[a].name.cmp(&scene.rows[b].name));
+    } else {
+        order.sort_by(|&a, &b| key.value(scene, a).total_cmp(&key.value(scene, b)));
+    }
+    if descending {
+        order.reverse();
+    }
+    order
 }
 
 /// The GPU side, kept in egui_wgpu's callback resources.
@@ -204,6 +241,8 @@ pub struct ViewerApp {
     /// The URL of the selected query's panorama while it is not fetched.
     wanted: Option<String>,
     overlay_labels: bool,
+    /// The method whose predicted labels overlay the panorama.
+    overlay_method: usize,
     moving_budget: usize,
     top_down: bool,
     /// Whether the scene came from files on disk (the Reload button).
@@ -258,6 +297,7 @@ impl ViewerApp {
             fetched: None,
             wanted: None,
             overlay_labels: true,
+            overlay_method: 0,
             moving_budget: MOVING_POINT_BUDGET,
             top_down: false,
             reloadable: true,
@@ -274,15 +314,29 @@ impl ViewerApp {
         self.load_error.as_deref()
     }
 
-    /// Selects a query and flies the camera to it.
-    pub fn select(&mut self, index: usize) {
-        self.settings.selected = Some(index);
-        if let Some(q) = self.scene.as_ref().and_then(|s| s.queries.get(index))
-            && let Some(pose) = q.estimate.as_ref().or(q.truth.as_ref())
-        {
-            self.camera = ViewCamera::behind(pose, 40.0);
+    /// Selects a query (a row of the list: every method's camera of it is
+    /// highlighted) and flies the camera behind its ground truth, else the
+    /// first method's estimate.
+    pub fn select(&mut self, row: usize) {
+        self.settings.selected = Some(row);
+        if let Some(pose) = self.scene.as_ref().and_then(|s| s.row_pose(row)) {
+            self.camera = ViewCamera::behind(&pose, 40.0);
             self.top_down = false;
         }
+    }
+
+    /// Sorts the query list by `key` (as a click on its column does twice
+    /// for descending).
+    pub fn sort_by(&mut self, key: SortKey, descending: bool) {
+        self.sort = key;
+        self.sort_descending = descending;
+    }
+
+    /// The query list's rows in their shown order.
+    pub fn shown_rows(&self) -> Vec<usize> {
+        self.scene.as_ref().map_or_else(Vec::new, |s| {
+            sorted_rows(s, self.sort, self.sort_descending)
+        })
     }
 
     /// Switches between the orbit and the top-down view.
@@ -350,6 +404,8 @@ impl ViewerApp {
         self.wanted = None;
         self.settings.selected = None;
         self.settings.last_query = None;
+        self.settings.methods_shown.clear();
+        self.overlay_method = 0;
         self.needs_upload = true;
     }
 
@@ -384,16 +440,13 @@ impl ViewerApp {
             scene.map_points.positions.len(),
             scene.cuboids.len(),
             scene.database.len(),
-            scene.queries.len(),
-            scene
-                .predicted
-                .as_ref()
-                .map_or(0, crate::scene::PredictedPoints::len)
+            scene.rows.len(),
+            scene.predicted_len()
         ));
         for w in &scene.warnings {
             ui.colored_label(Color32::from_rgb(230, 180, 60), w);
         }
-        let n_queries = scene.queries.len();
+        let n_queries = scene.rows.len();
         let n_map = scene.map_points.positions.len();
         ui.separator();
         egui::CollapsingHeader::new("Layers")
@@ -404,7 +457,7 @@ impl ViewerApp {
                 ui.checkbox(&mut s.show_cuboids, "cuboids");
                 ui.checkbox(&mut s.show_database, "database trail (yellow)");
                 ui.checkbox(&mut s.show_truth, "ground truth (green)");
-                ui.checkbox(&mut s.show_estimates, "estimates (red)");
+                ui.checkbox(&mut s.show_estimates, "estimates (a colour per method)");
                 ui.checkbox(&mut s.show_links, "estimate to truth lines");
                 ui.checkbox(&mut s.show_predicted, "predicted points");
                 ui.add(egui::Slider::new(&mut s.point_size_px, 1.0..=8.0).text("point size"));
@@ -450,6 +503,30 @@ impl ViewerApp {
                         .logarithmic(true),
                 );
             });
+        if !scene.methods.is_empty() {
+            egui::CollapsingHeader::new("Methods")
+                .default_open(true)
+                .show(ui, |ui| {
+                    let n = scene.methods.len();
+                    let shown = &mut self.settings.methods_shown;
+                    shown.resize(n, true);
+                    for (m, method) in scene.methods.iter().enumerate() {
+                        ui.horizontal(|ui| {
+                            swatch(ui, method.colour);
+                            ui.checkbox(&mut shown[m], &method.label)
+                                .on_hover_text(method.source.display().to_string());
+                            let medians = method.median_errors().map_or(String::new(), |(p, r)| {
+                                format!(", median {} m / {} °", fmt_error(p), fmt_error(r))
+                            });
+                            ui.label(format!(
+                                "{} of {} localised{medians}",
+                                method.localised(),
+                                method.queries.len()
+                            ));
+                        });
+                    }
+                });
+        }
         if n_queries > 0 {
             egui::CollapsingHeader::new("Sequence")
                 .default_open(true)
@@ -477,21 +554,31 @@ impl ViewerApp {
             .show(ui, |ui| {
                 let swatch = |ui: &mut egui::Ui, c: [u8; 3], text: &str| {
                     ui.horizontal(|ui| {
-                        let (r, _) = ui.allocate_exact_size(Vec2::splat(12.0), Sense::hover());
-                        ui.painter()
-                            .rect_filled(r, 2.0, Color32::from_rgb(c[0], c[1], c[2]));
+                        swatch(ui, c);
                         ui.label(text);
                     });
                 };
                 let rgb = |c: [u8; 4]| [c[0], c[1], c[2]];
                 swatch(ui, rgb(render::DATABASE_COLOUR), "database trajectory");
                 swatch(ui, rgb(render::TRUTH_COLOUR), "ground-truth camera");
-                swatch(
-                    ui,
-                    rgb(render::ESTIMATE_COLOUR),
-                    "estimated camera; predicted point > 0.5 m off",
-                );
-                swatch(ui, rgb(render::LINK_COLOUR), "estimate to truth");
+                let n_methods = scene.methods.len();
+                for method in &scene.methods {
+                    swatch(
+                        ui,
+                        method.colour,
+                        &format!(
+                            "{}: estimated camera; predicted point > 0.5 m off",
+                            method.label
+                        ),
+                    );
+                    if n_methods > 1 {
+                        let c = render::link_colour(method.colour, n_methods);
+                        swatch(ui, rgb(c), &format!("{}: estimate to truth", method.label));
+                    }
+                }
+                if n_methods <= 1 {
+                    swatch(ui, rgb(render::LINK_COLOUR), "estimate to truth");
+                }
                 swatch(ui, rgb(render::CUBOID_COLOUR), "cuboid");
                 let mut instances = 0;
                 for l in &scene.labels.labels {
@@ -523,71 +610,86 @@ impl ViewerApp {
 
     fn query_list(&mut self, ui: &mut egui::Ui) {
         let Some(scene) = &self.scene else { return };
-        let mut order: Vec<usize> = (0..scene.queries.len()).collect();
-        let key = |q: &QueryView| -> f64 {
-            match self.sort {
-                SortKey::Index | SortKey::Name => q.index as f64,
-                SortKey::Status => f64::from(u8::from(q.ok)),
-                SortKey::PositionError => q.position_error_m.unwrap_or(f64::INFINITY),
-                SortKey::RotationError => q.rotation_error_deg.unwrap_or(f64::INFINITY),
-                SortKey::Inliers => q.num_inliers.map_or(-1.0, |n| n as f64),
-            }
-        };
-        if self.sort == SortKey::Name {
-            order.sort_by(|&a, &b| scene.queries[a].name.cmp(&scene.queries[b].name));
-        } else {
-            order.sort_by(|&a, &b| key(&scene.queries[a]).total_cmp(&key(&scene.queries[b])));
-        }
-        if self.sort_descending {
-            order.reverse();
-        }
+        let order = sorted_rows(scene, self.sort, self.sort_descending);
+        let n_methods = scene.methods.len();
         let mut clicked_sort = None;
         let mut clicked_row = None;
-        egui::ScrollArea::vertical()
+        let header = |ui: &mut egui::Ui, title: &str, k: SortKey, clicked: &mut Option<SortKey>| {
+            let arrow = match (self.sort == k, self.sort_descending) {
+                (true, false) => " ^",
+                (true, true) => " v",
+                _ => "",
+            };
+            if ui.button(format!("{title}{arrow}")).clicked() {
+                *clicked = Some(k);
+            }
+        };
+        egui::ScrollArea::both()
             .id_salt("queries")
             .max_height(280.0)
             .show(ui, |ui| {
                 egui::Grid::new("query grid")
                     .striped(true)
-                    .num_columns(5)
+                    .num_columns(2 + 3 * n_methods.max(1))
                     .show(ui, |ui| {
-                        for (title, k) in [
-                            ("#", SortKey::Index),
-                            ("name", SortKey::Name),
-                            ("status", SortKey::Status),
-                            ("pos m", SortKey::PositionError),
-                            ("rot °", SortKey::RotationError),
-                            ("inliers", SortKey::Inliers),
-                        ] {
-                            let arrow = match (self.sort == k, self.sort_descending) {
-                                (true, false) => " ^",
-                                (true, true) => " v",
-                                _ => "",
-                            };
-                            if ui.button(format!("{title}{arrow}")).clicked() {
-                                clicked_sort = Some(k);
+                        if n_methods > 1 {
+                            // A row naming each method above its columns.
+                            ui.label("");
+                            ui.label("");
+                            for method in &scene.methods {
+                                let c = method.colour;
+                                ui.colored_label(
+                                    Color32::from_rgb(c[0].max(90), c[1].max(90), c[2].max(90)),
+                                    &method.label,
+                                );
+                                ui.label("");
+                                ui.label("");
                             }
+                            ui.end_row();
+                        }
+                        header(ui, "#", SortKey::Index, &mut clicked_sort);
+                        header(ui, "name", SortKey::Name, &mut clicked_sort);
+                        for m in 0..n_methods {
+                            header(ui, "pos m", SortKey::PositionError(m), &mut clicked_sort);
+                            header(ui, "rot °", SortKey::RotationError(m), &mut clicked_sort);
+                            header(ui, "inliers", SortKey::Inliers(m), &mut clicked_sort);
                         }
                         ui.end_row();
-                        for &i in &order {
-                            let q = &scene.queries[i];
-                            let selected = self.settings.selected == Some(i);
-                            if ui.selectable_label(selected, q.index.to_string()).clicked() {
-                                clicked_row = Some(i);
+                        for &r in &order {
+                            let row = &scene.rows[r];
+                            let selected = self.settings.selected == Some(r);
+                            if ui.selectable_label(selected, r.to_string()).clicked() {
+                                clicked_row = Some(r);
                             }
-                            ui.label(&q.name);
-                            if q.ok {
-                                ui.label("ok");
-                            } else {
-                                ui.colored_label(Color32::from_rgb(235, 80, 80), "failed")
-                                    .on_hover_text(q.reason.as_deref().unwrap_or("?"));
+                            ui.label(&row.name);
+                            for m in 0..n_methods {
+                                match scene.entry(r, m) {
+                                    None => {
+                                        ui.label("·").on_hover_text("no query of this frame");
+                                        ui.label("");
+                                        ui.label("");
+                                    }
+                                    Some(q) if !q.ok => {
+                                        ui.colored_label(Color32::from_rgb(235, 80, 80), "failed")
+                                            .on_hover_text(q.reason.as_deref().unwrap_or("?"));
+                                        ui.label("");
+                                        ui.label("-");
+                                    }
+                                    Some(q) => {
+                                        ui.label(
+                                            q.position_error_m
+                                                .map_or("-".into(), |e| format!("{e:.3}")),
+                                        );
+                                        ui.label(
+                                            q.rotation_error_deg
+                                                .map_or("-".into(), |e| format!("{e:.3}")),
+                                        );
+                                        ui.label(
+                                            q.num_inliers.map_or("-".into(), |n| n.to_string()),
+                                        );
+                                    }
+                                }
                             }
-                            ui.label(q.position_error_m.map_or("-".into(), |e| format!("{e:.3}")));
-                            ui.label(
-                                q.rotation_error_deg
-                                    .map_or("-".into(), |e| format!("{e:.3}")),
-                            );
-                            ui.label(q.num_inliers.map_or("-".into(), |n| n.to_string()));
                             ui.end_row();
                         }
                     });
@@ -600,8 +702,8 @@ impl ViewerApp {
                 self.sort_descending = false;
             }
         }
-        if let Some(i) = clicked_row {
-            self.select(i);
+        if let Some(r) = clicked_row {
+            self.select(r);
         }
     }
 
@@ -614,68 +716,86 @@ impl ViewerApp {
             return;
         };
         let Some(scene) = &self.scene else { return };
-        let Some(q) = scene.queries.get(i) else {
+        let Some(row) = scene.rows.get(i) else {
             return;
         };
-        ui.horizontal(|ui| {
-            ui.strong(format!("query {} ({})", q.index, q.name));
-            ui.label(if q.ok {
-                "ok".to_owned()
-            } else {
-                format!("failed: {}", q.reason.as_deref().unwrap_or("?"))
+        ui.strong(format!("query {i} ({})", row.name));
+        for (m, method) in scene.methods.iter().enumerate() {
+            ui.horizontal(|ui| {
+                swatch(ui, method.colour);
+                ui.label(&method.label);
+                let Some(q) = scene.entry(i, m) else {
+                    ui.label("no query of this frame");
+                    return;
+                };
+                ui.label(if q.ok {
+                    "ok".to_owned()
+                } else {
+                    format!("failed: {}", q.reason.as_deref().unwrap_or("?"))
+                });
+                ui.label(format!(
+                    "inliers {}  ratio {}",
+                    q.num_inliers.map_or("-".into(), |n| n.to_string()),
+                    q.inlier_ratio.map_or("-".into(), |r| format!("{r:.3}"))
+                ));
+                ui.label(format!(
+                    "error {} m, {} °",
+                    q.position_error_m.map_or("-".into(), |e| format!("{e:.3}")),
+                    q.rotation_error_deg
+                        .map_or("-".into(), |e| format!("{e:.3}"))
+                ));
+                if let Some(quality) = &q.quality {
+                    let text: Vec<String> = [
+                        ("inlier_ratio", quality.inlier_ratio),
+                        ("mean_inlier_error_deg", quality.mean_inlier_error_deg),
+                        ("position_sigma_m", quality.position_sigma_m),
+                        ("rotation_sigma_deg", quality.rotation_sigma_deg),
+                    ]
+                    .iter()
+                    .filter(|(_, x)| !x.is_nan())
+                    .map(|(k, x)| format!("{k} {x:.4}"))
+                    .collect();
+                    ui.label(format!("quality: {}", text.join(", ")));
+                }
             });
-            ui.label(format!(
-                "inliers {}  ratio {}",
-                q.num_inliers.map_or("-".into(), |n| n.to_string()),
-                q.inlier_ratio.map_or("-".into(), |r| format!("{r:.3}"))
-            ));
-            ui.label(format!(
-                "error {} m, {} °",
-                q.position_error_m.map_or("-".into(), |e| format!("{e:.3}")),
-                q.rotation_error_deg
-                    .map_or("-".into(), |e| format!("{e:.3}"))
-            ));
-        });
-        if let Some(quality) = &q.quality {
-            let text: Vec<String> = [
-                ("inlier_ratio", quality.inlier_ratio),
-                ("mean_inlier_error_deg", quality.mean_inlier_error_deg),
-                ("position_sigma_m", quality.position_sigma_m),
-                ("rotation_sigma_deg", quality.rotation_sigma_deg),
-            ]
-            .iter()
-            .filter(|(_, x)| !x.is_nan())
-            .map(|(k, x)| format!("{k} {x:.4}"))
-            .collect();
-            ui.label(format!("quality: {}", text.join(", ")));
         }
+        let n_methods = scene.methods.len();
+        self.overlay_method = self.overlay_method.min(n_methods.saturating_sub(1));
+        let before = self.overlay_method;
         let fly = ui
             .horizontal(|ui| {
                 ui.checkbox(&mut self.overlay_labels, "overlay predicted labels");
+                if n_methods > 1 {
+                    egui::ComboBox::from_label("method")
+                        .selected_text(scene.methods[self.overlay_method].label.as_str())
+                        .show_ui(ui, |ui| {
+                            for (m, method) in scene.methods.iter().enumerate() {
+                                ui.selectable_value(&mut self.overlay_method, m, &method.label);
+                            }
+                        });
+                }
                 ui.button("fly to").clicked()
             })
             .inner;
-        if self
-            .panorama
-            .as_ref()
-            .is_none_or(|(j, o, _)| *j != i || *o != self.overlay_labels)
+        let overlay = self.overlay_labels.then_some(self.overlay_method);
+        if before != self.overlay_method
+            || self
+                .panorama
+                .as_ref()
+                .is_none_or(|(j, o, _)| *j != i || *o != self.overlay_labels)
         {
             self.panorama = None;
             self.panorama_error = None;
             self.wanted = None;
             let image = if scene.query_dataset.is_some() {
-                panorama_image(scene, i, self.overlay_labels).map_err(|e| e.to_string())
+                panorama_image(scene, i, overlay).map_err(|e| e.to_string())
             } else if let (Some(url), Some(camera)) =
-                (scene.panorama_urls.get(&q.name), &scene.query_camera)
+                (scene.panorama_urls.get(&row.name), &scene.query_camera)
             {
                 match &self.fetched {
-                    Some((u, Ok(rgb))) if u == url => Ok(Some(overlay_panorama(
-                        scene,
-                        i,
-                        camera,
-                        rgb,
-                        self.overlay_labels,
-                    ))),
+                    Some((u, Ok(rgb))) if u == url => {
+                        Ok(Some(overlay_panorama(scene, i, camera, rgb, overlay)))
+                    }
                     Some((u, Err(e))) if u == url => Err(e.clone()),
                     _ => {
                         self.wanted = Some(url.clone());
@@ -803,7 +923,7 @@ impl eframe::App for ViewerApp {
             let now = ui.input(|i| i.time);
             if now - self.play_clock > 0.05 {
                 self.play_clock = now;
-                if k + 1 < scene.queries.len() {
+                if k + 1 < scene.rows.len() {
                     self.settings.last_query = Some(k + 1);
                 } else {
                     self.play = false;
@@ -839,17 +959,18 @@ impl eframe::App for ViewerApp {
     }
 }
 
-/// The panorama of query `index` from the query dataset (`None` without one),
-/// with its predicted points projected through the estimate, coloured by label.
+/// The panorama of row `index` from the query dataset (`None` without one),
+/// with the predicted points of method `overlay` (if any) projected through
+/// its estimate, coloured by label.
 pub fn panorama_image(
     scene: &Scene,
     index: usize,
-    overlay: bool,
+    overlay: Option<usize>,
 ) -> Result<Option<egui::ColorImage>, ViewError> {
-    let (Some(dataset), Some(q)) = (&scene.query_dataset, scene.queries.get(index)) else {
+    let (Some(dataset), Some(row)) = (&scene.query_dataset, scene.rows.get(index)) else {
         return Ok(None);
     };
-    let Some(frame) = dataset.index_of(&q.name) else {
+    let Some(frame) = dataset.index_of(&row.name) else {
         return Ok(None);
     };
     let rgb = dataset
@@ -865,6 +986,30 @@ pub fn panorama_image(
         &rgb,
         overlay,
     )))
+}
+
+/// A small filled square of colour `c`.
+fn swatch(ui: &mut egui::Ui, c: [u8; 3]) {
+    let (r, _) = ui.allocate_exact_size(Vec2::splat(12.0), Sense::hover());
+    ui.painter()
+        .rect_filled(r, 2.0, Color32::from_rgb(c[0], c[1], c[2]));
+    if c.iter().all(|&v| v < 40) {
+        ui.painter().rect_stroke(
+            r,
+            2.0,
+            egui::Stroke::new(1.0, Color32::from_gray(200)),
+            egui::StrokeKind::Inside,
+        );
+    }
+}
+
+/// An error for the methods' summary (infinite: a failure).
+fn fmt_error(e: f64) -> String {
+    if e.is_finite() {
+        format!("{e:.3}")
+    } else {
+        "failed".into()
+    }
 }
 
 /// Decodes a fetched panorama (PNG or JPEG bytes of `url`, for messages).
@@ -887,20 +1032,24 @@ pub fn decode_panorama(url: &str, bytes: &[u8]) -> Result<RgbImage, String> {
     })
 }
 
-/// Query `index`'s panorama `rgb` (of `camera`, or a scaled-down copy of
-/// it), with its predicted points projected through the estimate when
-/// `overlay`, coloured by label.
+/// Row `index`'s panorama `rgb` (of `camera`, or a scaled-down copy of
+/// it), with the predicted points of method `overlay` (if any) projected
+/// through that method's estimate, coloured by label.
 pub fn overlay_panorama(
     scene: &Scene,
     index: usize,
     camera: &Camera,
     rgb: &RgbImage,
-    overlay: bool,
+    overlay: Option<usize>,
 ) -> egui::ColorImage {
     let (w, h) = (rgb.width as usize, rgb.height as usize);
     let mut bytes: Vec<u8> = rgb.data.iter().flatten().copied().collect();
-    if overlay
-        && let (Some(p), Some(q)) = (&scene.predicted, scene.queries.get(index))
+    if let Some(m) = overlay
+        && let Some(p) = scene
+            .methods
+            .get(m)
+            .and_then(|method| method.predicted.as_ref())
+        && let Some(q) = scene.entry(index, m)
         && let Some(pose) = &q.estimate
         && index + 1 < p.offsets.len()
     {

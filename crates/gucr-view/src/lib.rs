@@ -36,7 +36,7 @@ pub use app::ViewerApp;
 pub use app::run_native;
 pub use error::ViewError;
 pub use render::{HeadlessGpu, RenderSettings, SceneRenderer};
-pub use scene::{LoadOptions, ResultFiles, Scene};
+pub use scene::{LoadOptions, Method, QueryRow, ResultFiles, Scene};
 pub use view_camera::ViewCamera;
 
 /// Where the screenshot camera looks from.
@@ -46,7 +46,9 @@ pub enum CameraSpec {
     Top,
     /// Perspective from the south-west, above.
     Overview,
-    /// Perspective from behind and above query `N` (index in `poses.jsonl`).
+    /// Perspective from behind and above query `N` (a row of the query list:
+    /// the index in the first results' `poses.jsonl`), behind the first
+    /// method's estimate; every method's camera of it is highlighted.
     Query(usize),
 }
 
@@ -76,20 +78,21 @@ pub fn camera_for(scene: &Scene, spec: CameraSpec, aspect: f32) -> Result<ViewCa
         CameraSpec::Top => Ok(ViewCamera::top_down(&scene.bounds, aspect)),
         CameraSpec::Overview => Ok(ViewCamera::overview(&scene.bounds)),
         CameraSpec::Query(n) => {
-            let q = scene.queries.get(n).ok_or_else(|| {
+            let row = scene.rows.get(n).ok_or_else(|| {
                 ViewError::Argument(format!(
                     "camera query:{n}: the results have {} queries (0..{})",
-                    scene.queries.len(),
-                    scene.queries.len().saturating_sub(1)
+                    scene.rows.len(),
+                    scene.rows.len().saturating_sub(1)
                 ))
             })?;
-            let pose = q.estimate.as_ref().or(q.truth.as_ref()).ok_or_else(|| {
+            // Every method's camera of the row is highlighted.
+            let pose = scene.row_pose(n).ok_or_else(|| {
                 ViewError::Argument(format!(
                     "camera query:{n}: query {} has neither an estimate nor a ground truth",
-                    q.name
+                    row.name
                 ))
             })?;
-            Ok(ViewCamera::behind(pose, 40.0))
+            Ok(ViewCamera::behind(&pose, 40.0))
         }
     }
 }
@@ -138,11 +141,7 @@ pub fn screenshot(
         })?;
     Ok(ScreenshotReport {
         adapter: gpu.adapter,
-        points: scene.map_points.positions.len()
-            + scene
-                .predicted
-                .as_ref()
-                .map_or(0, scene::PredictedPoints::len),
+        points: scene.map_points.positions.len() + scene.predicted_len(),
         coverage,
         warnings: scene.warnings.clone(),
     })

@@ -1,6 +1,6 @@
 //! `gucr-view`: the desktop viewer (the same as `gucr view`).
 //!
-//! Usage: `gucr-view --map M [--results O] [--gt D] [--database D]`.
+//! Usage: `gucr-view --map M [--results O [--label NAME]]... [--gt D] [--database D]`.
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -19,11 +19,16 @@ fn main() -> ExitCode {
         };
         let parsed = match arg.as_str() {
             "--map" => value("--map").map(|v| map = Some(v)),
-            "--results" => value("--results").map(|v| options.results = Some(v)),
+            "--results" => value("--results").map(|v| options.results.push(v)),
+            "--label" => {
+                value("--label").map(|v| options.labels.push(v.to_string_lossy().into_owned()))
+            }
             "--gt" => value("--gt").map(|v| options.gt = Some(v)),
             "--database" => value("--database").map(|v| options.database = Some(v)),
             "-h" | "--help" => {
-                println!("usage: gucr-view --map M [--results O] [--gt D] [--database D]");
+                println!(
+                    "usage: gucr-view --map M [--results O [--label NAME]]... [--gt D] [--database D]"
+                );
                 return ExitCode::SUCCESS;
             }
             other => Err(format!("unknown argument {other:?} (see --help)")),

@@ -23,14 +23,26 @@ pub const DEPTH_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Depth32Float;
 
 /// Ground truth poses.
 pub const TRUTH_COLOUR: [u8; 4] = [40, 220, 60, 255];
-/// Estimated poses.
+/// Estimated poses (of the first method; see [`crate::scene::METHOD_COLOURS`]).
 pub const ESTIMATE_COLOUR: [u8; 4] = [235, 30, 30, 255];
 /// The database trajectory.
 pub const DATABASE_COLOUR: [u8; 4] = [250, 220, 30, 255];
 /// Predicted points further than the error threshold from the truth.
 pub const BAD_POINT_COLOUR: [u8; 4] = [235, 30, 30, 255];
-/// Lines from each estimate to its ground truth.
+/// Lines from each estimate to its ground truth (of a single method; with
+/// several, each method's lines are a light shade of its colour, see
+/// [`link_colour`]).
 pub const LINK_COLOUR: [u8; 4] = [255, 255, 255, 255];
+
+/// The estimate-to-truth lines of method `m` of `n`: white for one method,
+/// else its colour halfway to white.
+pub fn link_colour(colour: [u8; 3], n_methods: usize) -> [u8; 4] {
+    if n_methods <= 1 {
+        return LINK_COLOUR;
+    }
+    let c = colour.map(|v| u16::midpoint(u16::from(v), 255) as u8);
+    [c[0], c[1], c[2], 255]
+}
 /// Cuboid wireframes.
 pub const CUBOID_COLOUR: [u8; 4] = [120, 200, 255, 255];
 /// The background.
@@ -90,8 +102,18 @@ pub struct RenderSettings {
     pub predicted_fraction: f32,
     /// Show queries `0..=last_query` only (the sequence slider); `None`: all.
     pub last_query: Option<usize>,
-    /// The highlighted query.
+    /// The highlighted query (a row of [`Scene::rows`]).
     pub selected: Option<usize>,
+    /// Per method (in [`Scene::methods`] order), whether it is drawn; a
+    /// method past the end is drawn.
+    pub methods_shown: Vec<bool>,
+}
+
+impl RenderSettings {
+    /// Whether method `m` is drawn.
+    pub fn method_shown(&self, m: usize) -> bool {
+        self.methods_shown.get(m).copied().unwrap_or(true)
+    }
 }
 
 impl Default for RenderSettings {
@@ -113,6 +135,7 @@ impl Default for RenderSettings {
             predicted_fraction: 1.0,
             last_query: None,
             selected: None,
+            methods_shown: Vec::new(),
         }
     }
 }
@@ -210,13 +233,25 @@ pub struct SceneRenderer {
     overlay_lines: Layer,
     markers: Layer,
     database_markers_layer: Layer,
-    /// Per query, where its link (2 vertices) starts in `overlay_lines` (for toggles).
     database_line_vertices: u32,
-    link_vertices: u32,
     database_markers: u32,
     truth_markers: u32,
-    predicted_offsets: Vec<usize>,
+    /// Per method, its ranges in the shared buffers.
+    methods: Vec<MethodRanges>,
     stats: UploadStats,
+}
+
+/// Where one method's vertices are in the shared buffers (for its toggle).
+#[derive(Debug, Clone, Default)]
+struct MethodRanges {
+    /// Its predicted points in `predicted`.
+    predicted: std::ops::Range<u32>,
+    /// Its points of rows `0..r` are the first `row_offsets[r]` of `predicted`.
+    row_offsets: Vec<usize>,
+    /// Its estimate-to-truth lines in `overlay_lines`.
+    links: std::ops::Range<u32>,
+    /// Its estimate markers in `markers`.
+    estimates: std::ops::Range<u32>,
 }
 
 impl SceneRenderer {
@@ -302,10 +337,9 @@ impl SceneRenderer {
             markers: Layer::new(device, &layout, "markers"),
             database_markers_layer: Layer::new(device, &layout, "database markers"),
             database_line_vertices: 0,
-            link_vertices: 0,
             database_markers: 0,
             truth_markers: 0,
-            predicted_offsets: Vec::new(),
+            methods: Vec::new(),
             stats: UploadStats::default(),
         }
     }
@@ -340,28 +374,32 @@ impl SceneRenderer {
             .collect();
         self.map_points.set(device, &map_vertices);
 
-        // Predicted cloud: in query order (a prefix is the first queries);
-        // each query's block is drawn in full, subsampling by a stride.
+        // Predicted clouds, one method after the other, each in row order (a
+        // prefix is the first rows); each row's block is drawn in full,
+        // subsampling by a stride.
         let mut predicted = Vec::new();
-        self.predicted_offsets.clear();
-        if let Some(p) = &scene.predicted {
-            predicted.reserve(p.len());
-            for i in 0..p.len() {
-                let rgb = if settings.predicted_colouring == PredictedColouring::LabelAndError
-                    && p.error_m[i] > settings.error_threshold_m
-                {
-                    let c = BAD_POINT_COLOUR;
-                    [c[0], c[1], c[2]]
-                } else {
-                    label_colour(&scene.labels, p.labels[i])
-                };
-                predicted.push(Vertex {
-                    position: p.positions[i],
-                    colour: [rgb[0], rgb[1], rgb[2], 255],
-                    key: p.query[i] as f32,
-                });
+        self.methods = vec![MethodRanges::default(); scene.methods.len()];
+        for (m, method) in scene.methods.iter().enumerate() {
+            let start = predicted.len() as u32;
+            if let Some(p) = &method.predicted {
+                predicted.reserve(p.len());
+                for i in 0..p.len() {
+                    let rgb = if settings.predicted_colouring == PredictedColouring::LabelAndError
+                        && p.error_m[i] > settings.error_threshold_m
+                    {
+                        method.colour
+                    } else {
+                        label_colour(&scene.labels, p.labels[i])
+                    };
+                    predicted.push(Vertex {
+                        position: p.positions[i],
+                        colour: [rgb[0], rgb[1], rgb[2], 255],
+                        key: p.query[i] as f32,
+                    });
+                }
+                self.methods[m].row_offsets.clone_from(&p.offsets);
             }
-            self.predicted_offsets.clone_from(&p.offsets);
+            self.methods[m].predicted = start..predicted.len() as u32;
         }
         self.predicted.set(device, &predicted);
 
@@ -406,16 +444,22 @@ impl SceneRenderer {
             });
         }
         self.database_line_vertices = lines.len() as u32;
-        for (qi, q) in scene.queries.iter().enumerate() {
-            if let (Some(e), Some(t)) = (&q.estimate, &q.truth) {
-                lines.push(vertex(&e.centre_in_world(), LINK_COLOUR, qi as f32));
-                lines.push(vertex(&t.centre_in_world(), LINK_COLOUR, qi as f32));
+        let n_methods = scene.methods.len();
+        for (m, method) in scene.methods.iter().enumerate() {
+            let start = lines.len() as u32;
+            let colour = link_colour(method.colour, n_methods);
+            for (q, &row) in method.queries.iter().zip(&method.rows) {
+                if let (Some(e), Some(t)) = (&q.estimate, &q.truth) {
+                    lines.push(vertex(&e.centre_in_world(), colour, row as f32));
+                    lines.push(vertex(&t.centre_in_world(), colour, row as f32));
+                }
             }
+            self.methods[m].links = start..lines.len() as u32;
         }
-        self.link_vertices = lines.len() as u32 - self.database_line_vertices;
         self.overlay_lines.set(device, &lines);
 
-        // Markers: database (smaller, their own layer), truth, then estimates on top.
+        // Markers: database (smaller, their own layer), truth, then each
+        // method's estimates on top (the first method last, so on top).
         let database_markers: Vec<Vertex> = scene
             .database
             .iter()
@@ -428,16 +472,25 @@ impl SceneRenderer {
         self.database_markers = database_markers.len() as u32;
         self.database_markers_layer.set(device, &database_markers);
         let mut markers = Vec::new();
-        for (qi, q) in scene.queries.iter().enumerate() {
-            if let Some(t) = &q.truth {
-                markers.push(vertex(&t.centre_in_world(), TRUTH_COLOUR, qi as f32));
+        for (r, row) in scene.rows.iter().enumerate() {
+            if let Some(t) = &row.truth {
+                markers.push(vertex(&t.centre_in_world(), TRUTH_COLOUR, r as f32));
             }
         }
         self.truth_markers = markers.len() as u32;
-        for (qi, q) in scene.queries.iter().enumerate() {
-            if let Some(e) = q.estimate.as_ref().filter(|_| q.ok) {
-                markers.push(vertex(&e.centre_in_world(), ESTIMATE_COLOUR, qi as f32));
+        for (m, method) in scene.methods.iter().enumerate().rev() {
+            let start = markers.len() as u32;
+            let c = method.colour;
+            for (q, &row) in method.queries.iter().zip(&method.rows) {
+                if let Some(e) = q.estimate.as_ref().filter(|_| q.ok) {
+                    markers.push(vertex(
+                        &e.centre_in_world(),
+                        [c[0], c[1], c[2], 255],
+                        row as f32,
+                    ));
+                }
             }
+            self.methods[m].estimates = start..markers.len() as u32;
         }
         self.markers.set(device, &markers);
         self.stats = UploadStats {
@@ -476,7 +529,14 @@ impl SceneRenderer {
         write(&self.predicted, u(settings.point_size_px, 2.0));
         write(&self.cuboid_lines, u(1.0, 1.0));
         write(&self.overlay_lines, u(1.0, 1.0));
-        write(&self.markers, u(settings.marker_size_px, 1.8));
+        // Camera markers ring dark colours (a black method) in light grey.
+        write(
+            &self.markers,
+            Uniforms {
+                pad: [1.0, 0.0],
+                ..u(settings.marker_size_px, 1.8)
+            },
+        );
         write(
             &self.database_markers_layer,
             u((settings.marker_size_px * 0.45).max(2.0), 1.0),
@@ -511,15 +571,20 @@ impl SceneRenderer {
             draw_points(pass, &self.map_points, 0..n);
         }
         if settings.show_predicted {
-            // Only the queries up to the slider: a prefix of the query-sorted buffer.
-            let end = match settings.last_query {
-                Some(k) if k + 1 < self.predicted_offsets.len() => {
-                    self.predicted_offsets[k + 1] as u32
+            for (m, ranges) in self.methods.iter().enumerate() {
+                if !settings.method_shown(m) {
+                    continue;
                 }
-                _ => self.predicted.count,
-            };
-            let n = fraction_of(end, settings.predicted_fraction);
-            draw_points(pass, &self.predicted, 0..n);
+                // Only the rows up to the slider: a prefix of the row-sorted block.
+                let len = ranges.predicted.end - ranges.predicted.start;
+                let end = match settings.last_query {
+                    Some(k) if k + 1 < ranges.row_offsets.len() => ranges.row_offsets[k + 1] as u32,
+                    _ => len,
+                };
+                let n = fraction_of(end.min(len), settings.predicted_fraction);
+                let start = ranges.predicted.start;
+                draw_points(pass, &self.predicted, start..start + n);
+            }
         }
         if settings.show_cuboids {
             pass.set_pipeline(&self.lines_depth);
@@ -530,8 +595,11 @@ impl SceneRenderer {
             draw_lines(pass, &self.overlay_lines, 0..self.database_line_vertices);
         }
         if settings.show_links {
-            let start = self.database_line_vertices;
-            draw_lines(pass, &self.overlay_lines, start..start + self.link_vertices);
+            for (m, ranges) in self.methods.iter().enumerate() {
+                if settings.method_shown(m) {
+                    draw_lines(pass, &self.overlay_lines, ranges.links.clone());
+                }
+            }
         }
         pass.set_pipeline(&self.points_overlay);
         let truth = self.truth_markers;
@@ -543,7 +611,12 @@ impl SceneRenderer {
             draw_points(pass, &self.markers, 0..truth);
         }
         if settings.show_estimates {
-            draw_points(pass, &self.markers, truth..self.markers.count);
+            // The markers hold the last method first: draw in that order.
+            for (m, ranges) in self.methods.iter().enumerate().rev() {
+                if settings.method_shown(m) {
+                    draw_points(pass, &self.markers, ranges.estimates.clone());
+                }
+            }
         }
     }
 }

@@ -35,8 +35,12 @@ use crate::error::ViewError;
 pub struct LoadOptions {
     /// The map file.
     pub map: PathBuf,
-    /// A results folder of `gucr localise --out`.
-    pub results: Option<PathBuf>,
+    /// Results folders of `gucr localise --out`, one method each (the
+    /// first is red, then black, blue and [`METHOD_COLOURS`]).
+    pub results: Vec<PathBuf>,
+    /// The methods' names in the legend, in the order of `results` (default:
+    /// the folder's name).
+    pub labels: Vec<String>,
     /// The query dataset with ground-truth poses (and panoramas).
     pub gt: Option<PathBuf>,
     /// The database dataset (for the yellow trail); default: the map's provenance.
@@ -49,6 +53,8 @@ pub struct LoadOptions {
 pub struct ResultFiles {
     /// Where they came from (a URL or a folder name), for messages.
     pub source: String,
+    /// The method's name in the legend (default: the last part of `source`).
+    pub label: Option<String>,
     /// `poses.jsonl`.
     pub poses_jsonl: String,
     /// `points.ply`, when the results have one.
@@ -66,18 +72,19 @@ pub struct MapPoints {
     pub labels: Vec<LabelId>,
 }
 
-/// The cumulative predicted point cloud of a results folder, sorted by query.
+/// The cumulative predicted point cloud of a results folder, sorted by the
+/// row (in [`Scene::rows`]) of the query each point came from.
 #[derive(Debug, Clone, Default)]
 pub struct PredictedPoints {
     /// World positions, metres.
     pub positions: Vec<[f32; 3]>,
     /// Predicted labels.
     pub labels: Vec<LabelId>,
-    /// Index (in `Scene::queries`) of the query each point came from.
+    /// The row (in [`Scene::rows`]) of the query each point came from.
     pub query: Vec<u32>,
     /// Distance to the true scene coordinate, metres (NaN without ground truth).
     pub error_m: Vec<f32>,
-    /// Points of query `q` are `offsets[q]..offsets[q + 1]`.
+    /// Points of row `r` are `offsets[r]..offsets[r + 1]`.
     pub offsets: Vec<usize>,
 }
 
@@ -91,6 +98,87 @@ impl PredictedPoints {
     pub fn is_empty(&self) -> bool {
         self.positions.is_empty()
     }
+}
+
+/// The colours of the methods, in order: the paper's (its own estimates
+/// red, the competing loss black, PoseNet blue), then a palette that keeps
+/// clear of the ground truth's green and the database's yellow. Black
+/// markers get a light ring on the dark background.
+pub const METHOD_COLOURS: [[u8; 3]; 8] = [
+    [235, 30, 30],
+    [16, 16, 16],
+    [40, 110, 250],
+    [255, 140, 0],
+    [230, 60, 220],
+    [0, 205, 215],
+    [150, 90, 40],
+    [170, 130, 255],
+];
+
+/// The colour of method `k` (the palette repeats past its end).
+pub fn method_colour(k: usize) -> [u8; 3] {
+    METHOD_COLOURS[k % METHOD_COLOURS.len()]
+}
+
+/// One results folder in the view: a method of the comparison.
+#[derive(Debug, Clone)]
+pub struct Method {
+    /// Its name in the legend and the query list.
+    pub label: String,
+    /// The results folder (or URL) it came from.
+    pub source: PathBuf,
+    /// Its colour (estimates, lines, predicted points off by more than the
+    /// error threshold).
+    pub colour: [u8; 3],
+    /// Its queries, in `poses.jsonl` order.
+    pub queries: Vec<QueryView>,
+    /// The row (in [`Scene::rows`]) of each of its queries.
+    pub rows: Vec<usize>,
+    /// Its cumulative predicted cloud, when the results have one.
+    pub predicted: Option<PredictedPoints>,
+}
+
+impl Method {
+    /// Queries localised.
+    pub fn localised(&self) -> usize {
+        self.queries.iter().filter(|q| q.ok).count()
+    }
+
+    /// The median position (m) and rotation (deg) errors of the queries
+    /// with an error (failures count as infinite, as in the metrics), if any.
+    pub fn median_errors(&self) -> Option<(f64, f64)> {
+        let with_truth: Vec<&QueryView> = self
+            .queries
+            .iter()
+            .filter(|q| q.truth.is_some() || q.position_error_m.is_some())
+            .collect();
+        if with_truth.is_empty() {
+            return None;
+        }
+        let median = |f: &dyn Fn(&QueryView) -> Option<f64>| {
+            let v: Vec<f64> = with_truth
+                .iter()
+                .map(|q| f(q).filter(|_| q.ok).unwrap_or(f64::INFINITY))
+                .collect();
+            gucr_core::metrics::percentile(&v, 50.0)
+        };
+        Some((
+            median(&|q| q.position_error_m),
+            median(&|q| q.rotation_error_deg),
+        ))
+    }
+}
+
+/// One line of the query list: a frame name, and each method's query of it.
+#[derive(Debug, Clone)]
+pub struct QueryRow {
+    /// Frame name.
+    pub name: String,
+    /// The ground truth, `camera_from_world`, when a dataset or a method has it.
+    pub truth: Option<Pose>,
+    /// Per method (in [`Scene::methods`] order), the index of its query of
+    /// this frame in [`Method::queries`], if it has one.
+    pub entries: Vec<Option<usize>>,
 }
 
 /// One query of a results folder.
@@ -191,10 +279,12 @@ pub struct Scene {
     pub cuboids: Vec<Cuboid>,
     /// Database camera centres in order (the yellow trail).
     pub database: Vec<[f32; 3]>,
-    /// The results' queries, in `poses.jsonl` order.
-    pub queries: Vec<QueryView>,
-    /// The cumulative predicted cloud, when the results have one.
-    pub predicted: Option<PredictedPoints>,
+    /// The results shown, one method each.
+    pub methods: Vec<Method>,
+    /// The query list: one row per frame name over all methods, in the
+    /// first method's order, then the names only later methods have. The
+    /// sequence slider, the selection and the GPU's per-vertex keys count rows.
+    pub rows: Vec<QueryRow>,
     /// The query dataset, for panoramas (desktop).
     pub query_dataset: Option<Dataset>,
     /// The query dataset's camera (for the label overlay of panoramas).
@@ -211,29 +301,32 @@ impl Scene {
     /// Loads a scene. Errors name the file and the fix; missing optional parts
     /// (no database found, no `points.ply`) become [`Scene::warnings`].
     pub fn load(options: &LoadOptions) -> Result<Self, ViewError> {
+        check_labels(&options.labels, options.results.len())?;
         let map = GMap::open(&options.map)?;
         let datasets = gather_datasets(&map, options)?;
         let mut scene = Self::from_map(&map, options.map.clone());
         scene.apply_database(&datasets.data);
-        if let Some(results) = &options.results {
-            scene.load_results(&map, results, &datasets.data)?;
-        } else {
-            scene.apply_camera(&datasets.data);
+        scene.apply_camera(&datasets.data);
+        for (k, results) in options.results.iter().enumerate() {
+            let label = options.labels.get(k).cloned();
+            let method = scene.load_results(&map, results, label, &datasets.data)?;
+            scene.methods.push(method);
         }
+        scene.finish_methods(&datasets.data);
         scene.query_dataset = datasets.query;
         Ok(scene)
     }
 
     /// A scene from files already in memory (the web build): the map's bytes
-    /// (`map_name` is its URL or file name, for messages), optionally a
-    /// results folder's files, and optionally what the dataset folders add
-    /// (the database trail, ground truth, panoramas: the [`SceneData`] that
-    /// `gucr view --serve` serves as `/data/scene.json`, since a browser
-    /// cannot read dataset folders).
+    /// (`map_name` is its URL or file name, for messages), the files of any
+    /// number of results folders (one method each), and optionally what the
+    /// dataset folders add (the database trail, ground truth, panoramas: the
+    /// [`SceneData`] that `gucr view --serve` serves as `/data/scene.json`,
+    /// since a browser cannot read dataset folders).
     pub fn from_bytes(
         map_name: &str,
         map_bytes: &[u8],
-        results: Option<&ResultFiles>,
+        results: &[ResultFiles],
         data: Option<&SceneData>,
     ) -> Result<Self, ViewError> {
         let map = GMap::from_bytes(map_bytes)?;
@@ -241,24 +334,132 @@ impl Scene {
         let data = data.unwrap_or(&empty);
         let mut scene = Self::from_map(&map, PathBuf::from(map_name));
         scene.apply_database(data);
-        if let Some(r) = results {
+        scene.apply_camera(data);
+        for r in results {
             let dir = Path::new(&r.source);
             let poses_path = dir.join(POSES_JSONL);
-            scene.parse_poses(&r.poses_jsonl, &poses_path)?;
-            scene.apply_ground_truth(data, &poses_path);
-            scene.check_poses_in_map(&poses_path, &scene.map_path)?;
+            let mut method = scene.new_method(dir, r.label.clone());
+            method.queries = parse_poses(&r.poses_jsonl, &poses_path)?;
+            apply_ground_truth(&mut method, data, &poses_path, &mut scene.warnings);
+            scene.check_poses_in_map(&method, &poses_path, &scene.map_path)?;
             let ply = dir.join("points.ply");
             match &r.points_ply {
-                Some(bytes) => scene.predicted = Some(scene.parse_predicted(bytes, &ply)?),
+                Some(bytes) => {
+                    method.predicted = Some(scene.parse_predicted(&method, bytes, &ply)?);
+                }
                 None => scene.warnings.push(format!(
                     "{} is absent: no cumulative point cloud",
                     ply.display()
                 )),
             }
-        } else {
-            scene.apply_camera(data);
+            scene.methods.push(method);
         }
+        scene.finish_methods(data);
         Ok(scene)
+    }
+
+    /// Method `m`'s query of row `row`, if it has one.
+    pub fn entry(&self, row: usize, m: usize) -> Option<&QueryView> {
+        let k = (*self.rows.get(row)?.entries.get(m)?)?;
+        self.methods.get(m)?.queries.get(k)
+    }
+
+    /// Where to look at row `row` from: the first method's estimate of it
+    /// (the first method that has one), else its ground truth.
+    pub fn row_pose(&self, row: usize) -> Option<Pose> {
+        let r = self.rows.get(row)?;
+        (0..self.methods.len())
+            .find_map(|m| self.entry(row, m).and_then(|q| q.estimate))
+            .or(r.truth)
+    }
+
+    /// The predicted points of all methods.
+    pub fn predicted_len(&self) -> usize {
+        self.methods
+            .iter()
+            .filter_map(|m| m.predicted.as_ref())
+            .map(PredictedPoints::len)
+            .sum()
+    }
+
+    /// A method for results folder `dir`, named `label` or after the folder;
+    /// coloured by its place.
+    fn new_method(&self, dir: &Path, label: Option<String>) -> Method {
+        let k = self.methods.len();
+        let base = label.unwrap_or_else(|| {
+            dir.file_name().map_or_else(
+                || dir.display().to_string(),
+                |n| n.to_string_lossy().into_owned(),
+            )
+        });
+        // Two folders of one name (runs/a/out, runs/b/out) stay apart.
+        let mut name = base.clone();
+        let mut n = 2;
+        while self.methods.iter().any(|m| m.label == name) {
+            name = format!("{base} ({n})");
+            n += 1;
+        }
+        Method {
+            label: name,
+            source: dir.to_path_buf(),
+            colour: method_colour(k),
+            queries: Vec::new(),
+            rows: Vec::new(),
+            predicted: None,
+        }
+    }
+
+    /// The query rows over all methods, and each method's predicted cloud
+    /// re-sorted by row.
+    fn finish_methods(&mut self, data: &SceneData) {
+        let truths: std::collections::HashMap<&str, &Pose> = data
+            .ground_truth
+            .iter()
+            .map(|c| (c.name.as_str(), &c.camera_from_world))
+            .collect();
+        let n_methods = self.methods.len();
+        let mut row_of: std::collections::HashMap<String, usize> = std::collections::HashMap::new();
+        let mut rows: Vec<QueryRow> = Vec::new();
+        for (m, method) in self.methods.iter_mut().enumerate() {
+            method.rows.clear();
+            for (k, q) in method.queries.iter().enumerate() {
+                let r = *row_of.entry(q.name.clone()).or_insert_with(|| {
+                    rows.push(QueryRow {
+                        name: q.name.clone(),
+                        truth: truths.get(q.name.as_str()).map(|&&t| t),
+                        entries: vec![None; n_methods],
+                    });
+                    rows.len() - 1
+                });
+                // A name twice in one poses.jsonl: the first is the row's.
+                if rows[r].entries[m].is_none() {
+                    rows[r].entries[m] = Some(k);
+                }
+                if rows[r].truth.is_none() {
+                    rows[r].truth = q.truth;
+                }
+                method.rows.push(r);
+            }
+        }
+        for method in &mut self.methods {
+            if let Some(p) = method.predicted.take() {
+                method.predicted = Some(by_row(&p, &method.rows, rows.len()));
+            }
+        }
+        let counts: Vec<usize> = self.methods.iter().map(|m| m.queries.len()).collect();
+        if n_methods > 1 && counts.iter().any(|&c| c != rows.len()) {
+            let list: Vec<String> = self
+                .methods
+                .iter()
+                .map(|m| format!("{} {}", m.label, m.queries.len()))
+                .collect();
+            self.warnings.push(format!(
+                "the methods have different queries ({}; {} frames in all): a method's cell is empty where it has no query of that frame",
+                list.join(", "),
+                rows.len()
+            ));
+        }
+        self.rows = rows;
     }
 
     /// The database trail (and bounds) and the warnings of `data`.
@@ -280,39 +481,6 @@ impl Scene {
             .iter()
             .map(|p| (p.name.clone(), p.url.clone()))
             .collect();
-    }
-
-    /// Matches the ground-truth poses of `data` to the queries by frame
-    /// name, filling in errors the results lack.
-    fn apply_ground_truth(&mut self, data: &SceneData, poses_path: &Path) {
-        self.apply_camera(data);
-        let Some(gt_source) = &data.ground_truth_source else {
-            return;
-        };
-        let truths: std::collections::HashMap<&str, &Pose> = data
-            .ground_truth
-            .iter()
-            .map(|c| (c.name.as_str(), &c.camera_from_world))
-            .collect();
-        let mut matched = 0;
-        for q in &mut self.queries {
-            if let Some(&&truth) = truths.get(q.name.as_str()) {
-                if q.position_error_m.is_none()
-                    && let Some(e) = &q.estimate
-                {
-                    q.position_error_m = Some(e.position_error(&truth));
-                    q.rotation_error_deg = Some(e.rotation_error_deg(&truth));
-                }
-                q.truth = Some(truth);
-                matched += 1;
-            }
-        }
-        if matched == 0 {
-            self.warnings.push(format!(
-                "no query of {} is a frame of the ground truth {gt_source}: pass the query folder as --gt",
-                poses_path.display(),
-            ));
-        }
     }
 
     /// The map's labels, points and cuboids.
@@ -357,8 +525,9 @@ impl Scene {
         &mut self,
         map: &GMap,
         results: &Path,
+        label: Option<String>,
         data: &SceneData,
-    ) -> Result<(), ViewError> {
+    ) -> Result<Method, ViewError> {
         let poses_path = results.join(POSES_JSONL);
         let text = std::fs::read_to_string(&poses_path).map_err(|source| ViewError::Io {
             path: poses_path.clone(),
@@ -368,45 +537,37 @@ impl Scene {
         if let Some(recorded) = read_metrics(results).and_then(|m| m.map) {
             check_same_map(map, &options_map(map), &recorded, &metrics_path)?;
         }
-        self.parse_poses(&text, &poses_path)?;
-        self.apply_ground_truth(data, &poses_path);
-        self.check_poses_in_map(&poses_path, map.source())?;
+        let mut method = self.new_method(results, label);
+        method.queries = parse_poses(&text, &poses_path)?;
+        apply_ground_truth(&mut method, data, &poses_path, &mut self.warnings);
+        self.check_poses_in_map(&method, &poses_path, map.source())?;
         let ply = results.join("points.ply");
         if ply.exists() {
             let bytes = std::fs::read(&ply).map_err(|source| ViewError::Io {
                 path: ply.clone(),
                 source,
             })?;
-            self.predicted = Some(self.parse_predicted(&bytes, &ply)?);
+            method.predicted = Some(self.parse_predicted(&method, &bytes, &ply)?);
         } else {
             self.warnings.push(format!(
                 "{} is absent: no cumulative point cloud",
                 ply.display()
             ));
         }
-        Ok(())
-    }
-
-    /// Reads `poses.jsonl` (named `poses_path` in messages) into the
-    /// queries, with the core's reader of the results folder.
-    fn parse_poses(&mut self, text: &str, poses_path: &Path) -> Result<(), ViewError> {
-        let records = parse_records(text, poses_path)?;
-        self.queries.extend(records.into_iter().map(query_view));
-        if self.queries.is_empty() {
-            return Err(ViewError::BadResults {
-                path: poses_path.to_path_buf(),
-                message: "no queries; run `gucr localise` again".into(),
-            });
-        }
-        Ok(())
+        Ok(method)
     }
 
     /// Results of another map put every camera far outside this map.
-    fn check_poses_in_map(&self, poses_path: &Path, map: &Path) -> Result<(), ViewError> {
+    fn check_poses_in_map(
+        &self,
+        method: &Method,
+        poses_path: &Path,
+        map: &Path,
+    ) -> Result<(), ViewError> {
         if self.bounds.is_empty() {
             return Ok(());
         }
-        let centres: Vec<[f32; 3]> = self
+        let centres: Vec<[f32; 3]> = method
             .queries
             .iter()
             .filter_map(|q| q.estimate.as_ref())
@@ -426,7 +587,14 @@ impl Scene {
         Ok(())
     }
 
-    fn parse_predicted(&self, bytes: &[u8], ply: &Path) -> Result<PredictedPoints, ViewError> {
+    /// A method's `points.ply`, sorted by its query index (re-sorted by row
+    /// in [`Scene::finish_methods`]).
+    fn parse_predicted(
+        &self,
+        method: &Method,
+        bytes: &[u8],
+        ply: &Path,
+    ) -> Result<PredictedPoints, ViewError> {
         let (cloud, extras) =
             gucr_core::ply::parse_ply_with_extras(bytes, ply, &["query", "error_m"])?;
         let bad = |message: String| ViewError::BadResults {
@@ -443,9 +611,8 @@ impl Scene {
             .cloned()
             .flatten()
             .unwrap_or_else(|| vec![f64::NAN; cloud.len()]);
-        let n_queries = self.queries.len();
+        let n_queries = method.queries.len();
         let n_labels = self.labels.len();
-        let mut order: Vec<usize> = (0..cloud.len()).collect();
         for (i, &q) in query.iter().enumerate() {
             if !(q >= 0.0 && (q as usize) < n_queries) {
                 return Err(ViewError::WrongMap {
@@ -467,27 +634,102 @@ impl Scene {
                 });
             }
         }
-        order.sort_by_key(|&i| query[i] as u32);
-        let mut offsets = vec![0usize; n_queries + 1];
-        for &q in &query {
-            offsets[q as usize + 1] += 1;
+        let identity: Vec<usize> = (0..n_queries).collect();
+        Ok(by_row(
+            &PredictedPoints {
+                positions: cloud.positions.iter().map(|p| [p.x, p.y, p.z]).collect(),
+                labels: cloud.labels.clone(),
+                query: query.iter().map(|&q| q as u32).collect(),
+                error_m: error_m.iter().map(|&e| e as f32).collect(),
+                offsets: Vec::new(),
+            },
+            &identity,
+            n_queries,
+        ))
+    }
+}
+
+/// `p` with each point's query index `q` replaced by `rows[q]`, sorted by
+/// row (stable: a query's points keep their order), with row offsets.
+fn by_row(p: &PredictedPoints, rows: &[usize], n_rows: usize) -> PredictedPoints {
+    let row = |i: usize| rows.get(p.query[i] as usize).copied().unwrap_or(n_rows);
+    let mut order: Vec<usize> = (0..p.len()).filter(|&i| row(i) < n_rows).collect();
+    order.sort_by_key(|&i| row(i));
+    let mut offsets = vec![0usize; n_rows + 1];
+    for &i in &order {
+        offsets[row(i) + 1] += 1;
+    }
+    for r in 0..n_rows {
+        offsets[r + 1] += offsets[r];
+    }
+    PredictedPoints {
+        positions: order.iter().map(|&i| p.positions[i]).collect(),
+        labels: order.iter().map(|&i| p.labels[i]).collect(),
+        query: order.iter().map(|&i| row(i) as u32).collect(),
+        error_m: order.iter().map(|&i| p.error_m[i]).collect(),
+        offsets,
+    }
+}
+
+/// More `--label`s than results folders is a mistake worth naming.
+fn check_labels(labels: &[String], n_results: usize) -> Result<(), ViewError> {
+    if labels.len() > n_results {
+        return Err(ViewError::Argument(format!(
+            "{} --label given for {} --results: give one label per results folder, in the same order",
+            labels.len(),
+            n_results
+        )));
+    }
+    Ok(())
+}
+
+/// Reads `poses.jsonl` (named `poses_path` in messages) with the core's
+/// reader of the results folder.
+fn parse_poses(text: &str, poses_path: &Path) -> Result<Vec<QueryView>, ViewError> {
+    let records = parse_records(text, poses_path)?;
+    if records.is_empty() {
+        return Err(ViewError::BadResults {
+            path: poses_path.to_path_buf(),
+            message: "no queries; run `gucr localise` again".into(),
+        });
+    }
+    Ok(records.into_iter().map(query_view).collect())
+}
+
+/// Matches the ground-truth poses of `data` to a method's queries by frame
+/// name, filling in errors the results lack.
+fn apply_ground_truth(
+    method: &mut Method,
+    data: &SceneData,
+    poses_path: &Path,
+    warnings: &mut Vec<String>,
+) {
+    let Some(gt_source) = &data.ground_truth_source else {
+        return;
+    };
+    let truths: std::collections::HashMap<&str, &Pose> = data
+        .ground_truth
+        .iter()
+        .map(|c| (c.name.as_str(), &c.camera_from_world))
+        .collect();
+    let mut matched = 0;
+    for q in &mut method.queries {
+        if let Some(&&truth) = truths.get(q.name.as_str()) {
+            if q.position_error_m.is_none()
+                && let Some(e) = &q.estimate
+            {
+                q.position_error_m = Some(e.position_error(&truth));
+                q.rotation_error_deg = Some(e.rotation_error_deg(&truth));
+            }
+            q.truth = Some(truth);
+            matched += 1;
         }
-        for q in 0..n_queries {
-            offsets[q + 1] += offsets[q];
-        }
-        Ok(PredictedPoints {
-            positions: order
-                .iter()
-                .map(|&i| {
-                    let p = cloud.positions[i];
-                    [p.x, p.y, p.z]
-                })
-                .collect(),
-            labels: order.iter().map(|&i| cloud.labels[i]).collect(),
-            query: order.iter().map(|&i| query[i] as u32).collect(),
-            error_m: order.iter().map(|&i| error_m[i] as f32).collect(),
-            offsets,
-        })
+    }
+    if matched == 0 {
+        warnings.push(format!(
+            "no query of {} is a frame of the ground truth {gt_source}: pass the query folder as --gt",
+            poses_path.display(),
+        ));
     }
 }
 
@@ -591,11 +833,13 @@ pub fn gather_datasets(map: &GMap, options: &LoadOptions) -> Result<Datasets, Vi
     if let Some(dir) = database_dir {
         data.database = named_poses(&open_dataset(&dir)?);
     }
+    // Else the ground truth the first results folder that records one names.
     let gt_dir = options.gt.clone().or_else(|| {
-        let results = options.results.as_deref()?;
-        read_metrics(results)?
-            .ground_truth
-            .and_then(|p| resolve_recorded(&p, results))
+        options.results.iter().find_map(|results| {
+            read_metrics(results)?
+                .ground_truth
+                .and_then(|p| resolve_recorded(&p, results))
+        })
     });
     let query = gt_dir.as_deref().map(open_dataset).transpose()?;
     if let (Some(dir), Some(q)) = (&gt_dir, &query) {
@@ -655,19 +899,27 @@ fn check_same_map(
             .find(|s| s.name == name)
             .map(|s| s.crc32)
     };
-    let same = match GMap::open(&other) {
+    let differ: Vec<&str> = match GMap::open(&other) {
         Ok(o) => [section::LABELS, section::CAMERA, section::INSTANCE_LABEL]
-            .iter()
-            .all(|name| crc(&o, name) == crc(map, name)),
-        Err(_) => true,
+            .into_iter()
+            .filter(|name| crc(&o, name) != crc(map, name))
+            .collect(),
+        Err(_) => Vec::new(),
     };
-    if same {
+    if differ.is_empty() {
         Ok(())
     } else {
         Err(ViewError::WrongMap {
             path: metrics_path.to_path_buf(),
             map: map_path.to_path_buf(),
-            reason: format!("it records the map {recorded}, whose contents differ"),
+            reason: format!(
+                "it records the map {recorded}, whose {} section{} differ{} from this map's \
+                 (results of several maps show together only when they are of one city: \
+                 the same label table, camera and instances)",
+                differ.join(", "),
+                if differ.len() == 1 { "" } else { "s" },
+                if differ.len() == 1 { "s" } else { "" },
+            ),
         })
     }
 }

@@ -75,8 +75,11 @@ pub struct ServeOptions {
     pub web_dir: PathBuf,
     /// The map file.
     pub map: PathBuf,
-    /// A results folder of `gucr localise --out`.
-    pub results: Option<PathBuf>,
+    /// Results folders of `gucr localise --out`, one method each, served as
+    /// `/data/results/<k>/<file>` (k from 0, in this order).
+    pub results: Vec<PathBuf>,
+    /// The methods' names in the legend (default: the folders' names).
+    pub labels: Vec<String>,
     /// The query dataset with ground truth and panoramas (default: the
     /// results' `metrics.json` `ground_truth`).
     pub gt: Option<PathBuf>,
@@ -120,6 +123,7 @@ impl Site {
             &LoadOptions {
                 map: options.map.clone(),
                 results: options.results.clone(),
+                labels: options.labels.clone(),
                 gt: options.gt.clone(),
                 database: options.database.clone(),
             },
@@ -143,15 +147,13 @@ impl Site {
             }
         }
         let scene_json = Arc::new(scene.to_json().into_bytes());
-        let roots = [
-            Some(options.web_dir.clone()),
-            options.results.clone(),
-            datasets.query.as_ref().map(|d| d.root().to_path_buf()),
-        ]
-        .into_iter()
-        .flatten()
-        .filter_map(|p| std::fs::canonicalize(p).ok())
-        .collect();
+        let roots = [Some(options.web_dir.clone())]
+            .into_iter()
+            .chain(options.results.iter().cloned().map(Some))
+            .chain([datasets.query.as_ref().map(|d| d.root().to_path_buf())])
+            .flatten()
+            .filter_map(|p| std::fs::canonicalize(p).ok())
+            .collect();
         let map_file = std::fs::canonicalize(&options.map).ok();
         Ok(Self {
             options,
@@ -436,12 +438,19 @@ impl Server {
                 options.map.display()
             )));
         }
-        if let Some(r) = &options.results
-            && !r.join("poses.jsonl").is_file()
-        {
+        for r in &options.results {
+            if !r.join("poses.jsonl").is_file() {
+                return Err(ViewError::Argument(format!(
+                    "{} has no poses.jsonl; pass the --out folder of `gucr localise`",
+                    r.display()
+                )));
+            }
+        }
+        if options.labels.len() > options.results.len() {
             return Err(ViewError::Argument(format!(
-                "{} has no poses.jsonl; pass the --out folder of `gucr localise`",
-                r.display()
+                "{} --label given for {} --results: give one label per results folder, in the same order",
+                options.labels.len(),
+                options.results.len()
             )));
         }
         let site = Site::new(options)?;
@@ -467,12 +476,20 @@ impl Server {
         self.listener.local_addr().map_or(0, |a| a.port())
     }
 
-    /// The page's URL, with the map, results and scene JSON in its query.
+    /// The page's URL, with the map, each results folder (and its label)
+    /// and the scene JSON in its query.
     pub fn url(&self) -> String {
+        let options = &self.site.options;
         let mut url = format!("http://127.0.0.1:{}/?map={MAP_ROUTE}", self.port());
-        if self.site.options.results.is_some() {
+        for k in 0..options.results.len() {
             url.push_str("&results=");
             url.push_str(RESULTS_ROUTE);
+            url.push('/');
+            url.push_str(&k.to_string());
+            if let Some(label) = options.labels.get(k) {
+                url.push_str("&label=");
+                url.push_str(&url_component(label));
+            }
         }
         url.push_str("&scene=");
         url.push_str(SCENE_ROUTE);
@@ -545,13 +562,18 @@ pub fn route(site: &Site, target: &str) -> Option<Routed> {
             },
         });
     }
-    if let Some(name) = path
+    if let Some(rest) = path
         .strip_prefix(RESULTS_ROUTE)
         .and_then(|p| p.strip_prefix('/'))
     {
+        // `<k>/<file>`: the k-th results folder; a bare `<file>`: the first.
+        let (k, name) = match rest.split_once('/') {
+            Some((k, name)) => (k.parse::<usize>().ok()?, name),
+            None => (0, rest),
+        };
         return options
             .results
-            .as_ref()
+            .get(k)
             .filter(|_| plain(name))
             .map(|r| Routed::File(r.join(name)));
     }

@@ -1,5 +1,7 @@
 // Points as screen-space round quads (instanced, 6 vertices each) and lines,
-// both with a per-vertex key (the query index) hidden past `max_key`.
+// both with a per-vertex key (the query row) hidden past `max_key`. With
+// `ring` set (camera markers), dark points get a light ring so that a black
+// method shows on the dark background.
 
 struct Uniforms {
     view_proj: mat4x4<f32>,
@@ -8,7 +10,7 @@ struct Uniforms {
     max_key: f32,
     selected_key: f32,
     selected_scale: f32,
-    pad0: f32,
+    ring: f32,
     pad1: f32,
 };
 
@@ -18,6 +20,7 @@ struct PointOut {
     @builtin(position) position: vec4<f32>,
     @location(0) colour: vec4<f32>,
     @location(1) corner: vec2<f32>,
+    @location(2) ring: f32,
 };
 
 @vertex
@@ -35,6 +38,8 @@ fn vs_point(
     var out: PointOut;
     out.colour = colour;
     out.corner = corner;
+    let luminance = dot(colour.rgb, vec3<f32>(0.2126, 0.7152, 0.0722));
+    out.ring = select(0.0, 1.0, u.ring > 0.5 && luminance < 0.15);
     if (key > u.max_key) {
         out.position = vec4<f32>(2.0, 2.0, 2.0, 1.0);
         return out;
@@ -50,8 +55,12 @@ fn vs_point(
 
 @fragment
 fn fs_point(in: PointOut) -> @location(0) vec4<f32> {
-    if (dot(in.corner, in.corner) > 1.0) {
+    let r2 = dot(in.corner, in.corner);
+    if (r2 > 1.0) {
         discard;
+    }
+    if (in.ring > 0.5 && r2 > 0.45) {
+        return vec4<f32>(0.85, 0.85, 0.85, 1.0);
     }
     return in.colour;
 }

@@ -1,9 +1,11 @@
 //! The web build (wasm32 + WebGL2): the desktop [`ViewerApp`] run by
 //! eframe's web runner on a canvas of `web/index.html`.
 //!
-//! The page fetches the files (`?map=URL&results=URL` of a results folder
-//! `&scene=URL` of a [`SceneData`] JSON) or reads them from file pickers, and
-//! hands their bytes to [`WebHandle::load`], which parses them into a
+//! The page fetches the files (`?map=URL`, `&results=URL` of a results
+//! folder, repeated for each method with its `&label=NAME`, `&scene=URL` of
+//! a [`SceneData`] JSON) or reads them from file pickers, and hands their
+//! bytes to [`WebHandle::add_results`] (once per results folder) and
+//! [`WebHandle::load`], which parses them into a
 //! [`Scene`] with [`Scene::from_bytes`]. A browser cannot read dataset
 //! folders, so the database trail, ground truth and panorama URLs come from
 //! the scene JSON that `gucr view --serve` derives from them
@@ -33,6 +35,8 @@ struct Inbox {
     top_down: bool,
     /// Whether the app shows a panorama (copied out after each frame).
     shown: bool,
+    /// Results folders handed over for the next [`WebHandle::load`].
+    results: Vec<ResultFiles>,
     ctx: Option<egui::Context>,
 }
 
@@ -56,7 +60,7 @@ impl eframe::App for WebApp {
         if let Some(scene) = incoming {
             self.inner.set_scene(scene);
             if let Some(i) = select
-                && self.inner.scene().is_some_and(|s| i < s.queries.len())
+                && self.inner.scene().is_some_and(|s| i < s.rows.len())
             {
                 self.inner.select(i);
             }
@@ -128,10 +132,29 @@ impl WebHandle {
             .await
     }
 
-    /// Parses a map (`map_name`: its URL or file name, for messages) and,
-    /// optionally, the files of a results folder (`results_name`: its URL or
-    /// folder name; `poses_jsonl`: `poses.jsonl`; `points_ply`: `points.ply`,
-    /// if any), and shows them. Returns a one-line summary, or throws the
+    /// Hands over the files of one results folder (`name`: its URL or
+    /// folder name; `label`: the method's name in the legend, default the
+    /// last part of `name`; `poses_jsonl`: `poses.jsonl`; `points_ply`:
+    /// `points.ply`, if any) for the next [`WebHandle::load`]: call it once
+    /// per method, in legend order.
+    pub fn add_results(
+        &self,
+        name: String,
+        label: Option<String>,
+        poses_jsonl: String,
+        points_ply: Option<Vec<u8>>,
+    ) {
+        self.inbox.borrow_mut().results.push(ResultFiles {
+            source: name,
+            label,
+            poses_jsonl,
+            points_ply,
+        });
+    }
+
+    /// Parses a map (`map_name`: its URL or file name, for messages) with
+    /// the results handed over by [`WebHandle::add_results`] since the last
+    /// load, and shows them. Returns a one-line summary, or throws the
     /// error message (which the app shows too).
     /// `scene_json`: a [`SceneData`] (`/data/scene.json` of `gucr view
     /// --serve`: database trail, ground truth, panorama URLs), if any.
@@ -139,22 +162,13 @@ impl WebHandle {
         &self,
         map_name: &str,
         map_bytes: &[u8],
-        results_name: Option<String>,
-        poses_jsonl: Option<String>,
-        points_ply: Option<Vec<u8>>,
         scene_json: Option<String>,
     ) -> Result<String, JsValue> {
-        let results = poses_jsonl.map(|poses_jsonl| ResultFiles {
-            source: results_name.unwrap_or_else(|| "results".to_owned()),
-            poses_jsonl,
-            points_ply,
-        });
+        let results = std::mem::take(&mut self.inbox.borrow_mut().results);
         let loaded = scene_json
             .map(|text| SceneData::from_json(&text))
             .transpose()
-            .and_then(|data| {
-                Scene::from_bytes(map_name, map_bytes, results.as_ref(), data.as_ref())
-            })
+            .and_then(|data| Scene::from_bytes(map_name, map_bytes, &results, data.as_ref()))
             .map_err(|e| e.to_string());
         let answer = match &loaded {
             Ok(scene) => Ok(summary(scene)),
@@ -221,20 +235,24 @@ impl WebHandle {
 /// What was loaded, in one line.
 fn summary(scene: &Scene) -> String {
     let mut s = format!(
-        "{}: {} map points, {} cuboids, {} database cameras, {} queries ({} localised, \
-         {} with ground truth), {} predicted points",
+        "{}: {} map points, {} cuboids, {} database cameras, {} queries ({} with ground truth), \
+         {} predicted points",
         scene.map_path.display(),
         scene.map_points.positions.len(),
         scene.cuboids.len(),
         scene.database.len(),
-        scene.queries.len(),
-        scene.queries.iter().filter(|q| q.ok).count(),
-        scene.queries.iter().filter(|q| q.truth.is_some()).count(),
-        scene
-            .predicted
-            .as_ref()
-            .map_or(0, crate::scene::PredictedPoints::len),
+        scene.rows.len(),
+        scene.rows.iter().filter(|r| r.truth.is_some()).count(),
+        scene.predicted_len(),
     );
+    for m in &scene.methods {
+        s.push_str(&format!(
+            "; {}: {} of {} localised",
+            m.label,
+            m.localised(),
+            m.queries.len()
+        ));
+    }
     for w in &scene.warnings {
         s.push_str("; warning: ");
         s.push_str(w);

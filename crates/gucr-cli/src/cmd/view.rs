@@ -16,9 +16,16 @@ pub struct ViewArgs {
     /// The map (`.gmap`).
     #[arg(long)]
     pub map: PathBuf,
-    /// A results folder of `gucr localise --out` (poses.jsonl, points.ply).
+    /// A results folder of `gucr localise --out` (poses.jsonl, points.ply);
+    /// repeat it to compare methods side by side (the first red, then
+    /// black, blue, and a palette), e.g. a point-cloud map's results and a
+    /// cuboid map's of the same city.
     #[arg(long)]
-    pub results: Option<PathBuf>,
+    pub results: Vec<PathBuf>,
+    /// The name of the method of the matching --results in the legend and
+    /// the query list (default: the folder's name); repeat it in order.
+    #[arg(long)]
+    pub label: Vec<String>,
     /// The query dataset with ground-truth poses and panoramas (default: the
     /// `ground_truth` recorded in the results' metrics.json).
     #[arg(long)]
@@ -37,7 +44,8 @@ pub struct ViewArgs {
     #[arg(long, default_value_t = 720)]
     pub height: u32,
     /// Screenshot camera: `top` (orthographic, whole map), `overview`, or
-    /// `query:N` (behind query N of poses.jsonl).
+    /// `query:N` (behind query N of the first results' poses.jsonl; every
+    /// method's camera of it is highlighted).
     #[arg(long, default_value = "top")]
     pub camera: String,
     /// Point diameter, pixels.
@@ -74,6 +82,7 @@ pub fn run(args: &ViewArgs) -> Result<Outcome> {
     let options = LoadOptions {
         map: args.map.clone(),
         results: args.results.clone(),
+        labels: args.label.clone(),
         gt: args.gt.clone(),
         database: args.database.clone(),
     };
@@ -126,6 +135,7 @@ fn serve(args: &ViewArgs) -> Result<Outcome> {
         web_dir: web_dir.clone(),
         map: args.map.clone(),
         results: args.results.clone(),
+        labels: args.label.clone(),
         gt: args.gt.clone(),
         database: args.database.clone(),
         port: args.port,
@@ -144,10 +154,11 @@ fn serve(args: &ViewArgs) -> Result<Outcome> {
         "serving {} with {}{} (Ctrl-C stops)",
         web_dir.display(),
         args.map.display(),
-        args.results
-            .as_ref()
-            .map(|r| format!(" and {}", r.display()))
-            .unwrap_or_default()
+        args.results.iter().fold(String::new(), |mut s, r| {
+            s.push_str(" and ");
+            s.push_str(&r.display().to_string());
+            s
+        })
     );
     // The URL alone on stdout, so that scripts can read it.
     println!("{}", server.url());

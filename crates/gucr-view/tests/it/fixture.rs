@@ -132,15 +132,29 @@ fn pose_json(p: &Pose) -> serde_json::Value {
     serde_json::to_value(p).expect("pose json")
 }
 
+/// A second method's estimates of the same queries (query 2 fails too).
+pub const ESTIMATES_B: [[f64; 3]; 2] = [[7.0, 17.0, 2.0], [-7.0, -19.0, 2.0]];
+
 /// Writes `poses.jsonl` and `points.ply` (20 points per localised query,
 /// every other one 1 m off: error_m 1.0, else 0.1); returns the folder.
 pub fn write_results(dir: &Path, with_points: bool) -> PathBuf {
-    let out = dir.join("results");
+    write_results_named(dir, "results", &ESTIMATES, with_points)
+}
+
+/// [`write_results`] into `dir/name` with other estimates (queries past
+/// the end of `estimates` fail).
+pub fn write_results_named(
+    dir: &Path,
+    name: &str,
+    estimates: &[[f64; 3]],
+    with_points: bool,
+) -> PathBuf {
+    let out = dir.join(name);
     std::fs::create_dir_all(&out).expect("results dir");
     let mut lines = String::new();
     for (i, truth) in TRUTHS.iter().enumerate() {
         let t = pose_at(*truth);
-        let v = if let Some(e) = ESTIMATES.get(i) {
+        let v = if let Some(e) = estimates.get(i) {
             let e = pose_at(*e);
             serde_json::json!({
                 "index": i, "name": format!("q{i:03}"), "status": "ok",
@@ -158,7 +172,7 @@ pub fn write_results(dir: &Path, with_points: bool) -> PathBuf {
     }
     std::fs::write(out.join("poses.jsonl"), lines).expect("poses.jsonl");
     if with_points {
-        let (cloud, query, error) = predicted_cloud();
+        let (cloud, query, error) = predicted_cloud_of(estimates);
         write_ply_with_extras(
             &out.join("points.ply"),
             &cloud,
@@ -181,9 +195,14 @@ pub fn write_results(dir: &Path, with_points: bool) -> PathBuf {
 /// Predicted points in a line in front of each estimate (written in reverse
 /// query order, to check that the viewer sorts them).
 pub fn predicted_cloud() -> (PointCloud, Vec<u32>, Vec<f32>) {
+    predicted_cloud_of(&ESTIMATES)
+}
+
+/// [`predicted_cloud`] in front of other estimates.
+pub fn predicted_cloud_of(estimates: &[[f64; 3]]) -> (PointCloud, Vec<u32>, Vec<f32>) {
     let mut cloud = PointCloud::default();
     let (mut query, mut error) = (Vec::new(), Vec::new());
-    for (qi, e) in ESTIMATES.iter().enumerate().rev() {
+    for (qi, e) in estimates.iter().enumerate().rev() {
         for k in 0..20 {
             cloud.positions.push(Vector3::new(
                 e[0] as f32 + 3.0 + k as f32 * 0.5,
@@ -205,16 +224,47 @@ pub fn scene(dir: &Path) -> gucr_view::Scene {
     let results = write_results(dir, true);
     let mut scene = gucr_view::Scene::load(&gucr_view::LoadOptions {
         map,
-        results: Some(results),
+        results: vec![results],
+        labels: Vec::new(),
         gt: None,
         database: None,
     })
     .expect("scene loads");
     // Ground truth and the database come from dataset folders in real use;
     // set them here (Scene::load's dataset paths are tested in load.rs).
-    for (q, t) in scene.queries.iter_mut().zip(TRUTHS) {
-        q.truth = Some(pose_at(t));
+    set_truths(&mut scene);
+    scene.database = database_centres();
+    scene
+}
+
+/// Sets the ground truth of every method's queries and of the rows (in
+/// real use it comes from the query dataset).
+pub fn set_truths(scene: &mut gucr_view::Scene) {
+    for method in &mut scene.methods {
+        for (q, t) in method.queries.iter_mut().zip(TRUTHS) {
+            q.truth = Some(pose_at(t));
+        }
     }
+    for (row, t) in scene.rows.iter_mut().zip(TRUTHS) {
+        row.truth = Some(pose_at(t));
+    }
+}
+
+/// The two-method scene: [`scene`]'s results as "ours" (red) and
+/// [`ESTIMATES_B`]'s as "other" (black).
+pub fn two_method_scene(dir: &Path) -> gucr_view::Scene {
+    let map = write_map(dir);
+    let a = write_results(dir, true);
+    let b = write_results_named(dir, "other-results", &ESTIMATES_B, true);
+    let mut scene = gucr_view::Scene::load(&gucr_view::LoadOptions {
+        map,
+        results: vec![a, b],
+        labels: vec!["ours".into(), "other".into()],
+        gt: None,
+        database: None,
+    })
+    .expect("two methods load");
+    set_truths(&mut scene);
     scene.database = database_centres();
     scene
 }

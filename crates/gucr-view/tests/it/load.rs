@@ -12,14 +12,17 @@ fn loads_map_results_and_sorts_points_by_query() {
     let scene = fixture::scene(&dir);
     assert_eq!(scene.map_points.positions.len(), 61 * 61 + 800);
     assert_eq!(scene.cuboids.len(), 2);
-    assert_eq!(scene.queries.len(), 3);
-    assert!(scene.queries[0].ok && !scene.queries[2].ok);
+    assert_eq!(scene.methods[0].queries.len(), 3);
+    assert!(scene.methods[0].queries[0].ok && !scene.methods[0].queries[2].ok);
     assert_eq!(
-        scene.queries[2].reason.as_deref(),
+        scene.methods[0].queries[2].reason.as_deref(),
         Some("too few inliers (3 < 6)")
     );
-    assert_eq!(scene.queries[1].num_inliers, Some(101));
-    let p = scene.predicted.as_ref().expect("points.ply loaded");
+    assert_eq!(scene.methods[0].queries[1].num_inliers, Some(101));
+    let p = scene.methods[0]
+        .predicted
+        .as_ref()
+        .expect("points.ply loaded");
     assert_eq!(p.offsets, vec![0, 20, 40, 40]);
     assert!(p.query[..20].iter().all(|&q| q == 0));
     assert!(
@@ -36,11 +39,12 @@ fn missing_points_ply_is_a_warning() {
     let results = fixture::write_results(&dir, false);
     let scene = Scene::load(&LoadOptions {
         map,
-        results: Some(results),
+        results: vec![results],
+        labels: Vec::new(),
         ..LoadOptions::default()
     })
     .expect("loads");
-    assert!(scene.predicted.is_none());
+    assert!(scene.methods[0].predicted.is_none());
     assert!(
         scene.warnings.iter().any(|w| w.contains("points.ply")),
         "{:?}",
@@ -96,7 +100,8 @@ fn results_of_another_map_are_refused() {
     std::fs::write(results.join("poses.jsonl"), far.join("\n")).expect("write");
     let err = Scene::load(&LoadOptions {
         map: map.clone(),
-        results: Some(results.clone()),
+        results: vec![results.clone()],
+        labels: Vec::new(),
         ..LoadOptions::default()
     })
     .expect_err("another map");
@@ -124,7 +129,8 @@ fn results_of_another_map_are_refused() {
     .expect("ply");
     let err = Scene::load(&LoadOptions {
         map,
-        results: Some(results),
+        results: vec![results],
+        labels: Vec::new(),
         ..LoadOptions::default()
     })
     .expect_err("bad query index");
@@ -146,7 +152,8 @@ fn bad_poses_jsonl_names_the_line() {
     .expect("write");
     let err = Scene::load(&LoadOptions {
         map,
-        results: Some(results),
+        results: vec![results],
+        labels: Vec::new(),
         ..LoadOptions::default()
     })
     .expect_err("bad json");
@@ -165,23 +172,24 @@ fn ground_truth_and_panorama_come_from_the_query_dataset() {
     let gt = fixture::write_query_dataset(&dir);
     let scene = Scene::load(&LoadOptions {
         map,
-        results: Some(results),
+        results: vec![results],
+        labels: Vec::new(),
         gt: Some(gt),
         database: None,
     })
     .expect("loads");
-    let truth = scene.queries[2]
+    let truth = scene.methods[0].queries[2]
         .truth
         .as_ref()
         .expect("the failed query has a ground truth");
     assert!((truth.centre_in_world() - Vector3::from(fixture::TRUTHS[2])).norm() < 1e-9);
     // The panorama of query 0 with its predicted points projected through the estimate.
-    let plain = gucr_view::app::panorama_image(&scene, 0, false)
+    let plain = gucr_view::app::panorama_image(&scene, 0, None)
         .expect("loads")
         .expect("has one");
     assert_eq!(plain.size, [64, 32]);
     assert!(plain.pixels.iter().all(|p| p.r() == 128));
-    let overlaid = gucr_view::app::panorama_image(&scene, 0, true)
+    let overlaid = gucr_view::app::panorama_image(&scene, 0, Some(0))
         .expect("loads")
         .expect("has one");
     let changed = overlaid

@@ -3,6 +3,7 @@
 
 mod fixture;
 mod load;
+mod methods;
 mod render;
 mod snapshot;
 mod web;

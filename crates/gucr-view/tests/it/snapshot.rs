@@ -2,7 +2,10 @@
 //! cuboids, predictions), rendered through wgpu (lavapipe on CI). Regenerate
 //! with `UPDATE_SNAPSHOTS=1 cargo test -p gucr-view --test it snapshot`.
 
+use egui::accesskit::{Role, Toggled};
+use egui_kittest::kittest::{NodeT, Queryable};
 use egui_kittest::{Harness, SnapshotOptions};
+use gucr_view::app::SortKey;
 use gucr_view::{LoadOptions, ViewerApp};
 
 use crate::fixture;
@@ -72,4 +75,34 @@ fn snapshot_load_error_is_shown_in_the_window() {
             .is_some_and(|e| e.contains("missing.gmap"))
     );
     h.snapshot_options("load_error", &options());
+}
+
+#[test]
+fn snapshot_two_methods_side_by_side() {
+    let dir = fixture::temp_dir("snapshot-methods");
+    let mut scene = fixture::two_method_scene(&dir);
+    scene.map_path = "tiny.gmap".into();
+    let mut h = Harness::builder()
+        .with_size([1300.0, 760.0])
+        .wgpu()
+        .build_eframe(move |cc| {
+            let mut app = ViewerApp::with_scene(cc, LoadOptions::default(), Some(scene), None);
+            // The second method's worst query first; the selection
+            // highlights every method's camera of the row.
+            app.sort_by(SortKey::PositionError(1), true);
+            app.select(1);
+            app
+        });
+    h.run();
+    assert_eq!(h.state().shown_rows(), vec![2, 1, 0]);
+    // Each method has its toggle (a checkbox named after it) and its legend entry.
+    for name in ["ours", "other"] {
+        let toggle = h.get_by_role_and_label(Role::CheckBox, name);
+        assert_eq!(
+            toggle.accesskit_node().toggled(),
+            Some(Toggled::True),
+            "{name} is shown"
+        );
+    }
+    h.snapshot_options("two_methods", &options());
 }

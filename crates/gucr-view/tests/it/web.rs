@@ -14,6 +14,7 @@ use crate::fixture;
 fn files(results: &Path, with_points: bool) -> ResultFiles {
     ResultFiles {
         source: "http://127.0.0.1/data/results".into(),
+        label: None,
         poses_jsonl: std::fs::read_to_string(results.join("poses.jsonl")).expect("poses"),
         points_ply: with_points.then(|| std::fs::read(results.join("points.ply")).expect("ply")),
     }
@@ -26,13 +27,19 @@ fn scene_from_bytes_matches_scene_from_files() {
     let results = fixture::write_results(&dir, true);
     let from_disk = Scene::load(&LoadOptions {
         map: map.clone(),
-        results: Some(results.clone()),
+        results: vec![results.clone()],
+        labels: Vec::new(),
         ..LoadOptions::default()
     })
     .expect("loads from disk");
     let bytes = std::fs::read(&map).expect("map bytes");
-    let from_bytes = Scene::from_bytes("tiny.gmap", &bytes, Some(&files(&results, true)), None)
-        .expect("from bytes");
+    let from_bytes = Scene::from_bytes(
+        "tiny.gmap",
+        &bytes,
+        std::slice::from_ref(&files(&results, true)),
+        None,
+    )
+    .expect("from bytes");
     assert_eq!(
         from_bytes.map_points.positions,
         from_disk.map_points.positions
@@ -40,26 +47,35 @@ fn scene_from_bytes_matches_scene_from_files() {
     assert_eq!(from_bytes.map_points.labels, from_disk.map_points.labels);
     assert_eq!(from_bytes.cuboids.len(), from_disk.cuboids.len());
     assert_eq!(from_bytes.bounds, from_disk.bounds);
-    assert_eq!(from_bytes.queries.len(), 3);
-    for (a, b) in from_bytes.queries.iter().zip(&from_disk.queries) {
+    assert_eq!(from_bytes.methods[0].queries.len(), 3);
+    for (a, b) in from_bytes.methods[0]
+        .queries
+        .iter()
+        .zip(&from_disk.methods[0].queries)
+    {
         assert_eq!(
             (a.name.as_str(), a.ok, a.num_inliers),
             (b.name.as_str(), b.ok, b.num_inliers)
         );
     }
     let (p, q) = (
-        from_bytes.predicted.as_ref().expect("predicted"),
-        from_disk.predicted.as_ref().expect("predicted"),
+        from_bytes.methods[0].predicted.as_ref().expect("predicted"),
+        from_disk.methods[0].predicted.as_ref().expect("predicted"),
     );
     assert_eq!(p.offsets, q.offsets);
     assert_eq!(p.positions, q.positions);
     assert_eq!(p.error_m, q.error_m);
     // The map alone, and results without points.ply (a warning).
-    let alone = Scene::from_bytes("tiny.gmap", &bytes, None, None).expect("map alone");
-    assert!(alone.queries.is_empty() && alone.predicted.is_none());
-    let no_ply = Scene::from_bytes("tiny.gmap", &bytes, Some(&files(&results, false)), None)
-        .expect("no ply");
-    assert!(no_ply.predicted.is_none());
+    let alone = Scene::from_bytes("tiny.gmap", &bytes, &[], None).expect("map alone");
+    assert!(alone.methods.is_empty() && alone.rows.is_empty() && alone.predicted_len() == 0);
+    let no_ply = Scene::from_bytes(
+        "tiny.gmap",
+        &bytes,
+        std::slice::from_ref(&files(&results, false)),
+        None,
+    )
+    .expect("no ply");
+    assert!(no_ply.methods[0].predicted.is_none());
     assert!(no_ply.warnings.iter().any(|w| w.contains("points.ply")));
 }
 
@@ -69,12 +85,13 @@ fn bad_bytes_are_typed_errors_naming_the_source() {
     let map = fixture::write_map(&dir);
     let results = fixture::write_results(&dir, true);
     let bytes = std::fs::read(&map).expect("map bytes");
-    let truncated = Scene::from_bytes("tiny.gmap", &bytes[..bytes.len() / 2], None, None)
+    let truncated = Scene::from_bytes("tiny.gmap", &bytes[..bytes.len() / 2], &[], None)
         .expect_err("truncated map");
     assert!(matches!(truncated, ViewError::Map(_)), "{truncated}");
     let mut bad = files(&results, true);
     bad.poses_jsonl.insert_str(0, "{not json\n");
-    let err = Scene::from_bytes("tiny.gmap", &bytes, Some(&bad), None).expect_err("bad poses");
+    let err = Scene::from_bytes("tiny.gmap", &bytes, std::slice::from_ref(&bad), None)
+        .expect_err("bad poses");
     let text = err.to_string();
     assert!(
         text.contains("data/results/poses.jsonl") && text.contains("line 1"),
@@ -82,7 +99,8 @@ fn bad_bytes_are_typed_errors_naming_the_source() {
     );
     let mut bad = files(&results, true);
     bad.points_ply = bad.points_ply.map(|p| p[..p.len() - 7].to_vec());
-    let err = Scene::from_bytes("tiny.gmap", &bytes, Some(&bad), None).expect_err("truncated ply");
+    let err = Scene::from_bytes("tiny.gmap", &bytes, std::slice::from_ref(&bad), None)
+        .expect_err("truncated ply");
     assert!(err.to_string().contains("points.ply"), "{err}");
 }
 
@@ -118,10 +136,12 @@ fn serve_answers_the_page_the_build_and_the_data() {
     let dir = fixture::temp_dir("web-serve");
     let map = fixture::write_map(&dir);
     let results = fixture::write_results(&dir, true);
+    let other = fixture::write_results_named(&dir, "other", &fixture::ESTIMATES_B, false);
     let server = Server::bind(ServeOptions {
         web_dir: web_dir(&dir),
         map: map.clone(),
-        results: Some(results.clone()),
+        results: vec![results.clone(), other.clone()],
+        labels: vec!["ours".into(), "other run".into()],
         gt: None,
         database: None,
         port: 0,
@@ -131,7 +151,8 @@ fn serve_answers_the_page_the_build_and_the_data() {
     assert_eq!(
         server.url(),
         format!(
-            "http://127.0.0.1:{port}/?map=data/map.gmap&results=data/results&scene=data/scene.json"
+            "http://127.0.0.1:{port}/?map=data/map.gmap&results=data/results/0&label=ours\
+             &results=data/results/1&label=other%20run&scene=data/scene.json"
         )
     );
     std::thread::spawn(move || server.run());
@@ -147,10 +168,19 @@ fn serve_answers_the_page_the_build_and_the_data() {
     let (head, body) = get(port, "/data/map.gmap");
     assert!(head.starts_with("HTTP/1.1 200"), "{head}");
     assert_eq!(body, std::fs::read(&map).expect("map"));
-    let (_, body) = get(port, "/data/results/points.ply");
+    // The k-th results folder; a bare file name is the first's.
+    for route in ["/data/results/points.ply", "/data/results/0/points.ply"] {
+        let (_, body) = get(port, route);
+        assert_eq!(
+            body,
+            std::fs::read(results.join("points.ply")).expect("ply"),
+            "{route}"
+        );
+    }
+    let (_, body) = get(port, "/data/results/1/poses.jsonl");
     assert_eq!(
         body,
-        std::fs::read(results.join("points.ply")).expect("ply")
+        std::fs::read(other.join("poses.jsonl")).expect("poses")
     );
     for outside in [
         "/../tiny.gmap",
@@ -159,6 +189,9 @@ fn serve_answers_the_page_the_build_and_the_data() {
         "/web/index.html",
         "/missing.js",
         "/data/results/nothing.json",
+        "/data/results/2/poses.jsonl",
+        "/data/results/0/../tiny.gmap",
+        "/data/results/x/poses.jsonl",
     ] {
         let (head, _) = get(port, outside);
         assert!(head.starts_with("HTTP/1.1 404"), "{outside}: {head}");
@@ -174,7 +207,8 @@ fn serve_without_a_web_build_says_how_to_build_it() {
     let err = Server::bind(ServeOptions {
         web_dir: dir.join("nothing"),
         map,
-        results: None,
+        results: Vec::new(),
+        labels: Vec::new(),
         gt: None,
         database: None,
         port: 0,
@@ -186,7 +220,8 @@ fn serve_without_a_web_build_says_how_to_build_it() {
     let options = ServeOptions {
         web_dir: web,
         map: dir.join("none.gmap"),
-        results: None,
+        results: Vec::new(),
+        labels: Vec::new(),
         gt: None,
         database: None,
         port: 0,
@@ -195,7 +230,8 @@ fn serve_without_a_web_build_says_how_to_build_it() {
     assert!(err.to_string().contains("none.gmap"), "{err}");
     let err = Server::bind(ServeOptions {
         map: fixture::write_map(&dir),
-        results: Some(dir.clone()),
+        results: vec![dir.clone()],
+        labels: Vec::new(),
         ..options.clone()
     })
     .expect_err("no poses");
@@ -227,12 +263,13 @@ fn serve_without_a_web_build_says_how_to_build_it() {
 fn serve_in_background(
     dir: &Path,
     map: std::path::PathBuf,
-    results: Option<std::path::PathBuf>,
+    results: Vec<std::path::PathBuf>,
 ) -> u16 {
     let server = Server::bind(ServeOptions {
         web_dir: web_dir(dir),
         map,
         results,
+        labels: Vec::new(),
         gt: None,
         database: None,
         port: 0,
@@ -267,7 +304,7 @@ fn serve_refuses_links_out_of_its_roots_oversized_requests_and_foreign_hosts() {
     std::fs::write(&secret, b"not for the browser").unwrap();
     std::os::unix::fs::symlink(&secret, results.join("leak.json")).unwrap();
     std::os::unix::fs::symlink("/etc/passwd", results.join("passwd.txt")).unwrap();
-    let port = serve_in_background(&dir, map, Some(results.clone()));
+    let port = serve_in_background(&dir, map, vec![results.clone()]);
     for path in ["/data/results/leak.json", "/data/results/passwd.txt"] {
         let (head, body) = get(port, path);
         assert!(head.starts_with("HTTP/1.1 404"), "{path}: {head}");
@@ -316,7 +353,7 @@ fn serve_refuses_links_out_of_its_roots_oversized_requests_and_foreign_hosts() {
 fn serve_caps_concurrent_connections() {
     use gucr_view::serve::MAX_CONNECTIONS;
     let dir = fixture::temp_dir("web-connections");
-    let port = serve_in_background(&dir, fixture::write_map(&dir), None);
+    let port = serve_in_background(&dir, fixture::write_map(&dir), Vec::new());
     // Idle connections hold their threads until the read timeout; past the
     // cap the next one is answered 503 at once.
     let idle: Vec<TcpStream> = (0..MAX_CONNECTIONS)

@@ -43,7 +43,8 @@ fn serve_options(d: &Data) -> ServeOptions {
     ServeOptions {
         web_dir: web_dir(&d.dir),
         map: d.map.clone(),
-        results: Some(d.results.clone()),
+        results: vec![d.results.clone()],
+        labels: Vec::new(),
         gt: Some(d.gt.clone()),
         database: Some(d.database.clone()),
         port: 0,
@@ -53,6 +54,7 @@ fn serve_options(d: &Data) -> ServeOptions {
 fn result_files(results: &Path) -> ResultFiles {
     ResultFiles {
         source: "data/results".into(),
+        label: None,
         poses_jsonl: std::fs::read_to_string(results.join("poses.jsonl")).expect("poses"),
         points_ply: Some(std::fs::read(results.join("points.ply")).expect("ply")),
     }
@@ -102,7 +104,8 @@ fn the_web_scene_from_scene_json_matches_the_desktop_scene() {
     let d = data("webdata-same");
     let desktop = Scene::load(&LoadOptions {
         map: d.map.clone(),
-        results: Some(d.results.clone()),
+        results: vec![d.results.clone()],
+        labels: Vec::new(),
         gt: Some(d.gt.clone()),
         database: Some(d.database.clone()),
     })
@@ -113,15 +116,22 @@ fn the_web_scene_from_scene_json_matches_the_desktop_scene() {
     let web = Scene::from_bytes(
         "data/map.gmap",
         &bytes,
-        Some(&result_files(&d.results)),
+        std::slice::from_ref(&result_files(&d.results)),
         Some(&SceneData::from_json(&json).expect("parses")),
     )
     .expect("web scene");
     assert_eq!(web.database.len(), 25);
     assert_eq!(web.database, desktop.database);
     assert_eq!(web.bounds, desktop.bounds);
-    assert_eq!(web.queries.len(), desktop.queries.len());
-    for (w, k) in web.queries.iter().zip(&desktop.queries) {
+    assert_eq!(
+        web.methods[0].queries.len(),
+        desktop.methods[0].queries.len()
+    );
+    for (w, k) in web.methods[0]
+        .queries
+        .iter()
+        .zip(&desktop.methods[0].queries)
+    {
         assert_eq!(w.truth, k.truth, "{}", w.name);
         assert!(w.truth.is_some(), "{} has no ground truth", w.name);
         assert_eq!(w.position_error_m, k.position_error_m);
@@ -130,11 +140,11 @@ fn the_web_scene_from_scene_json_matches_the_desktop_scene() {
     let bare = Scene::from_bytes(
         "data/map.gmap",
         &bytes,
-        Some(&result_files(&d.results)),
+        std::slice::from_ref(&result_files(&d.results)),
         None,
     )
     .expect("bare");
-    assert!(bare.database.is_empty() && bare.queries.iter().all(|q| q.truth.is_none()));
+    assert!(bare.database.is_empty() && bare.methods[0].queries.iter().all(|q| q.truth.is_none()));
     // Ground truth of other frames: a warning, as on the desktop.
     let mut other = SceneData::from_json(&json).expect("parses");
     for g in &mut other.ground_truth {
@@ -143,7 +153,7 @@ fn the_web_scene_from_scene_json_matches_the_desktop_scene() {
     let unmatched = Scene::from_bytes(
         "data/map.gmap",
         &bytes,
-        Some(&result_files(&d.results)),
+        std::slice::from_ref(&result_files(&d.results)),
         Some(&other),
     )
     .expect("unmatched");
@@ -268,7 +278,7 @@ fn app_with_urls(d: &Data) -> Harness<'static, ViewerApp> {
     let scene = Scene::from_bytes(
         "data/map.gmap",
         &bytes,
-        Some(&result_files(&d.results)),
+        std::slice::from_ref(&result_files(&d.results)),
         Some(&site.scene),
     )
     .expect("web scene");
@@ -320,26 +330,27 @@ fn a_thumbnail_panorama_gets_the_label_overlay_scaled() {
     let d = data("webdata-overlay");
     let desktop = Scene::load(&LoadOptions {
         map: d.map.clone(),
-        results: Some(d.results.clone()),
+        results: vec![d.results.clone()],
+        labels: Vec::new(),
         gt: Some(d.gt.clone()),
         database: None,
     })
     .expect("scene");
-    let full = gucr_view::app::panorama_image(&desktop, 0, true)
+    let full = gucr_view::app::panorama_image(&desktop, 0, Some(0))
         .expect("loads")
         .expect("one");
     // The same overlay on a fetched full-size image, and on a half-size one.
     let png = std::fs::read(rgb_file(&d, 0)).expect("png");
     let rgb = gucr_view::app::decode_panorama("q000.png", &png).expect("decodes");
     let camera = *desktop.query_dataset.as_ref().expect("dataset").camera();
-    let fetched = gucr_view::app::overlay_panorama(&desktop, 0, &camera, &rgb, true);
+    let fetched = gucr_view::app::overlay_panorama(&desktop, 0, &camera, &rgb, Some(0));
     assert_eq!(fetched.pixels, full.pixels);
     let half = gucr_core::dataset::RgbImage {
         width: 32,
         height: 16,
         data: vec![[128, 128, 128]; 32 * 16],
     };
-    let small = gucr_view::app::overlay_panorama(&desktop, 0, &camera, &half, true);
+    let small = gucr_view::app::overlay_panorama(&desktop, 0, &camera, &half, Some(0));
     assert_eq!(small.size, [32, 16]);
     let rows: Vec<usize> = (0..32 * 16)
         .filter(|&i| small.pixels[i].r() != 128 || small.pixels[i].b() != 128)
