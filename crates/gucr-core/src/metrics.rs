@@ -3,24 +3,164 @@
 //! * Scene coordinates: the percentage of pixels whose predicted scene
 //!   coordinate lies within 0.5, 1 and 3 m of the truth, and the mean distance
 //!   of those within 3 m (farther ones are outliers that would hide the
-//!   accuracy), pooled over all pixels of all queries.
+//!   accuracy), pooled over all pixels of all queries; and the distribution
+//!   behind them in 5 cm bins up to 5 m ([`DistanceHistogram`]), from which
+//!   the curve of the percentage of pixels within any distance is drawn
+//!   (the paper's Figure 4a, `gucr plot`).
 //! * Poses: median and 95th-percentile camera position error (m) and rotation
 //!   error (deg) over queries. A query that failed to localise counts as an
 //!   infinite error, so the figures never look better by dropping failures;
 //!   a percentile that lands on a failure is reported as `null` in JSON.
 
-use serde::{Deserialize, Serialize, Serializer};
+use serde::{Deserialize, Deserializer, Serialize, Serializer};
 
 use crate::rigid::Pose;
 
+/// Pixels per distance bin: 100 bins of 5 cm up to 5 m, the distribution
+/// behind the paper's curve of the percentage of pixels within a distance
+/// (Figure 4a).
+///
+/// Bin `k` (0-based) holds the distances `d` with `edge_m(k) < d <=
+/// edge_m(k + 1)` (bin 0 also takes 0 and below), where `edge_m(j) = j /
+/// 20` metres exactly as `f64` division rounds it; `within(j)` is then the
+/// number of distances `d <= edge_m(j)`, by the same `<=` rule as the
+/// counts at 0.5, 1 and 3 m ([`SceneCoordCounts`]), which are edges 10, 20
+/// and 60. Distances beyond 5 m and non-finite ones fall in no bin: their
+/// number is the pixel count minus [`total`](Self::total).
+///
+/// In JSON (`dist_hist_5cm`): the bin counts from bin 0, without the
+/// trailing empty bins (`[]`: no pixel within 5 m).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct DistanceHistogram {
+    bins: [u64; DistanceHistogram::BINS],
+}
+
+impl Default for DistanceHistogram {
+    fn default() -> Self {
+        Self {
+            bins: [0; Self::BINS],
+        }
+    }
+}
+
+impl DistanceHistogram {
+    /// Number of bins.
+    pub const BINS: usize = 100;
+    /// Bins per metre (the bin width is 1 / 20 m = 5 cm).
+    pub const BINS_PER_M: f64 = 20.0;
+    /// The far edge of the last bin, metres.
+    pub const MAX_M: f64 = 5.0;
+
+    /// Edge `j` (0..=[`BINS`](Self::BINS)), metres: `j / 20`.
+    #[inline]
+    pub fn edge_m(j: usize) -> f64 {
+        j as f64 / Self::BINS_PER_M
+    }
+
+    /// The bin of a distance, `None` beyond 5 m or non-finite.
+    #[inline]
+    pub fn bin_of(distance_m: f64) -> Option<usize> {
+        if !(distance_m <= Self::MAX_M) {
+            return None;
+        }
+        // The smallest edge j >= 1 with d <= edge(j); the product rounds, so
+        // step to the exact edge (at most one step either way).
+        let mut j = ((distance_m * Self::BINS_PER_M).ceil() as usize).clamp(1, Self::BINS);
+        while j > 1 && distance_m <= Self::edge_m(j - 1) {
+            j -= 1;
+        }
+        while distance_m > Self::edge_m(j) {
+            j += 1;
+        }
+        Some(j - 1)
+    }
+
+    /// Adds one distance (ignored beyond 5 m or non-finite).
+    #[inline]
+    pub fn add(&mut self, distance_m: f64) {
+        if let Some(k) = Self::bin_of(distance_m) {
+            self.bins[k] += 1;
+        }
+    }
+
+    /// Adds another histogram's counts.
+    pub fn merge(&mut self, other: &Self) {
+        for (a, b) in self.bins.iter_mut().zip(&other.bins) {
+            *a += b;
+        }
+    }
+
+    /// The bin counts.
+    pub fn bins(&self) -> &[u64; Self::BINS] {
+        &self.bins
+    }
+
+    /// Distances within 5 m.
+    pub fn total(&self) -> u64 {
+        self.bins.iter().sum()
+    }
+
+    /// Distances `d <= edge_m(j)` (`j` up to [`BINS`](Self::BINS); 0 for
+    /// `j = 0`: bin 0 starts at 0 and is not split).
+    pub fn within(&self, j: usize) -> u64 {
+        self.bins[..j.min(Self::BINS)].iter().sum()
+    }
+
+    /// A histogram of these bin counts (at most [`BINS`](Self::BINS); the
+    /// rest are empty).
+    pub fn from_bins(counts: &[u64]) -> Option<Self> {
+        if counts.len() > Self::BINS {
+            return None;
+        }
+        let mut h = Self::default();
+        h.bins[..counts.len()].copy_from_slice(counts);
+        Some(h)
+    }
+}
+
+impl Serialize for DistanceHistogram {
+    fn serialize<S: Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
+        let used = self.bins.iter().rposition(|&c| c > 0).map_or(0, |k| k + 1);
+        self.bins[..used].serialize(serializer)
+    }
+}
+
+impl<'de> Deserialize<'de> for DistanceHistogram {
+    fn deserialize<D: Deserializer<'de>>(deserializer: D) -> Result<Self, D::Error> {
+        let counts = Vec::<u64>::deserialize(deserializer)?;
+        Self::from_bins(&counts).ok_or_else(|| {
+            serde::de::Error::custom(format!(
+                "a distance histogram has at most {} bins, this one {}",
+                Self::BINS,
+                counts.len()
+            ))
+        })
+    }
+}
+
 /// Pooled scene-coordinate accuracy over many pixels.
-#[derive(Debug, Clone, Copy, Default, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SceneCoordAccumulator {
     n: u64,
     within_0_5: u64,
     within_1: u64,
     within_3: u64,
     sum_within_3: f64,
+    /// `None` once counts without a histogram (older results) were merged.
+    distances: Option<DistanceHistogram>,
+}
+
+impl Default for SceneCoordAccumulator {
+    fn default() -> Self {
+        Self {
+            n: 0,
+            within_0_5: 0,
+            within_1: 0,
+            within_3: 0,
+            sum_within_3: 0.0,
+            distances: Some(DistanceHistogram::default()),
+        }
+    }
 }
 
 impl SceneCoordAccumulator {
@@ -37,20 +177,37 @@ impl SceneCoordAccumulator {
                 self.sum_within_3 += distance_m;
             }
         }
+        if let Some(h) = &mut self.distances {
+            h.add(distance_m);
+        }
     }
 
-    /// Merges another accumulator (queries processed in parallel).
+    /// Merges another accumulator (queries processed in parallel). The
+    /// histogram survives only when both have one.
     pub fn merge(&mut self, other: &Self) {
         self.n += other.n;
         self.within_0_5 += other.within_0_5;
         self.within_1 += other.within_1;
         self.within_3 += other.within_3;
         self.sum_within_3 += other.sum_within_3;
+        self.distances = match (self.distances, &other.distances) {
+            (Some(mut a), Some(b)) => {
+                a.merge(b);
+                Some(a)
+            }
+            _ => None,
+        };
     }
 
     /// Number of pixels evaluated.
     pub fn count(&self) -> u64 {
         self.n
+    }
+
+    /// The histogram of the distances (`None` when counts without one were
+    /// merged in).
+    pub fn distances(&self) -> Option<&DistanceHistogram> {
+        self.distances.as_ref()
     }
 
     /// The figures.
@@ -90,6 +247,45 @@ pub struct SceneCoordCounts {
     pub n_within_3m: u64,
     /// Sum of the distances of the pixels within 3 m, metres.
     pub sum_dist_within_3m: f64,
+    /// The distances in 5 cm bins up to 5 m (`None`: results written
+    /// before gucr kept them).
+    #[serde(
+        default,
+        rename = "dist_hist_5cm",
+        skip_serializing_if = "Option::is_none"
+    )]
+    pub distances: Option<DistanceHistogram>,
+}
+
+impl SceneCoordCounts {
+    /// Checks that the histogram agrees with the counts: no more pixels in
+    /// it than evaluated, and as many within 0.5, 1 and 3 m.
+    pub fn check(&self) -> Result<(), String> {
+        let Some(h) = &self.distances else {
+            return Ok(());
+        };
+        if h.total() > self.n_pixels {
+            return Err(format!(
+                "dist_hist_5cm holds {} pixels, more than n_pixels {}",
+                h.total(),
+                self.n_pixels
+            ));
+        }
+        for (edge, count, key) in [
+            (10, self.n_within_0_5m, "n_within_0_5m"),
+            (20, self.n_within_1m, "n_within_1m"),
+            (60, self.n_within_3m, "n_within_3m"),
+        ] {
+            if h.within(edge) != count {
+                return Err(format!(
+                    "dist_hist_5cm has {} pixels within {} m, {key} says {count}",
+                    h.within(edge),
+                    DistanceHistogram::edge_m(edge)
+                ));
+            }
+        }
+        Ok(())
+    }
 }
 
 impl SceneCoordAccumulator {
@@ -101,6 +297,7 @@ impl SceneCoordAccumulator {
             n_within_1m: self.within_1,
             n_within_3m: self.within_3,
             sum_dist_within_3m: self.sum_within_3,
+            distances: self.distances,
         }
     }
 
@@ -112,6 +309,7 @@ impl SceneCoordAccumulator {
             within_1: counts.n_within_1m,
             within_3: counts.n_within_3m,
             sum_within_3: counts.sum_dist_within_3m,
+            distances: counts.distances,
         }
     }
 }
@@ -265,5 +463,103 @@ mod tests {
         let json = serde_json::to_value(m).unwrap();
         assert!(json["p95_position_error_m"].is_null());
         assert!(json["median_position_error_m"].is_number());
+    }
+
+    #[test]
+    fn histogram_bins_follow_the_same_rule_as_the_counts() {
+        // Exactly on an edge: the lower bin (d <= edge), as `d <= 0.5` does.
+        assert_eq!(DistanceHistogram::bin_of(0.0), Some(0));
+        assert_eq!(DistanceHistogram::bin_of(-1.0), Some(0));
+        assert_eq!(DistanceHistogram::bin_of(0.05), Some(0));
+        assert_eq!(DistanceHistogram::bin_of(0.5), Some(9));
+        assert_eq!(DistanceHistogram::bin_of(f64::EPSILON + 0.5), Some(10));
+        assert_eq!(DistanceHistogram::bin_of(1.0), Some(19));
+        assert_eq!(DistanceHistogram::bin_of(3.0), Some(59));
+        assert_eq!(DistanceHistogram::bin_of(5.0), Some(99));
+        assert_eq!(DistanceHistogram::bin_of(5.000_000_001), None);
+        assert_eq!(DistanceHistogram::bin_of(f64::NAN), None);
+        assert_eq!(DistanceHistogram::bin_of(f64::INFINITY), None);
+        // Every value next to every edge lands on the side `<=` says.
+        for j in 1..=DistanceHistogram::BINS {
+            let e = DistanceHistogram::edge_m(j);
+            for d in [e.next_down(), e, e.next_up()] {
+                let Some(k) = DistanceHistogram::bin_of(d) else {
+                    assert!(d > DistanceHistogram::MAX_M);
+                    continue;
+                };
+                assert!(d <= DistanceHistogram::edge_m(k + 1), "{d} in bin {k}");
+                assert!(k == 0 || d > DistanceHistogram::edge_m(k), "{d} in bin {k}");
+            }
+        }
+    }
+
+    #[test]
+    fn histogram_agrees_with_the_counts_and_pools() {
+        let mut rng = crate::rng::Rng::new(3);
+        let (mut a, mut b) = (
+            SceneCoordAccumulator::default(),
+            SceneCoordAccumulator::default(),
+        );
+        // Values on the edges 0.5, 1 and 3 m among them, and misses.
+        for i in 0..5000 {
+            let d = match i % 7 {
+                0 => 0.5,
+                1 => 1.0,
+                2 => 3.0,
+                3 => f64::NAN,
+                _ => 8.0 * rng.unit_f64(),
+            };
+            if i % 2 == 0 { a.add(d) } else { b.add(d) }
+        }
+        let mut pooled = a;
+        pooled.merge(&b);
+        let c = pooled.counts();
+        c.check().unwrap();
+        let h = c.distances.unwrap();
+        assert_eq!(h.within(10), c.n_within_0_5m);
+        assert_eq!(h.within(20), c.n_within_1m);
+        assert_eq!(h.within(60), c.n_within_3m);
+        assert!(h.total() < c.n_pixels);
+        let (ha, hb) = (a.counts().distances.unwrap(), b.counts().distances.unwrap());
+        for k in 0..DistanceHistogram::BINS {
+            assert_eq!(h.bins()[k], ha.bins()[k] + hb.bins()[k]);
+        }
+        // JSON: trailing empty bins left out, read back the same.
+        let json = serde_json::to_value(c).unwrap();
+        assert_eq!(json["dist_hist_5cm"].as_array().unwrap().len(), 100);
+        let back: SceneCoordCounts = serde_json::from_value(json).unwrap();
+        assert_eq!(back, c);
+        let mut near = SceneCoordAccumulator::default();
+        near.add(0.01);
+        near.add(0.12);
+        let json = serde_json::to_string(&near.counts()).unwrap();
+        assert!(json.contains("\"dist_hist_5cm\":[1,0,1]"), "{json}");
+        // Counts without a histogram (older results) read, and pool to none.
+        let old: SceneCoordCounts = serde_json::from_str(
+            r#"{"n_pixels":2,"n_within_0_5m":1,"n_within_1m":1,"n_within_3m":1,"sum_dist_within_3m":0.1}"#,
+        )
+        .unwrap();
+        assert_eq!(old.distances, None);
+        old.check().unwrap();
+        let mut mixed = pooled;
+        mixed.merge(&SceneCoordAccumulator::from_counts(&old));
+        assert_eq!(mixed.distances(), None);
+        assert_eq!(mixed.count(), pooled.count() + 2);
+    }
+
+    #[test]
+    fn a_histogram_that_disagrees_with_the_counts_is_refused() {
+        let mut acc = SceneCoordAccumulator::default();
+        acc.add(0.2);
+        acc.add(2.0);
+        let mut c = acc.counts();
+        c.check().unwrap();
+        c.n_within_1m += 1;
+        assert!(c.check().unwrap_err().contains("n_within_1m"));
+        c.n_within_1m -= 1;
+        c.n_pixels = 1;
+        assert!(c.check().unwrap_err().contains("more than n_pixels"));
+        let long = format!("[{}]", vec!["1"; 101].join(","));
+        assert!(serde_json::from_str::<DistanceHistogram>(&long).is_err());
     }
 }

@@ -146,6 +146,7 @@ pub fn run(args: &EvalArgs) -> Result<Outcome> {
         ground_truth: Some(gt_path.display().to_string()),
         poses,
         scene,
+        dist_hist_5cm: gucr_core::results::pooled_histogram(&records),
         queries_per_s,
         median_stage_ms: median_stages(&records),
         non_inference_pct_of_inference: old

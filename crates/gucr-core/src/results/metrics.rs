@@ -10,7 +10,8 @@ use super::{METRICS_JSON, QueryRecord, ResultsError, io_error};
 use crate::Pose;
 use crate::label_align::LabelAlignReport;
 use crate::metrics::{
-    PoseMetrics, SceneCoordAccumulator, SceneCoordMetrics, percentile, pose_metrics,
+    DistanceHistogram, PoseMetrics, SceneCoordAccumulator, SceneCoordCounts, SceneCoordMetrics,
+    percentile, pose_metrics,
 };
 use crate::pose::RansacOptions;
 
@@ -41,6 +42,11 @@ pub struct MetricsFile {
     /// Scene-coordinate accuracy (non-finite figures are written as null).
     #[serde(flatten)]
     pub scene: SceneCoordMetrics,
+    /// The pixels' distances pooled over the queries in 5 cm bins up to
+    /// 5 m ([`DistanceHistogram`]; absent when no query was scored, or
+    /// some query's record has no histogram).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub dist_hist_5cm: Option<DistanceHistogram>,
     /// Queries localised per second of wall time (this session's queries
     /// over this session's time when resumed; null from `gucr eval`).
     pub queries_per_s: Option<f64>,
@@ -153,27 +159,40 @@ impl LabelAlignSummary {
     }
 }
 
+/// The scene-coordinate counts of `records` pooled (in index order: the
+/// sums then do not depend on which query finished first); `None` when no
+/// record has any. The histogram is `None` when some record lacks one.
+pub fn pooled_scene_counts(records: &[QueryRecord]) -> Option<SceneCoordCounts> {
+    let mut sorted: Vec<&QueryRecord> = records.iter().collect();
+    sorted.sort_by_key(|r| r.index);
+    let mut acc: Option<SceneCoordAccumulator> = None;
+    for c in sorted.iter().filter_map(|r| r.scene_coordinates.as_ref()) {
+        acc.get_or_insert_with(SceneCoordAccumulator::default)
+            .merge(&SceneCoordAccumulator::from_counts(c));
+    }
+    acc.map(|a| a.counts())
+}
+
 /// Pose and scene-coordinate metrics of `records` (`infos` is indexed by
 /// their `index`).
 pub fn compute_metrics(
     records: &[QueryRecord],
     infos: &[QueryInfo],
 ) -> (PoseMetrics, SceneCoordMetrics) {
-    let mut acc = SceneCoordAccumulator::default();
     let (mut estimates, mut truth) = (Vec::new(), Vec::new());
-    // In index order: the pooled sums then do not depend on which query
-    // finished first.
     let mut sorted: Vec<&QueryRecord> = records.iter().collect();
     sorted.sort_by_key(|r| r.index);
     for r in sorted {
-        if let Some(c) = &r.scene_coordinates {
-            acc.merge(&SceneCoordAccumulator::from_counts(c));
-        }
         if let Some(t) = infos.get(r.index).and_then(|i| i.truth) {
             estimates.push(if r.ok() { r.camera_from_world } else { None });
             truth.push(t);
         }
     }
+    let scene = pooled_scene_counts(records)
+        .map_or_else(SceneCoordAccumulator::default, |c| {
+            SceneCoordAccumulator::from_counts(&c)
+        })
+        .summary();
     let n_failed = records.iter().filter(|r| !r.ok()).count();
     let poses = if truth.is_empty() {
         PoseMetrics {
@@ -191,7 +210,16 @@ pub fn compute_metrics(
             ..pose_metrics(&estimates, &truth)
         }
     };
-    (poses, acc.summary())
+    (poses, scene)
+}
+
+/// The pooled histogram of `records` for `metrics.json`
+/// ([`MetricsFile::dist_hist_5cm`]): `None` when no pixel was scored or a
+/// record lacks its histogram.
+pub fn pooled_histogram(records: &[QueryRecord]) -> Option<DistanceHistogram> {
+    pooled_scene_counts(records)
+        .filter(|c| c.n_pixels > 0)
+        .and_then(|c| c.distances)
 }
 
 /// Median milliseconds per stage.

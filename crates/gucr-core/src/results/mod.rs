@@ -31,6 +31,7 @@ pub use journal::{Journal, SYNC_EVERY, SYNC_EVERY_QUERIES, partial_path, write_a
 pub use manifest::RunManifest;
 pub use metrics::{
     LabelAlignSummary, MetricsFile, QueryInfo, RecordedMetrics, compute_metrics, median_stages,
+    pooled_histogram, pooled_scene_counts,
 };
 pub use points::QueryPoints;
 pub use read::{Results, parse_records, read_points, read_records};

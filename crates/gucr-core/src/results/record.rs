@@ -57,7 +57,9 @@ pub struct QueryRecord {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub rotation_error_deg: Option<f64>,
     /// Scene-coordinate counts against the ground truth (absent without
-    /// depth): what `gucr eval` pools into the pixel metrics.
+    /// depth), with the distances in 5 cm bins (`dist_hist_5cm`): what
+    /// `gucr eval` pools into the pixel metrics and `gucr plot` into the
+    /// curve of pixels within a distance.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub scene_coordinates: Option<SceneCoordCounts>,
     /// The pose refinement after RANSAC (absent when it did not run): whether
@@ -180,7 +182,8 @@ impl QueryRecord {
     }
 
     /// Parses one line (without its newline) and checks it: a status of
-    /// `ok` or `failed`, and a pose when it is `ok`.
+    /// `ok` or `failed`, a pose when it is `ok`, and a distance histogram
+    /// that agrees with the scene-coordinate counts.
     pub fn from_line(line: &str) -> Result<Self, String> {
         let mut r: Self = serde_json::from_str(line).map_err(|e| e.to_string())?;
         match r.status.as_str() {
@@ -189,6 +192,9 @@ impl QueryRecord {
             }
             "ok" | "failed" => {}
             other => return Err(format!("status {other:?} is neither \"ok\" nor \"failed\"")),
+        }
+        if let Some(c) = &r.scene_coordinates {
+            c.check().map_err(|e| format!("scene_coordinates: {e}"))?;
         }
         line.clone_into(&mut r.line);
         Ok(r)

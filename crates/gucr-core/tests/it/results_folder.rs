@@ -74,6 +74,7 @@ fn records() -> (Vec<QueryRecord>, Vec<QueryPoints>) {
         n_within_1m: 6,
         n_within_3m: 9,
         sum_dist_within_3m: 5.5,
+        distances: None,
     });
     ok.n_points = 2;
     let mut failed = QueryRecord::new(1, "b".into(), Timing::default());
@@ -302,6 +303,7 @@ fn metrics_read_back_typed_and_damage_is_named() {
         ground_truth: Some("q/track".into()),
         poses,
         scene,
+        dist_hist_5cm: None,
         queries_per_s: Some(12.5),
         median_stage_ms: std::collections::BTreeMap::new(),
         non_inference_pct_of_inference: None,

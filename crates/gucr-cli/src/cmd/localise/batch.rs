@@ -314,6 +314,7 @@ pub(super) fn conclude(
         ground_truth,
         poses,
         scene,
+        dist_hist_5cm: gucr_core::results::pooled_histogram(&records),
         queries_per_s: rate,
         median_stage_ms,
         non_inference_pct_of_inference,
