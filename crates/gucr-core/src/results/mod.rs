@@ -15,7 +15,11 @@
 //! Reading: [`Results::open`] (a whole folder), [`read_records`] (one
 //! `poses.jsonl`, strict or repairing a torn tail), [`parse_records`] (the
 //! text of a finished `poses.jsonl`, as the web viewer fetches it).
+//!
+//! Plotting: [`curves`] turns a folder into the paper's curves (pixels
+//! within a distance, sorted pose errors, the training log), as data.
 
+pub mod curves;
 mod journal;
 mod manifest;
 mod metrics;

@@ -13,7 +13,7 @@ use gucr_core::pose::Quality;
 use gucr_core::results::{
     Journal, METRICS_JSON, MetricsFile, POINTS_PLY, POSES_JSONL, POSES_TUM, QueryPoints,
     QueryRecord, RecordedMetrics, Results, ResultsError, RunManifest, Timing, compute_metrics,
-    parse_records, read_points, read_records, write_atomic,
+    curves, parse_records, read_points, read_records, write_atomic,
 };
 
 fn temp_dir(name: &str) -> PathBuf {
@@ -260,6 +260,16 @@ fn a_results_folder_of_gucr_0_1_0_still_reads() {
     assert!(
         (median - recorded).abs() < 1e-9,
         "{median} against {recorded}"
+    );
+    // Its records predate the distance histogram: the sorted errors are
+    // there, the pixel curve says what to do.
+    let sorted = curves::sorted_errors(&curves::PoseErrors::recorded(&results).unwrap().position_m);
+    assert_eq!(sorted.n_failed, failed);
+    assert_eq!(sorted.points.len() + failed, results.len());
+    let err = curves::pixel_curve(&results).unwrap_err().to_string();
+    assert!(
+        err.contains("dist_hist_5cm") && err.contains("gucr localise"),
+        "{err}"
     );
 }
 
