@@ -42,11 +42,6 @@ pub struct MetricsFile {
     /// Scene-coordinate accuracy (non-finite figures are written as null).
     #[serde(flatten)]
     pub scene: SceneCoordMetrics,
-    /// The pixels' distances pooled over the queries in 5 cm bins up to
-    /// 5 m ([`DistanceHistogram`]; absent when no query was scored, or
-    /// some query's record has no histogram).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub dist_hist_5cm: Option<DistanceHistogram>,
     /// Queries localised per second of wall time (this session's queries
     /// over this session's time when resumed; null from `gucr eval`).
     pub queries_per_s: Option<f64>,
@@ -67,6 +62,12 @@ pub struct MetricsFile {
     /// The label refinement over the batch (absent when it did not run).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub label_align: Option<LabelAlignSummary>,
+    /// The pixels' distances pooled over the queries in 5 cm bins up to
+    /// 5 m ([`DistanceHistogram`]; absent when no query was scored, or
+    /// some query's record has no histogram). Last in the file: it is
+    /// 100 lines long when pretty-printed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub dist_hist_5cm: Option<DistanceHistogram>,
 }
 
 /// A `metrics.json` read back: the fields that say which run it describes,
