@@ -3,7 +3,7 @@
 # never pull in a UI, Python or argument-parsing crate, directly or not.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-forbidden='^(egui|eframe|egui-wgpu|egui_kittest|wgpu|winit|pyo3|numpy|clap|indicatif) '
+forbidden='^(egui|eframe|egui-wgpu|egui_kittest|wgpu|winit|pyo3|numpy|clap|indicatif|plotters) '
 deps=$(cargo tree -p gucr-core -e normal,build --prefix none --no-dedupe --offline 2>/dev/null \
   || cargo tree -p gucr-core -e normal,build --prefix none --no-dedupe)
 if bad=$(printf '%s\n' "$deps" | grep -E "$forbidden" | sort -u) && [ -n "$bad" ]; then
@@ -13,3 +13,15 @@ if bad=$(printf '%s\n' "$deps" | grep -E "$forbidden" | sort -u) && [ -n "$bad" 
   exit 1
 fi
 echo "check-deps: gucr-core is free of UI, Python and CLI crates ($(printf '%s\n' "$deps" | sort -u | wc -l) crates checked)"
+
+# `gucr plot` draws its PNGs with an embedded font: plotters must not bring
+# in font-kit or fontconfig (system fonts a CI machine may lack).
+cli=$(cargo tree -p gucr-cli -e normal,build --prefix none --no-dedupe --offline 2>/dev/null \
+  || cargo tree -p gucr-cli -e normal,build --prefix none --no-dedupe)
+if bad=$(printf '%s\n' "$cli" | grep -E '^(font-kit|yeslogic-fontconfig-sys|servo-fontconfig|freetype-sys) ' | sort -u) && [ -n "$bad" ]; then
+  echo "error: gucr-cli depends on system-font crates (plotters' ttf feature?):" >&2
+  printf '  %s\n' "$bad" >&2
+  echo "Keep plotters at default-features = false with ab_glyph (Cargo.toml)." >&2
+  exit 1
+fi
+echo "check-deps: gucr-cli draws plots without system fonts"

@@ -39,6 +39,10 @@ pub enum Command {
     /// Recompute metrics.json and the summary table of a results folder
     /// from its poses.jsonl and a ground truth.
     Eval(crate::cmd::eval::EvalArgs),
+    /// Draw the paper's plots (PNG) from results folders, one curve per
+    /// method: pixels within a distance, sorted position and rotation
+    /// errors, and with --log the training curve.
+    Plot(crate::cmd::plot::PlotArgs),
     /// Generate a SceneCity-like synthetic city: a database and three query
     /// sets (track, missing, othercam, yaw) as dataset folders.
     Synth(crate::cmd::synth::SynthArgs),

@@ -14,6 +14,7 @@ mod localise;
 pub use localise::RefineArg;
 mod map;
 mod network;
+pub mod plot;
 pub mod pnp;
 pub mod sfm;
 pub mod synth;
@@ -48,6 +49,7 @@ pub fn run(cli: Cli) -> Result<Outcome> {
         }
         Command::Localise(args) => localise::run(&args),
         Command::Eval(args) => eval::run(&args),
+        Command::Plot(args) => plot::run(&args),
         Command::Map(args) => map::run(args),
         Command::Pnp(args) => {
             pnp::run(&args)?;

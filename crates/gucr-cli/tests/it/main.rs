@@ -14,6 +14,7 @@ mod localise_net;
 mod localise_outputs;
 mod localise_refine;
 mod map_info;
+mod plot_cli;
 mod pnp;
 mod synth_cli;
 mod targets_cli;
