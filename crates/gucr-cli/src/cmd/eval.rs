@@ -8,10 +8,11 @@ use anyhow::{Context, Result, bail};
 use clap::Args;
 use gucr_core::dataset::Dataset;
 
-use super::Outcome;
+use super::{Outcome, plot};
+use gucr_core::results::curves::TrainingAxis;
 use gucr_core::results::{
-    METRICS_JSON, MetricsFile, POSES_JSONL, QueryInfo, RUN_JSON, RunManifest, compute_metrics,
-    median_stages, read_records, write_atomic,
+    METRICS_JSON, MetricsFile, POSES_JSONL, QueryInfo, RUN_JSON, Results, RunManifest,
+    compute_metrics, median_stages, read_records, write_atomic,
 };
 
 use crate::outputs::print_summary;
@@ -31,6 +32,11 @@ pub struct EvalArgs {
     /// Where to write the metrics (default: RESULTS/metrics.json).
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Also draw the plots of `gucr plot` (pixels within a distance,
+    /// sorted position and rotation errors against this ground truth) into
+    /// this folder.
+    #[arg(long, value_name = "DIR")]
+    pub plots: Option<PathBuf>,
 }
 
 /// Runs `gucr eval`.
@@ -166,5 +172,28 @@ pub fn run(args: &EvalArgs) -> Result<Outcome> {
     )?;
     print_summary(&metrics);
     println!("  wrote {}", metrics_path.display());
-    Ok(Outcome::Success)
+    match &args.plots {
+        None => Ok(Outcome::Success),
+        Some(out) => plot::write_plots(
+            &[plot::Method {
+                label: plot::default_label(Some(dir.as_path()), 0),
+                results: Some(Results {
+                    dir: dir.clone(),
+                    manifest: Some(manifest),
+                    records,
+                    metrics: None,
+                }),
+                log: None,
+            }],
+            Some(&plot::GroundTruth {
+                path: gt_path,
+                dataset: gt,
+            }),
+            &plot::PlotOptions {
+                out: out.clone(),
+                size: plot::DEFAULT_SIZE,
+                log_x: TrainingAxis::Minutes,
+            },
+        ),
+    }
 }

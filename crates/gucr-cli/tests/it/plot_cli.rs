@@ -1,4 +1,4 @@
-//! `gucr plot` on results folders of `gucr
+//! `gucr plot` (and `gucr eval --plots`) on results folders of `gucr
 //! localise --oracle` over a tiny synthetic city: the PNGs exist at the
 //! requested size, show both methods' colours, and the pixel curve's values
 //! at 0.5, 1 and 3 m are the folders' metrics.json figures; older folders,
@@ -358,5 +358,37 @@ fn older_and_missing_folders_and_missing_ground_truth_are_reported() {
     assert!(
         e.contains("no frame \"x0000") && e.contains("pass the dataset the queries came from"),
         "{e}"
+    );
+}
+
+#[test]
+fn eval_draws_the_same_plots() {
+    let (d, one, _) = folders();
+    let out = temp_dir("eval");
+    let copy = out.join("results");
+    std::fs::create_dir_all(&copy).expect("a folder");
+    for f in ["poses.jsonl", "run.json", "metrics.json"] {
+        std::fs::copy(one.join(f), copy.join(f)).expect("copied");
+    }
+    let p = out.join("plots");
+    let o = gucr(&[
+        "eval".as_ref(),
+        copy.as_os_str(),
+        "--gt".as_ref(),
+        d.join("queries/track").as_os_str(),
+        "--plots".as_ref(),
+        p.as_os_str(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let m = json(&copy.join("metrics.json"));
+    let curves = json(&p.join("curves.json"));
+    let points = curves["methods"][0]["pixels_within"]
+        .as_array()
+        .expect("a curve");
+    assert_eq!(points[9][0].as_f64(), Some(0.5));
+    assert_eq!(points[9][1].as_f64(), m["pct_within_0_5m"].as_f64());
+    assert_eq!(
+        image::image_dimensions(p.join("rotation_errors.png")).expect("a PNG"),
+        (800, 600)
     );
 }

@@ -59,6 +59,9 @@ pub struct PlotArgs {
     pub size: (u32, u32),
 }
 
+/// The PNGs' size when none is given (the `--size` default).
+pub(crate) const DEFAULT_SIZE: (u32, u32) = (800, 600);
+
 /// The x axis of the training curve.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub enum LogX {
@@ -664,7 +667,11 @@ mod tests {
 
     #[test]
     fn sizes_parse_and_bad_ones_say_the_form() {
-        assert_eq!(parse_size("800x600"), Ok((800, 600)));
+        assert_eq!(
+            parse_size("800x600"),
+            Ok(DEFAULT_SIZE),
+            "the --size default"
+        );
         assert_eq!(parse_size("1024X768"), Ok((1024, 768)));
         assert!(parse_size("800").unwrap_err().contains("WIDTHxHEIGHT"));
         assert!(parse_size("10x10").unwrap_err().contains("64 to 8192"));
