@@ -136,14 +136,16 @@ pub fn write_panels(path: &Path, size: (u32, u32), panels: &[(&Chart, &[Series])
     Ok(())
 }
 
-/// The label of a log axis tick at `10^v`.
+/// The label of a log axis tick at `10^v`: a decade exactly, any other
+/// value to two significant digits.
 fn decade_label(v: f64) -> String {
     let value = 10f64.powf(v);
-    if v >= 0.0 {
-        format!("{value:.0}")
+    let digits = if (v - v.round()).abs() < 1e-9 {
+        -v.round()
     } else {
-        format!("{value:.*}", (-v).ceil() as usize)
-    }
+        1.0 - v.floor()
+    };
+    format!("{value:.*}", digits.max(0.0) as usize)
 }
 
 /// The label of a linear axis tick: at most 3 decimals, no trailing zeros.
@@ -233,6 +235,8 @@ mod tests {
         assert_eq!(log_range(std::iter::empty(), 1.0..10.0), 1.0..10.0);
         assert_eq!(decade_label(-2.0), "0.01");
         assert_eq!(decade_label(2.0), "100");
+        assert_eq!(decade_label(0.5), "3.2");
+        assert_eq!(decade_label(-1.5), "0.032");
         assert_eq!(tick_label(2.0), "2");
         assert_eq!(tick_label(0.1 + 0.2), "0.3");
         assert_eq!(tick_label(-0.0001), "0");
