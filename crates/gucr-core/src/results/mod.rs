@@ -15,7 +15,11 @@
 //! Reading: [`Results::open`] (a whole folder), [`read_records`] (one
 //! `poses.jsonl`, strict or repairing a torn tail), [`parse_records`] (the
 //! text of a finished `poses.jsonl`, as the web viewer fetches it).
+//!
+//! Plotting: [`curves`] turns a folder into the paper's curves (pixels
+//! within a distance, sorted pose errors, the training log), as data.
 
+pub mod curves;
 mod journal;
 mod manifest;
 mod metrics;
@@ -31,6 +35,7 @@ pub use journal::{Journal, SYNC_EVERY, SYNC_EVERY_QUERIES, partial_path, write_a
 pub use manifest::RunManifest;
 pub use metrics::{
     LabelAlignSummary, MetricsFile, QueryInfo, RecordedMetrics, compute_metrics, median_stages,
+    pooled_histogram, pooled_scene_counts,
 };
 pub use points::QueryPoints;
 pub use read::{Results, parse_records, read_points, read_records};

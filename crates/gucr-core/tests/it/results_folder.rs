@@ -13,7 +13,7 @@ use gucr_core::pose::Quality;
 use gucr_core::results::{
     Journal, METRICS_JSON, MetricsFile, POINTS_PLY, POSES_JSONL, POSES_TUM, QueryPoints,
     QueryRecord, RecordedMetrics, Results, ResultsError, RunManifest, Timing, compute_metrics,
-    parse_records, read_points, read_records, write_atomic,
+    curves, parse_records, read_points, read_records, write_atomic,
 };
 
 fn temp_dir(name: &str) -> PathBuf {
@@ -74,6 +74,7 @@ fn records() -> (Vec<QueryRecord>, Vec<QueryPoints>) {
         n_within_1m: 6,
         n_within_3m: 9,
         sum_dist_within_3m: 5.5,
+        distances: None,
     });
     ok.n_points = 2;
     let mut failed = QueryRecord::new(1, "b".into(), Timing::default());
@@ -260,6 +261,16 @@ fn a_results_folder_of_gucr_0_1_0_still_reads() {
         (median - recorded).abs() < 1e-9,
         "{median} against {recorded}"
     );
+    // Its records predate the distance histogram: the sorted errors are
+    // there, the pixel curve says what to do.
+    let sorted = curves::sorted_errors(&curves::PoseErrors::recorded(&results).unwrap().position_m);
+    assert_eq!(sorted.n_failed, failed);
+    assert_eq!(sorted.points.len() + failed, results.len());
+    let err = curves::pixel_curve(&results).unwrap_err().to_string();
+    assert!(
+        err.contains("dist_hist_5cm") && err.contains("gucr localise"),
+        "{err}"
+    );
 }
 
 #[test]
@@ -302,6 +313,7 @@ fn metrics_read_back_typed_and_damage_is_named() {
         ground_truth: Some("q/track".into()),
         poses,
         scene,
+        dist_hist_5cm: None,
         queries_per_s: Some(12.5),
         median_stage_ms: std::collections::BTreeMap::new(),
         non_inference_pct_of_inference: None,
