@@ -243,6 +243,8 @@ pub struct ViewerApp {
     overlay_labels: bool,
     /// The method whose predicted labels overlay the panorama.
     overlay_method: usize,
+    /// Opens or closes the Plots section at the next frame.
+    plots_open: Option<bool>,
     moving_budget: usize,
     top_down: bool,
     /// Whether the scene came from files on disk (the Reload button).
@@ -298,6 +300,7 @@ impl ViewerApp {
             wanted: None,
             overlay_labels: true,
             overlay_method: 0,
+            plots_open: None,
             moving_budget: MOVING_POINT_BUDGET,
             top_down: false,
             reloadable: true,
@@ -330,6 +333,12 @@ impl ViewerApp {
     pub fn sort_by(&mut self, key: SortKey, descending: bool) {
         self.sort = key;
         self.sort_descending = descending;
+    }
+
+    /// Opens (or closes) the Plots section of the side panel: the paper's
+    /// curves of every method.
+    pub fn show_plots(&mut self, open: bool) {
+        self.plots_open = Some(open);
     }
 
     /// The query list's rows in their shown order.
@@ -526,6 +535,13 @@ impl ViewerApp {
                         });
                     }
                 });
+        }
+        if !scene.methods.is_empty() {
+            let mut header = egui::CollapsingHeader::new("Plots").default_open(false);
+            if let Some(open) = self.plots_open.take() {
+                header = header.open(Some(open));
+            }
+            header.show(ui, |ui| plots(ui, scene));
         }
         if n_queries > 0 {
             egui::CollapsingHeader::new("Sequence")
@@ -986,6 +1002,90 @@ pub fn panorama_image(
         &rgb,
         overlay,
     )))
+}
+
+/// The paper's curves of every method, as `gucr plot` draws them: the
+/// percentage of pixels within a distance (Figure 4a) and the sorted
+/// position and rotation errors (4c, 4d; log scale, failures left off the
+/// end and counted in the legend).
+fn plots(ui: &mut egui::Ui, scene: &Scene) {
+    let colour = |c: [u8; 3]| {
+        // Black lines on the dark panel: a light grey instead.
+        if c.iter().all(|&v| v < 40) {
+            Color32::from_gray(215)
+        } else {
+            Color32::from_rgb(c[0], c[1], c[2])
+        }
+    };
+    let small = |id: &str, x: &str, y: &str| {
+        egui_plot::Plot::new(id.to_owned())
+            .height(170.0)
+            .legend(egui_plot::Legend::default())
+            .x_axis_label(x.to_owned())
+            .y_axis_label(y.to_owned())
+            .allow_scroll(false)
+    };
+    let mut missing = Vec::new();
+    small("pixels within", "distance, m", "% of pixels within")
+        .include_x(0.0)
+        .include_x(5.0)
+        .include_y(0.0)
+        .include_y(100.0)
+        .show(ui, |plot| {
+            for m in &scene.methods {
+                match &m.pixel_curve {
+                    Some(curve) => {
+                        let points: Vec<[f64; 2]> = std::iter::once([0.0, 0.0])
+                            .chain(curve.iter().map(|&(d, p)| [d, p]))
+                            .collect();
+                        plot.line(
+                            egui_plot::Line::new(m.label.clone(), points).color(colour(m.colour)),
+                        );
+                    }
+                    None => missing.push(m.label.clone()),
+                }
+            }
+        });
+    if !missing.is_empty() {
+        ui.label(format!(
+            "no per-pixel distances in {}: run gucr localise with --gt again",
+            missing.join(", ")
+        ));
+    }
+    for (rotation, id, y) in [
+        (false, "sorted position errors", "position error, m"),
+        (true, "sorted rotation errors", "rotation error, °"),
+    ] {
+        let log_label = |mark: egui_plot::GridMark, _: &std::ops::RangeInclusive<f64>| {
+            let v = 10f64.powf(mark.value);
+            if v >= 1.0 {
+                format!("{v:.0}")
+            } else {
+                format!("{v:.2}")
+            }
+        };
+        small(id, "query, sorted by error", y)
+            .y_axis_formatter(log_label)
+            .show(ui, |plot| {
+                for m in &scene.methods {
+                    let sorted = m.sorted_errors(rotation);
+                    if sorted.n == 0 {
+                        continue;
+                    }
+                    let points: Vec<[f64; 2]> = sorted
+                        .points
+                        .iter()
+                        .map(|&(rank, e)| [rank, e.max(1e-3).log10()])
+                        .collect();
+                    let name = if sorted.n_failed > 0 {
+                        format!("{} ({} of {} failed)", m.label, sorted.n_failed, sorted.n)
+                    } else {
+                        m.label.clone()
+                    };
+                    plot.line(egui_plot::Line::new(name, points).color(colour(m.colour)));
+                }
+            });
+    }
 }
 
 /// A small filled square of colour `c`.

@@ -136,9 +136,33 @@ pub struct Method {
     pub rows: Vec<usize>,
     /// Its cumulative predicted cloud, when the results have one.
     pub predicted: Option<PredictedPoints>,
+    /// The percentage of its pixels within each distance, 5 cm to 5 m (the
+    /// paper's Figure 4a, as `gucr plot` draws it), when its records hold
+    /// the distance histogram.
+    pub pixel_curve: Option<Vec<(f64, f64)>>,
 }
 
 impl Method {
+    /// Its position (m) or rotation (deg) errors sorted from the smallest
+    /// (Figures 4c, 4d): `(rank, error)` of the localised queries with an
+    /// error, and how many failed.
+    pub fn sorted_errors(&self, rotation: bool) -> gucr_core::results::curves::SortedErrors {
+        let errors: Vec<f64> = self
+            .queries
+            .iter()
+            .filter(|q| q.truth.is_some() || q.position_error_m.is_some())
+            .map(|q| {
+                let e = if rotation {
+                    q.rotation_error_deg
+                } else {
+                    q.position_error_m
+                };
+                e.filter(|_| q.ok).unwrap_or(f64::INFINITY)
+            })
+            .collect();
+        gucr_core::results::curves::sorted_errors(&errors)
+    }
+
     /// Queries localised.
     pub fn localised(&self) -> usize {
         self.queries.iter().filter(|q| q.ok).count()
@@ -339,7 +363,7 @@ impl Scene {
             let dir = Path::new(&r.source);
             let poses_path = dir.join(POSES_JSONL);
             let mut method = scene.new_method(dir, r.label.clone());
-            method.queries = parse_poses(&r.poses_jsonl, &poses_path)?;
+            parse_poses(&r.poses_jsonl, &poses_path, &mut method)?;
             apply_ground_truth(&mut method, data, &poses_path, &mut scene.warnings);
             scene.check_poses_in_map(&method, &poses_path, &scene.map_path)?;
             let ply = dir.join("points.ply");
@@ -406,6 +430,7 @@ impl Scene {
             queries: Vec::new(),
             rows: Vec::new(),
             predicted: None,
+            pixel_curve: None,
         }
     }
 
@@ -538,7 +563,7 @@ impl Scene {
             check_same_map(map, &options_map(map), &recorded, &metrics_path)?;
         }
         let mut method = self.new_method(results, label);
-        method.queries = parse_poses(&text, &poses_path)?;
+        parse_poses(&text, &poses_path, &mut method)?;
         apply_ground_truth(&mut method, data, &poses_path, &mut self.warnings);
         self.check_poses_in_map(&method, &poses_path, map.source())?;
         let ply = results.join("points.ply");
@@ -685,7 +710,7 @@ fn check_labels(labels: &[String], n_results: usize) -> Result<(), ViewError> {
 
 /// Reads `poses.jsonl` (named `poses_path` in messages) with the core's
 /// reader of the results folder.
-fn parse_poses(text: &str, poses_path: &Path) -> Result<Vec<QueryView>, ViewError> {
+fn parse_poses(text: &str, poses_path: &Path, method: &mut Method) -> Result<(), ViewError> {
     let records = parse_records(text, poses_path)?;
     if records.is_empty() {
         return Err(ViewError::BadResults {
@@ -693,7 +718,10 @@ fn parse_poses(text: &str, poses_path: &Path) -> Result<Vec<QueryView>, ViewErro
             message: "no queries; run `gucr localise` again".into(),
         });
     }
-    Ok(records.into_iter().map(query_view).collect())
+    method.pixel_curve = gucr_core::results::pooled_scene_counts(&records)
+        .and_then(|c| gucr_core::results::curves::pixel_curve_of(&c));
+    method.queries = records.into_iter().map(query_view).collect();
+    Ok(())
 }
 
 /// Matches the ground-truth poses of `data` to a method's queries by frame

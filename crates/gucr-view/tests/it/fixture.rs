@@ -162,7 +162,8 @@ pub fn write_results_named(
                 "camera_centre": e.centre_in_world().as_slice(),
                 "num_inliers": 100 + i, "inlier_ratio": 0.5, "iterations": 10,
                 "quality": {"inlier_ratio": 0.5, "position_sigma_m": 0.01},
-                "position_error_m": e.position_error(&t), "rotation_error_deg": 0.0,
+                "position_error_m": e.position_error(&t), "rotation_error_deg": 0.1 * (i + 1) as f64,
+                "scene_coordinates": pixel_counts(if estimates == ESTIMATES { 10 } else { 4 }),
             })
         } else {
             serde_json::json!({"index": i, "name": format!("q{i:03}"), "status": "failed", "reason": "too few inliers (3 < 6)"})
@@ -190,6 +191,19 @@ pub fn write_results_named(
         .expect("points.ply");
     }
     out
+}
+
+/// The pixel counts of a query with 20 scored pixels, `good` of them 0.1 m
+/// off and the rest 1 m (the distance histogram's bins 1 and 19).
+fn pixel_counts(good: u64) -> serde_json::Value {
+    let mut bins = vec![0u64; 20];
+    bins[1] = good;
+    bins[19] = 20 - good;
+    serde_json::json!({
+        "n_pixels": 20, "n_within_0_5m": good, "n_within_1m": 20, "n_within_3m": 20,
+        "sum_dist_within_3m": 0.1 * good as f64 + (20 - good) as f64,
+        "dist_hist_5cm": bins,
+    })
 }
 
 /// Predicted points in a line in front of each estimate (written in reverse

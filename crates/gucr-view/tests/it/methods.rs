@@ -46,6 +46,28 @@ fn two_results_folders_are_two_methods_matched_by_frame_name() {
     assert_eq!(order.last(), Some(&2), "the failure sorts last: {order:?}");
     let descending = sorted_rows(&scene, SortKey::PositionError(1), true);
     assert_eq!(descending.first(), Some(&2));
+    // The paper's curves: pixels within a distance from the records'
+    // histograms, sorted errors with the failure counted.
+    let at = |m: usize, d: f64| {
+        scene.methods[m]
+            .pixel_curve
+            .as_ref()
+            .expect("curve")
+            .iter()
+            .find(|(x, _)| (x - d).abs() < 1e-9)
+            .map(|&(_, p)| p)
+    };
+    assert_eq!(at(0, 0.5), Some(50.0));
+    assert_eq!(at(1, 0.5), Some(20.0));
+    assert_eq!(at(1, 1.0), Some(100.0));
+    let sorted = scene.methods[0].sorted_errors(true);
+    assert_eq!((sorted.n, sorted.n_failed), (3, 1));
+    assert_eq!(sorted.points.len(), 2);
+    assert!(
+        (sorted.points[1].1 - 0.2).abs() < 1e-9,
+        "{:?}",
+        sorted.points
+    );
     let medians = scene.methods[0].median_errors().expect("medians");
     assert!((medians.0 - 4.0).abs() < 1e-9, "{medians:?}");
 }

@@ -106,3 +106,22 @@ fn snapshot_two_methods_side_by_side() {
     }
     h.snapshot_options("two_methods", &options());
 }
+
+#[test]
+fn snapshot_the_papers_curves_of_two_methods() {
+    let dir = fixture::temp_dir("snapshot-plots");
+    let mut scene = fixture::two_method_scene(&dir);
+    scene.map_path = "tiny.gmap".into();
+    let mut h = Harness::builder()
+        .with_size([1100.0, 1100.0])
+        .wgpu()
+        .build_eframe(move |cc| {
+            let mut app = ViewerApp::with_scene(cc, LoadOptions::default(), Some(scene), None);
+            app.show_plots(true);
+            app
+        });
+    h.run();
+    // A legend entry per method and plot; the error plots count the failure.
+    assert!(h.query_all_by_label("ours (1 of 3 failed)").count() >= 2);
+    h.snapshot_options("plots", &options());
+}
