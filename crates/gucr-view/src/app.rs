@@ -11,14 +11,12 @@ use gucr_core::dataset::RgbImage;
 use gucr_core::nalgebra::Vector3;
 
 use crate::error::ViewError;
+use crate::lod::{FRAME_BUDGET_MS, LodBudget, Progressive};
 use crate::render::{
     self, MapColouring, OffscreenTarget, PredictedColouring, RenderSettings, SceneRenderer,
 };
 use crate::scene::{LoadOptions, QueryView, Scene, label_colour};
 use crate::view_camera::ViewCamera;
-
-/// Points drawn from the map while the camera moves (level of detail).
-pub const MOVING_POINT_BUDGET: usize = 2_000_000;
 
 /// Columns the query list sorts by; a method's columns carry its index in
 /// [`Scene::methods`].
@@ -78,6 +76,12 @@ pub fn sorted_rows(scene: &Scene, key: SortKey, descending: bool) -> Vec<usize> 
 struct ViewGpu {
     renderer: SceneRenderer,
     target: Option<OffscreenTarget>,
+    /// The map cloud accumulated within the frame budget (crate::lod).
+    progressive: Option<Progressive>,
+    lod: LodBudget,
+    /// Map points the last frame drew, and whether the cloud is complete.
+    last_points: u32,
+    complete: bool,
     blit_pipeline: wgpu::RenderPipeline,
     blit_layout: wgpu::BindGroupLayout,
     sampler: wgpu::Sampler,
@@ -148,6 +152,10 @@ impl ViewGpu {
         Self {
             renderer: SceneRenderer::new(device, render::COLOUR_FORMAT),
             target: None,
+            progressive: None,
+            lod: LodBudget::default(),
+            last_points: 0,
+            complete: true,
             blit_pipeline,
             blit_layout,
             sampler,
@@ -161,6 +169,9 @@ struct SceneCallback {
     camera: ViewCamera,
     settings: RenderSettings,
     size_px: [u32; 2],
+    /// How long the previous frame took, milliseconds (feeds the budget).
+    last_frame_ms: f32,
+    budget_ms: f32,
 }
 
 impl CallbackTrait for SceneCallback {
@@ -191,12 +202,30 @@ impl CallbackTrait for SceneCallback {
                     },
                 ],
             }));
+            gpu.progressive = Some(Progressive::new(device, render::COLOUR_FORMAT, target.size));
             gpu.target = Some(target);
         }
-        if let Some(target) = &gpu.target {
+        gpu.lod.budget_ms = self.budget_ms;
+        gpu.lod.observe(gpu.last_points, self.last_frame_ms);
+        if let (Some(target), Some(progressive)) = (&gpu.target, &mut gpu.progressive) {
+            let plan = progressive.plan(
+                &gpu.renderer,
+                &self.camera,
+                &self.settings,
+                gpu.lod.points(),
+            );
             gpu.renderer
                 .prepare(queue, &self.camera, &self.settings, target.size);
-            target.record(encoder, &gpu.renderer, &self.settings);
+            progressive.record(
+                encoder,
+                &gpu.renderer,
+                &self.settings,
+                &plan,
+                &target.colour_view,
+                &target.depth_view,
+            );
+            gpu.last_points = plan.range.end - plan.range.start;
+            gpu.complete = plan.complete();
         }
         Vec::new()
     }
@@ -245,7 +274,10 @@ pub struct ViewerApp {
     overlay_method: usize,
     /// Opens or closes the Plots section at the next frame.
     plots_open: Option<bool>,
-    moving_budget: usize,
+    /// The frame budget of the map cloud, milliseconds (crate::lod).
+    frame_budget_ms: f32,
+    /// Map points drawn and at full density in the last frame.
+    lod_progress: Option<(u32, u32)>,
     top_down: bool,
     /// Whether the scene came from files on disk (the Reload button).
     reloadable: bool,
@@ -301,7 +333,8 @@ impl ViewerApp {
             overlay_labels: true,
             overlay_method: 0,
             plots_open: None,
-            moving_budget: MOVING_POINT_BUDGET,
+            frame_budget_ms: FRAME_BUDGET_MS,
+            lod_progress: None,
             top_down: false,
             reloadable: true,
         }
@@ -418,6 +451,15 @@ impl ViewerApp {
         self.needs_upload = true;
     }
 
+    /// Map points accumulated and at full density in the last frame
+    /// (`None` before the first frame or without wgpu).
+    fn lod_progress(frame: &eframe::Frame) -> Option<(u32, u32)> {
+        let rs = frame.wgpu_render_state()?;
+        let renderer = rs.renderer.read();
+        let gpu = renderer.callback_resources.get::<ViewGpu>()?;
+        gpu.progressive.as_ref().map(Progressive::progress)
+    }
+
     fn upload_if_needed(&mut self, frame: &eframe::Frame) {
         if !self.needs_upload {
             return;
@@ -456,7 +498,6 @@ impl ViewerApp {
             ui.colored_label(Color32::from_rgb(230, 180, 60), w);
         }
         let n_queries = scene.rows.len();
-        let n_map = scene.map_points.positions.len();
         ui.separator();
         egui::CollapsingHeader::new("Layers")
             .default_open(true)
@@ -507,9 +548,13 @@ impl ViewerApp {
                         .text("predicted subsampling"),
                 );
                 ui.add(
-                    egui::Slider::new(&mut self.moving_budget, 10_000..=n_map.max(20_000))
-                        .text("points while moving")
+                    egui::Slider::new(&mut self.frame_budget_ms, 8.0..=250.0)
+                        .text("frame budget ms")
                         .logarithmic(true),
+                )
+                .on_hover_text(
+                    "while the view moves, each frame draws the part of the map cloud that fits \
+                     in this time; once it stops, the cloud fills in to full density",
                 );
             });
         if !scene.methods.is_empty() {
@@ -856,10 +901,8 @@ impl ViewerApp {
     fn view_3d(&mut self, ui: &mut egui::Ui) {
         let rect = ui.available_rect_before_wrap();
         let response = ui.allocate_rect(rect, Sense::click_and_drag());
-        let mut moving = false;
         let delta = response.drag_delta();
         if response.dragged() && delta != Vec2::ZERO {
-            moving = true;
             let pan = response.dragged_by(egui::PointerButton::Secondary)
                 || response.dragged_by(egui::PointerButton::Middle)
                 || ui.input(|i| i.modifiers.shift)
@@ -873,7 +916,6 @@ impl ViewerApp {
         if response.hovered() {
             let scroll = ui.input(|i| i.smooth_scroll_delta.y);
             if scroll != 0.0 {
-                moving = true;
                 self.camera.zoom((-scroll * 0.002).exp());
             }
         }
@@ -882,18 +924,8 @@ impl ViewerApp {
             (rect.width() * ppp).round().max(1.0) as u32,
             (rect.height() * ppp).round().max(1.0) as u32,
         ];
-        let mut settings = self.settings.clone();
-        if moving {
-            let n = self
-                .scene
-                .as_ref()
-                .map_or(0, |s| s.map_points.positions.len());
-            if n > self.moving_budget {
-                settings.map_fraction = settings
-                    .map_fraction
-                    .min(self.moving_budget as f32 / n as f32);
-            }
-        }
+        let settings = self.settings.clone();
+        let last_frame_ms = ui.input(|i| i.unstable_dt) * 1000.0;
         if self.gpu_ready {
             ui.painter().add(egui_wgpu::Callback::new_paint_callback(
                 rect,
@@ -901,6 +933,8 @@ impl ViewerApp {
                     camera: self.camera,
                     settings,
                     size_px,
+                    last_frame_ms,
+                    budget_ms: self.frame_budget_ms,
                 },
             ));
         } else {
@@ -913,12 +947,16 @@ impl ViewerApp {
             );
         }
         let mut top = self.top_down;
+        let progress = self.lod_progress;
         let toggled = egui::Area::new(egui::Id::unique("gucr-view buttons"))
             .fixed_pos(rect.left_top() + Vec2::splat(8.0))
             .show(ui.ctx(), |ui| {
                 ui.horizontal(|ui| {
                     let t = ui.checkbox(&mut top, "top-down").changed();
                     let reset = ui.button("reset view").clicked();
+                    if let Some((drawn, total)) = progress.filter(|(d, t)| d < t) {
+                        ui.label(format!("map points {drawn} of {total} ..."));
+                    }
                     t || reset
                 })
                 .inner
@@ -933,6 +971,14 @@ impl ViewerApp {
 impl eframe::App for ViewerApp {
     fn ui(&mut self, ui: &mut egui::Ui, frame: &mut eframe::Frame) {
         self.upload_if_needed(frame);
+        // Until the map cloud is at full density, keep drawing frames.
+        self.lod_progress = Self::lod_progress(frame);
+        if self
+            .lod_progress
+            .is_some_and(|(drawn, total)| drawn < total)
+        {
+            ui.ctx().request_repaint();
+        }
         if self.play
             && let (Some(k), Some(scene)) = (self.settings.last_query, &self.scene)
         {

@@ -20,6 +20,7 @@
 
 pub mod app;
 pub mod error;
+pub mod lod;
 pub mod render;
 pub mod scene;
 #[cfg(not(target_arch = "wasm32"))]

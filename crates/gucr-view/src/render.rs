@@ -5,8 +5,9 @@
 //! lines are line lists. Every vertex carries a key (the query index, or -1)
 //! so the sequence slider hides later queries on the GPU without re-upload.
 //! Level of detail: the map cloud is uploaded in a shuffled order (seeded), so
-//! drawing a prefix of it is a uniform subsample; the app draws a smaller
-//! prefix while the camera moves.
+//! drawing a prefix of it is a uniform subsample, in buffers of at most
+//! [`MAP_CHUNK_POINTS`] points (bounded uploads, within WebGL2's limits);
+//! the app draws it progressively within a frame budget ([`crate::lod`]).
 
 use bytemuck::{Pod, Zeroable};
 use gucr_core::nalgebra::Vector3;
@@ -140,6 +141,10 @@ impl Default for RenderSettings {
     }
 }
 
+/// The most map points in one vertex buffer (40 MiB): uploads stay bounded
+/// and within every backend's buffer limit however large the map.
+pub const MAP_CHUNK_POINTS: usize = 1 << 21;
+
 /// One vertex (or point instance): 20 bytes.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Pod, Zeroable)]
@@ -233,6 +238,11 @@ pub struct SceneRenderer {
     overlay_lines: Layer,
     markers: Layer,
     database_markers_layer: Layer,
+    /// The map cloud's vertex buffers, [`MAP_CHUNK_POINTS`] each (the last
+    /// fewer); `map_points` holds their uniforms and total count.
+    map_chunks: Vec<wgpu::Buffer>,
+    /// Bumped by every upload (a progressive frame restarts on it).
+    generation: u64,
     database_line_vertices: u32,
     database_markers: u32,
     truth_markers: u32,
@@ -336,6 +346,8 @@ impl SceneRenderer {
             overlay_lines: Layer::new(device, &layout, "overlay lines"),
             markers: Layer::new(device, &layout, "markers"),
             database_markers_layer: Layer::new(device, &layout, "database markers"),
+            map_chunks: Vec::new(),
+            generation: 0,
             database_line_vertices: 0,
             database_markers: 0,
             truth_markers: 0,
@@ -355,12 +367,15 @@ impl SceneRenderer {
         reason = "one buffer per layer of the scene (points, trails, lines, cuboids), built and uploaded in sequence"
     )]
     pub fn upload(&mut self, device: &wgpu::Device, scene: &Scene, settings: &RenderSettings) {
-        // Map cloud, shuffled once (seeded) so that a prefix is a uniform subsample.
+        // Map cloud, shuffled once (seeded) so that a prefix is a uniform
+        // subsample, uploaded a bounded chunk at a time.
         let mp = &scene.map_points;
         let order = shuffled(mp.positions.len(), 0x9e37_79b9_7f4a_7c15);
-        let map_vertices: Vec<Vertex> = order
-            .iter()
-            .map(|&i| {
+        self.map_chunks.clear();
+        let mut chunk = Vec::with_capacity(order.len().min(MAP_CHUNK_POINTS));
+        for part in order.chunks(MAP_CHUNK_POINTS) {
+            chunk.clear();
+            chunk.extend(part.iter().map(|&i| {
                 let rgb = match settings.map_colouring {
                     MapColouring::Label => label_colour(&scene.labels, mp.labels[i]),
                     MapColouring::Rgb => mp.rgb[i],
@@ -370,9 +385,17 @@ impl SceneRenderer {
                     colour: [rgb[0], rgb[1], rgb[2], 255],
                     key: -1.0,
                 }
-            })
-            .collect();
-        self.map_points.set(device, &map_vertices);
+            }));
+            self.map_chunks.push(
+                device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+                    label: Some("gucr-view map points"),
+                    contents: bytemuck::cast_slice(&chunk),
+                    usage: wgpu::BufferUsages::VERTEX,
+                }),
+            );
+        }
+        self.map_points.count = order.len() as u32;
+        self.generation += 1;
 
         // Predicted clouds, one method after the other, each in row order (a
         // prefix is the first rows); each row's block is drawn in full,
@@ -494,7 +517,7 @@ impl SceneRenderer {
         }
         self.markers.set(device, &markers);
         self.stats = UploadStats {
-            map_points: map_vertices.len(),
+            map_points: order.len(),
             predicted_points: predicted.len(),
             line_vertices: cuboid_lines.len() + lines.len(),
             markers: markers.len() + database_markers.len(),
@@ -543,8 +566,46 @@ impl SceneRenderer {
         );
     }
 
-    /// Records the draws into a render pass (with a [`DEPTH_FORMAT`] attachment).
+    /// Records the draws into a render pass (with a [`DEPTH_FORMAT`]
+    /// attachment): the map cloud at the density of `settings`, then the rest.
     pub fn draw(&self, pass: &mut wgpu::RenderPass<'_>, settings: &RenderSettings) {
+        if settings.show_map_points {
+            self.draw_map(pass, 0..self.map_total(settings));
+        }
+        self.draw_overlays(pass, settings);
+    }
+
+    /// The map points `settings` asks for: a prefix of the shuffled cloud.
+    pub fn map_total(&self, settings: &RenderSettings) -> u32 {
+        fraction_of(self.map_points.count, settings.map_fraction)
+    }
+
+    /// How many uploads this renderer has seen.
+    pub fn generation(&self) -> u64 {
+        self.generation
+    }
+
+    /// Draws map points `range` (of the shuffled order), chunk by chunk.
+    pub fn draw_map(&self, pass: &mut wgpu::RenderPass<'_>, range: std::ops::Range<u32>) {
+        if range.start >= range.end {
+            return;
+        }
+        pass.set_pipeline(&self.points_depth);
+        pass.set_bind_group(0, &self.map_points.bind_group, &[]);
+        let per = MAP_CHUNK_POINTS as u32;
+        for (k, buffer) in self.map_chunks.iter().enumerate() {
+            let base = k as u32 * per;
+            let (start, end) = (range.start.max(base), range.end.min(base + per));
+            if start < end {
+                pass.set_vertex_buffer(0, buffer.slice(..));
+                pass.draw(0..6, start - base..end - base);
+            }
+        }
+    }
+
+    /// Draws everything but the map cloud: predicted points, cuboids,
+    /// trails, lines and cameras.
+    pub fn draw_overlays(&self, pass: &mut wgpu::RenderPass<'_>, settings: &RenderSettings) {
         let draw_points =
             |pass: &mut wgpu::RenderPass<'_>, layer: &Layer, range: std::ops::Range<u32>| {
                 if let Some(buffer) = &layer.buffer
@@ -566,10 +627,6 @@ impl SceneRenderer {
                 }
             };
         pass.set_pipeline(&self.points_depth);
-        if settings.show_map_points {
-            let n = fraction_of(self.map_points.count, settings.map_fraction);
-            draw_points(pass, &self.map_points, 0..n);
-        }
         if settings.show_predicted {
             for (m, ranges) in self.methods.iter().enumerate() {
                 if !settings.method_shown(m) {

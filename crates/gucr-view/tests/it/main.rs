@@ -3,6 +3,7 @@
 
 mod fixture;
 mod load;
+mod lod;
 mod methods;
 mod render;
 mod snapshot;
