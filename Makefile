@@ -86,6 +86,9 @@ demo: build py-wheel
 	@$(GUCR) view --screenshot out/demo-methods.png --map $(DEMO_CITY)/city.gmap --gt $(DEMO_CITY)/queries/track \
 	  --results $(DEMO_OUT) --label network --results $(DEMO_OUT)/oracle --label oracle \
 	  --results $(DEMO_OUT)/cuboids --label "oracle, cuboid map" --width 1280 --height 720
+	@echo "[demo] the paper's plots of the same runs (pixels within a distance, sorted errors) -> out/plots"
+	@$(GUCR) plot $(DEMO_OUT) $(DEMO_OUT)/oracle $(DEMO_OUT)/cuboids --label network --label oracle \
+	  --label "oracle, cuboid map" --out out/plots
 	@echo "[demo] network results: $(DEMO_OUT)/metrics.json, poses.jsonl, poses.tum, points.ply, demo.mcap (Foxglove, Rerun); picture: out/demo.png"
 
 # The pose engine alone on generated problems with a known pose.

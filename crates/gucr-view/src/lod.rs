@@ -24,7 +24,12 @@ pub const FRAME_BUDGET_MS: f32 = 33.0;
 
 /// The fewest points a frame draws (the first frame after a move shows at
 /// least this much of the map).
-pub const MIN_POINTS_PER_FRAME: u32 = 20_000;
+pub const MIN_POINTS_PER_FRAME: u32 = 2_000;
+
+/// Once the view is still, frames may take this many budgets: the cloud
+/// fills in sooner, and the first frame of the next move waits at most that
+/// long.
+pub const STILL_BUDGET_FACTOR: u32 = 4;
 
 /// How many map points fit in a frame: the rate measured from recent frames
 /// times the budget.
@@ -202,7 +207,8 @@ impl Progressive {
     }
 
     /// Plans this frame: start over if the view changed, then add up to
-    /// `budget_points` map points. Call once per frame, then
+    /// `budget_points` map points (times [`STILL_BUDGET_FACTOR`] when the
+    /// view is the last frame's). Call once per frame, then
     /// [`Progressive::record`] with the plan.
     pub fn plan(
         &mut self,
@@ -232,7 +238,12 @@ impl Progressive {
             self.drawn = 0;
         }
         let start = self.drawn;
-        let end = start.saturating_add(budget_points.max(1)).min(total);
+        let budget = if restart {
+            budget_points
+        } else {
+            budget_points.saturating_mul(STILL_BUDGET_FACTOR)
+        };
+        let end = start.saturating_add(budget.max(1)).min(total);
         self.drawn = end;
         FramePlan {
             restart,
@@ -384,6 +395,7 @@ mod tests {
         let mut b = LodBudget::new(33.0);
         let first = b.points();
         assert_eq!(first, 66_000);
+        assert!(MIN_POINTS_PER_FRAME < first);
         // A renderer twice as fast as guessed (4,000 points per ms): the
         // budget grows to what fits in 33 ms.
         for _ in 0..30 {

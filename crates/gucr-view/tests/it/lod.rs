@@ -87,9 +87,9 @@ fn a_still_view_fills_in_to_the_one_pass_render() {
     let camera = camera_for(&scene, CameraSpec::Overview, W as f32 / H as f32).expect("camera");
     let mut frames = Frames::new(&scene, &settings);
     let total = scene.map_points.positions.len() as u32;
-    let (first, plan) = frames.frame(&camera, &settings, 1000);
+    let (first, plan) = frames.frame(&camera, &settings, 250);
     assert!(
-        plan.restart && plan.range == (0..1000) && plan.total == total,
+        plan.restart && plan.range == (0..250) && plan.total == total,
         "{plan:?}"
     );
     assert!(!plan.complete());
@@ -106,7 +106,7 @@ fn a_still_view_fills_in_to_the_one_pass_render() {
     );
     let mut n = 1;
     let last = loop {
-        let (image, plan) = frames.frame(&camera, &settings, 1000);
+        let (image, plan) = frames.frame(&camera, &settings, 250);
         n += 1;
         assert!(!plan.restart);
         if plan.complete() {
@@ -115,7 +115,9 @@ fn a_still_view_fills_in_to_the_one_pass_render() {
         }
         assert!(n < 10, "never complete");
     };
-    assert_eq!(n, total.div_ceil(1000) as usize);
+    // Still frames take STILL_BUDGET_FACTOR budgets.
+    let still = 250 * gucr_view::lod::STILL_BUDGET_FACTOR;
+    assert_eq!(n, 1 + (total - 250).div_ceil(still) as usize);
     assert!(
         differing(&first, &last) > 100,
         "the first frame held a fraction"
@@ -145,7 +147,12 @@ fn a_move_or_an_upload_starts_over() {
     let (_, plan) = frames.frame(&camera, &settings, 2000);
     assert!(plan.restart);
     let (_, plan) = frames.frame(&camera, &settings, 2000);
-    assert!(!plan.restart && plan.range == (2000..4000));
+    let total = scene.map_points.positions.len() as u32;
+    let still = (2000 * gucr_view::lod::STILL_BUDGET_FACTOR).min(total - 2000);
+    assert!(
+        !plan.restart && plan.range == (2000..2000 + still),
+        "{plan:?}"
+    );
     camera.orbit(0.05, 0.0);
     let (_, plan) = frames.frame(&camera, &settings, 2000);
     assert!(plan.restart && plan.range == (0..2000), "{plan:?}");
