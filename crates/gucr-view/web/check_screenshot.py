@@ -2,7 +2,7 @@
 """Checks a headless-Chromium screenshot of the web viewer shows the scene.
 
 Usage: check_screenshot.py SHOT.png WIDTH HEIGHT [--bottom-panel PX]
-                           [--min-yellow N] [--min-green N]
+                           [--min-yellow N] [--min-green N] [--min-red N] [--min-blue N]
 
 Fails (exit 1) unless the PNG has that size, is not one uniform colour, and
 its 3D view (the canvas right of the side panel, above the details panel of
@@ -12,7 +12,9 @@ red/green/yellow trails) - a blank canvas, an egui error message or a page
 that never loaded all fail. With --min-yellow / --min-green it also needs
 that many pixels of the database trail's yellow and the ground truth's
 green (gucr_view::render::DATABASE_COLOUR, TRUTH_COLOUR; no label colour is
-near either). Standard library only (zlib PNG decoding).
+near either); with --min-red / --min-blue that many of the first and third
+methods' colours (gucr_view::scene::METHOD_COLOURS). Standard library only
+(zlib PNG decoding).
 """
 
 import argparse
@@ -75,6 +77,19 @@ def greenish(p):
     return g > 150 and r < 110 and b < 120 and g - r > 80
 
 
+def reddish(p):
+    # The first method, METHOD_COLOURS[0] (235, 30, 30).
+    r, g, b = p
+    return r > 190 and g < 80 and b < 80
+
+
+def bluish(p):
+    # The third method, METHOD_COLOURS[2] (40, 110, 250); instance label
+    # colours have r >= 100, the cuboids' light blue g > 180.
+    r, g, b = p
+    return r < 80 and 70 < g < 150 and b > 210
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("shot")
@@ -83,6 +98,8 @@ def main():
     parser.add_argument("--bottom-panel", type=int, default=0)
     parser.add_argument("--min-yellow", type=int, default=0)
     parser.add_argument("--min-green", type=int, default=0)
+    parser.add_argument("--min-red", type=int, default=0)
+    parser.add_argument("--min-blue", type=int, default=0)
     args = parser.parse_args()
     path, want_w, want_h = args.shot, args.width, args.height
     width, height, rows = read_png(path)
@@ -97,10 +114,13 @@ def main():
     distinct = len(set(drawn))
     yellow = sum(map(yellowish, drawn))
     green = sum(map(greenish, drawn))
+    red = sum(map(reddish, drawn))
+    blue = sum(map(bluish, drawn))
     print(
         f"{path}: {width}x{height}, {len(colours)} colours; 3D view: "
         f"{background:.1%} background, {len(drawn) / len(view):.1%} drawn in {distinct} colours; "
-        f"{yellow} yellow (database trail), {green} green (ground truth) pixels"
+        f"{yellow} yellow (database trail), {green} green (ground truth), "
+        f"{red} red (first method), {blue} blue (third method) pixels"
     )
     if background < 0.1:
         raise SystemExit("the 3D view is not showing: too little of the renderer's background")
@@ -110,6 +130,10 @@ def main():
         raise SystemExit(f"no database trail: {yellow} yellow pixels, expected {args.min_yellow}")
     if green < args.min_green:
         raise SystemExit(f"no ground truth: {green} green pixels, expected {args.min_green}")
+    if red < args.min_red:
+        raise SystemExit(f"no first method: {red} red pixels, expected {args.min_red}")
+    if blue < args.min_blue:
+        raise SystemExit(f"no third method: {blue} blue pixels, expected {args.min_blue}")
 
 
 if __name__ == "__main__":

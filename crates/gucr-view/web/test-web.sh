@@ -2,9 +2,11 @@
 # `make test-web`: builds the web viewer, makes a tiny map and results with
 # gucr itself, serves them with `gucr view --serve --gt Q --database D`, loads
 # the page in headless Chromium (WebGL2 through SwiftShader) and checks that
-# the page reports the scene as loaded with its database trail, ground truth
-# and the selected query's panorama, and that the top-view screenshot shows
-# the scene with the yellow trail and green ground truth (check_screenshot.py).
+# the page reports the scene as loaded with its database trail, ground truth,
+# the selected query's panorama and both methods (two results folders side by
+# side), and that the top-view screenshot shows the scene with the yellow
+# trail, green ground truth and the first method's red and the third's blue
+# cameras (check_screenshot.py).
 # Needs chromium (apt-get install -y chromium) and python3.
 set -euo pipefail
 cd "$(dirname "$0")/../../.."
@@ -30,8 +32,10 @@ echo "[test-web] a tiny city, its map and oracle results in $WORK"
 # labels; seeded) gives estimates metres off the truth and some failures, as
 # a weak network would: red estimates, green ground truth beside them, white
 # lines between, and green alone for the failed queries. Exit 2: some failed.
+# 3 m at the 5-30 m the buildings are seen from is 6-34 degrees: the inlier
+# threshold is 8 degrees (at the map's 0.22 no query is localised).
 rc=0
-"$GUCR" localise --oracle --noise-m 3 --label-error 0.3 --seed 1 --map "$WORK/city.gmap" \
+"$GUCR" localise --oracle --noise-m 3 --label-error 0.3 --threshold-deg 8 --seed 1 --map "$WORK/city.gmap" \
   "$WORK/city/queries/track" --out "$WORK/results" --quiet >/dev/null 2>"$WORK/localise.log" || rc=$?
 if [ "$rc" -ne 0 ] && [ "$rc" -ne 2 ]; then
   echo "error: gucr localise failed (exit $rc)" >&2
@@ -39,10 +43,23 @@ if [ "$rc" -ne 0 ] && [ "$rc" -ne 2 ]; then
 fi
 QUERIES=$(grep -c . "$WORK/results/poses.jsonl")
 LOCALISED=$(grep -c '"status":"ok"' "$WORK/results/poses.jsonl" || true)
+# Two more methods to compare (the paper's figure: red, black, blue): the
+# same noisy oracle with other seeds, whose estimates lie elsewhere.
+for seed in 5 9; do
+  rc=0
+  "$GUCR" localise --oracle --noise-m 3 --label-error 0.3 --threshold-deg 8 --seed $seed --map "$WORK/city.gmap" \
+    "$WORK/city/queries/track" --out "$WORK/results-$seed" --quiet >/dev/null 2>>"$WORK/localise.log" || rc=$?
+  if [ "$rc" -ne 0 ] && [ "$rc" -ne 2 ]; then
+    echo "error: gucr localise failed (exit $rc)" >&2
+    exit 1
+  fi
+done
 
 echo "[test-web] gucr view --serve"
 "$GUCR" view --serve --port 0 --web-dir "$TARGET_DIR/web" --map "$WORK/city.gmap" \
-  --results "$WORK/results" --gt "$WORK/city/queries/track" --database "$WORK/city/database" \
+  --results "$WORK/results" --label "seed 1" --results "$WORK/results-5" --label "seed 5" \
+  --results "$WORK/results-9" --label "seed 9" \
+  --gt "$WORK/city/queries/track" --database "$WORK/city/database" \
   >"$WORK/url.txt" 2>"$WORK/serve.log" &
 SERVER=$!
 PROFILE_DIRS=()
@@ -87,8 +104,12 @@ if [ "$STATE" != 'data-state="loaded"' ]; then
   exit 1
 fi
 case "$STATUS" in
-  *"$QUERIES queries ($LOCALISED localised, $QUERIES with ground truth)"*) ;;
-  *) echo "error: the page's summary does not list the $QUERIES queries ($LOCALISED localised) with ground truth" >&2; exit 1 ;;
+  *"$QUERIES queries ($QUERIES with ground truth)"*) ;;
+  *) echo "error: the page's summary does not list the $QUERIES queries with ground truth" >&2; exit 1 ;;
+esac
+case "$STATUS" in
+  *"seed 1: $LOCALISED of $QUERIES localised; seed 5: "*"; seed 9: "*) ;;
+  *) echo "error: the page's summary does not list the three methods ($LOCALISED of $QUERIES localised by the first)" >&2; exit 1 ;;
 esac
 case "$STATUS" in
   *" 0 database cameras"*|*"no database"*) echo "error: the page shows no database trail" >&2; exit 1 ;;
@@ -105,5 +126,5 @@ echo "[test-web] headless Chromium: screenshot"
 chrome --screenshot="$WORK/shot.png" "$PAGE" >/dev/null
 # The 3D view is above the details panel of the selected query (< 300 px).
 python3 "$HERE/check_screenshot.py" "$WORK/shot.png" $W $H --bottom-panel 300 \
-  --min-yellow 500 --min-green 100
+  --min-yellow 500 --min-green 100 --min-red 20 --min-blue 20
 echo "[test-web] passed: $WORK/shot.png"
