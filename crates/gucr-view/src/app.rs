@@ -78,6 +78,10 @@ struct ViewGpu {
     target: Option<OffscreenTarget>,
     /// The map cloud accumulated within the frame budget (crate::lod).
     progressive: Option<Progressive>,
+    /// Whether the backend can compose the accumulated depth: not on GL
+    /// (WebGL2), whose shaders cannot load depth textures. There, a moving
+    /// view draws the budget's prefix of the cloud and a still one all of it.
+    progressive_ok: bool,
     lod: LodBudget,
     /// Map points the last frame drew, and whether the cloud is complete.
     last_points: u32,
@@ -89,7 +93,11 @@ struct ViewGpu {
 }
 
 impl ViewGpu {
-    fn new(device: &wgpu::Device, target_format: wgpu::TextureFormat) -> Self {
+    fn new(
+        device: &wgpu::Device,
+        target_format: wgpu::TextureFormat,
+        progressive_ok: bool,
+    ) -> Self {
         let shader = device.create_shader_module(wgpu::ShaderModuleDescriptor {
             label: Some("gucr-view blit"),
             source: wgpu::ShaderSource::Wgsl(include_str!("blit.wgsl").into()),
@@ -153,6 +161,7 @@ impl ViewGpu {
             renderer: SceneRenderer::new(device, render::COLOUR_FORMAT),
             target: None,
             progressive: None,
+            progressive_ok,
             lod: LodBudget::default(),
             last_points: 0,
             complete: true,
@@ -172,6 +181,8 @@ struct SceneCallback {
     /// How long the previous frame took, milliseconds (feeds the budget).
     last_frame_ms: f32,
     budget_ms: f32,
+    /// Whether the view moved this frame (the fallback without composition).
+    moving: bool,
 }
 
 impl CallbackTrait for SceneCallback {
@@ -202,11 +213,35 @@ impl CallbackTrait for SceneCallback {
                     },
                 ],
             }));
-            gpu.progressive = Some(Progressive::new(device, render::COLOUR_FORMAT, target.size));
+            if gpu.progressive_ok {
+                gpu.progressive =
+                    Some(Progressive::new(device, render::COLOUR_FORMAT, target.size));
+            }
             gpu.target = Some(target);
         }
         gpu.lod.budget_ms = self.budget_ms;
         gpu.lod.observe(gpu.last_points, self.last_frame_ms);
+        if !gpu.progressive_ok
+            && let Some(target) = &gpu.target
+        {
+            // One pass: the budget's prefix while moving, all when still.
+            let mut settings = self.settings.clone();
+            let total = gpu.renderer.map_total(&settings);
+            let drawn = if self.moving {
+                total.min(gpu.lod.points())
+            } else {
+                total
+            };
+            if total > 0 {
+                settings.map_fraction *= drawn as f32 / total as f32;
+            }
+            gpu.renderer
+                .prepare(queue, &self.camera, &settings, target.size);
+            target.record(encoder, &gpu.renderer, &settings);
+            gpu.last_points = drawn;
+            gpu.complete = true;
+            return Vec::new();
+        }
         if let (Some(target), Some(progressive)) = (&gpu.target, &mut gpu.progressive) {
             let plan = progressive.plan(
                 &gpu.renderer,
@@ -301,10 +336,11 @@ impl ViewerApp {
         load_error: Option<String>,
     ) -> Self {
         let gpu_ready = if let Some(rs) = &cc.wgpu_render_state {
-            rs.renderer
-                .write()
-                .callback_resources
-                .insert(ViewGpu::new(&rs.device, rs.target_format));
+            rs.renderer.write().callback_resources.insert(ViewGpu::new(
+                &rs.device,
+                rs.target_format,
+                rs.adapter.get_info().backend != wgpu::Backend::Gl,
+            ));
             true
         } else {
             false
@@ -901,8 +937,10 @@ impl ViewerApp {
     fn view_3d(&mut self, ui: &mut egui::Ui) {
         let rect = ui.available_rect_before_wrap();
         let response = ui.allocate_rect(rect, Sense::click_and_drag());
+        let mut moving = false;
         let delta = response.drag_delta();
         if response.dragged() && delta != Vec2::ZERO {
+            moving = true;
             let pan = response.dragged_by(egui::PointerButton::Secondary)
                 || response.dragged_by(egui::PointerButton::Middle)
                 || ui.input(|i| i.modifiers.shift)
@@ -916,6 +954,7 @@ impl ViewerApp {
         if response.hovered() {
             let scroll = ui.input(|i| i.smooth_scroll_delta.y);
             if scroll != 0.0 {
+                moving = true;
                 self.camera.zoom((-scroll * 0.002).exp());
             }
         }
@@ -935,6 +974,7 @@ impl ViewerApp {
                     size_px,
                     last_frame_ms,
                     budget_ms: self.frame_budget_ms,
+                    moving,
                 },
             ));
         } else {
