@@ -6,9 +6,10 @@ use gucr_core::map::GMap;
 use gucr_view::app::{SortKey, sorted_rows};
 use gucr_view::render::RenderSettings;
 use gucr_view::scene::METHOD_COLOURS;
-use gucr_view::{CameraSpec, HeadlessGpu, LoadOptions, Scene, ViewCamera, camera_for};
+use gucr_view::{CameraSpec, LoadOptions, Scene, camera_for};
 
 use crate::fixture;
+use crate::render::{H, W, gpu, pixel};
 
 #[test]
 fn two_results_folders_are_two_methods_matched_by_frame_name() {
@@ -174,17 +175,6 @@ fn results_of_another_city_name_the_section_that_differs() {
     );
 }
 
-const W: u32 = 480;
-const H: u32 = 320;
-
-fn pixel(image: &image::RgbaImage, camera: &ViewCamera, p: [f64; 3]) -> [u8; 3] {
-    let [x, y] = camera
-        .project([p[0] as f32, p[1] as f32, p[2] as f32], W, H)
-        .expect("point is on screen");
-    let px = image.get_pixel(x as u32, y as u32).0;
-    [px[0], px[1], px[2]]
-}
-
 fn close(a: [u8; 3], b: [u8; 3]) -> bool {
     (0..3).all(|k| a[k].abs_diff(b[k]) <= 2)
 }
@@ -198,8 +188,7 @@ fn off_screen_render_shows_both_methods_in_their_colours() {
         marker_size_px: 12.0,
         ..RenderSettings::default()
     };
-    let gpu =
-        HeadlessGpu::new().expect("an adapter: install mesa-vulkan-drivers (scripts/setup.sh)");
+    let gpu = gpu();
     let image = gpu
         .render(&scene, &camera, &settings, W, H)
         .expect("renders");

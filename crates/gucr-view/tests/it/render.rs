@@ -7,14 +7,16 @@ use gucr_view::{CameraSpec, HeadlessGpu, ViewCamera, camera_for, coverage};
 
 use crate::fixture;
 
-const W: u32 = 480;
-const H: u32 = 320;
+/// The off-screen frame's size in these tests.
+pub(crate) const W: u32 = 480;
+pub(crate) const H: u32 = 320;
 
-fn gpu() -> HeadlessGpu {
+pub(crate) fn gpu() -> HeadlessGpu {
     HeadlessGpu::new().expect("an adapter: install mesa-vulkan-drivers (scripts/setup.sh)")
 }
 
-fn pixel(image: &image::RgbaImage, camera: &ViewCamera, p: [f64; 3]) -> [u8; 3] {
+/// The colour where `p` projects in a `W` x `H` frame of `camera`.
+pub(crate) fn pixel(image: &image::RgbaImage, camera: &ViewCamera, p: [f64; 3]) -> [u8; 3] {
     let [x, y] = camera
         .project([p[0] as f32, p[1] as f32, p[2] as f32], W, H)
         .expect("point is on screen");
