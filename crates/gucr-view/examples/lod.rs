@@ -67,21 +67,20 @@ fn bench(
     let upload_s = t.elapsed().as_secs_f64();
     let target = OffscreenTarget::new(&gpu.device, [w, h]);
     let mut camera = ViewCamera::overview(&scene.bounds);
-    let full_ms = if one_pass {
+    // One frame recorded by `record`, read back (so it is finished); its ms.
+    let timed = |record: &mut dyn FnMut(&mut wgpu::CommandEncoder)| -> Result<f64, Box<dyn std::error::Error>> {
         let t = Instant::now();
-        renderer.prepare(&gpu.queue, &camera, &settings, target.size);
         let mut encoder = gpu
             .device
             .create_command_encoder(&wgpu::CommandEncoderDescriptor::default());
-        target.record(&mut encoder, &renderer, &settings);
-        let _ = read_back(
-            &gpu.device,
-            &gpu.queue,
-            encoder,
-            &target.colour,
-            target.size,
-        )?;
-        format!("{:.0}", t.elapsed().as_secs_f64() * 1e3)
+        record(&mut encoder);
+        let _ = read_back(&gpu.device, &gpu.queue, encoder, &target.colour, target.size)?;
+        Ok(t.elapsed().as_secs_f64() * 1e3)
+    };
+    let full_ms = if one_pass {
+        renderer.prepare(&gpu.queue, &camera, &settings, target.size);
+        let ms = timed(&mut |encoder| target.record(encoder, &renderer, &settings))?;
+        format!("{ms:.0}")
     } else {
         "-".into()
     };
@@ -93,24 +92,10 @@ fn bench(
         let t = Instant::now();
         let plan = progressive.plan(&renderer, camera, &settings, lod.points());
         renderer.prepare(&gpu.queue, camera, &settings, target.size);
-        let mut encoder = gpu
-            .device
-            .create_command_encoder(&wgpu::CommandEncoderDescriptor::default());
-        progressive.record(
-            &mut encoder,
-            &renderer,
-            &settings,
-            &plan,
-            &target.colour_view,
-            &target.depth_view,
-        );
-        let _ = read_back(
-            &gpu.device,
-            &gpu.queue,
-            encoder,
-            &target.colour,
-            target.size,
-        )?;
+        let (colour, depth) = (&target.colour_view, &target.depth_view);
+        timed(&mut |encoder| {
+            progressive.record(encoder, &renderer, &settings, &plan, colour, depth);
+        })?;
         let ms = t.elapsed().as_secs_f64() * 1e3;
         let drawn = plan.range.end - plan.range.start;
         lod.observe(drawn, ms as f32);

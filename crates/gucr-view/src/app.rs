@@ -26,8 +26,6 @@ pub enum SortKey {
     Index,
     /// Frame name.
     Name,
-    /// A method's failures first.
-    Status(usize),
     /// A method's position error.
     PositionError(usize),
     /// A method's rotation error.
@@ -44,7 +42,6 @@ impl SortKey {
             |m: usize, f: &dyn Fn(&QueryView) -> f64| scene.entry(row, m).map_or(f64::INFINITY, f);
         match self {
             Self::Index | Self::Name => row as f64,
-            Self::Status(m) => of(m, &|q| f64::from(u8::from(q.ok))),
             Self::PositionError(m) => of(m, &|q| {
                 q.position_error_m.filter(|_| q.ok).unwrap_or(f64::INFINITY)
             }),
@@ -238,7 +235,9 @@ impl CallbackTrait for SceneCallback {
             gpu.renderer
                 .prepare(queue, &self.camera, &settings, target.size);
             target.record(encoder, &gpu.renderer, &settings);
-            gpu.last_points = drawn;
+            // A still frame is followed by idle time until the next input,
+            // which the next frame's duration would include: no sample.
+            gpu.last_points = if self.moving { drawn } else { 0 };
             gpu.complete = true;
             return Vec::new();
         }
@@ -259,7 +258,13 @@ impl CallbackTrait for SceneCallback {
                 &target.colour_view,
                 &target.depth_view,
             );
-            gpu.last_points = plan.range.end - plan.range.start;
+            // The frame that completes the cloud is the last one repainted
+            // at once; the next follows idle time, so it gives no sample.
+            gpu.last_points = if plan.complete() {
+                0
+            } else {
+                plan.range.end - plan.range.start
+            };
             gpu.complete = plan.complete();
         }
         Vec::new()
