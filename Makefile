@@ -16,14 +16,14 @@ export PATH := $(HOME)/.cargo/bin:$(PATH)
 export XDG_RUNTIME_DIR ?= /tmp/gucr-runtime-$(shell id -u)
 _xdg := $(shell mkdir -p -m 700 $(XDG_RUNTIME_DIR))
 
-.PHONY: fuzz soak all setup build demo demo-pose test test-rust test-python test-sfm test-web py-wheel wheel lint check-deps check-docs bench bench-pnp bench-pnp-quick bench-pipeline bench-mapping help train-default map
+.PHONY: fuzz soak all setup setup-web build demo demo-pose test test-rust test-rust-linted test-python test-sfm test-web test-web-quick py-wheel wheel fmt-check lint check-deps check-docs bench bench-pnp bench-pnp-quick bench-pipeline bench-mapping help train-default map
 
 all: build
 
 help:
 	@echo "make demo       build, make a synthetic city and its map, localise its queries, print the metrics"
 	@echo "make demo-pose  the pose engine alone on generated problems"
-	@echo "make test       every test: fmt, clippy, layering, cargo tests, pytest"
+	@echo "make test       every test: fmt, clippy, layering, cargo tests, pytest, the web viewer in headless Chromium"
 	@echo "make test-sfm   gucr sfm (COLMAP via pycolmap) on a synthetic city's panoramas against the true camera centres (minutes)"
 	@echo "make test-web   the web viewer (wasm32) served by gucr view --serve with a tiny city's trail, ground truth and panoramas, checked in headless Chromium"
 	@echo "make fuzz [FUZZ_SECONDS=3600]  mutation fuzzing of every reader (gmap, dataset, COLMAP, OpenSfM, label PNG, npy, PLY, ONNX scan, poses.jsonl, palette, HTTP), FUZZ_SECONDS each"
@@ -124,9 +124,11 @@ train-default: demo
 bench-mapping: build py-wheel
 	@$(PY) bench/mapping.py $(BENCH_MAPPING_ARGS)
 
-lint:
+fmt-check:
 	@echo "[test] cargo fmt --check"
 	@$(CARGO) fmt --all -- --check
+
+lint: fmt-check
 	@echo "[test] cargo clippy -D warnings"
 	@$(CARGO) clippy --workspace --all-targets -- -D warnings
 
@@ -137,12 +139,28 @@ check-deps:
 # subcommand named in the Markdown files exists.
 check-docs:
 	@echo "[test] check-docs (paths and gucr subcommands named in the Markdown files)"
-	@$(CARGO) build -q -p gucr-cli
+	@[ -n "$(TESTED_GUCR)" ] || $(CARGO) build -q -p gucr-cli
 	@python3 scripts/check-docs.py --gucr target/debug/gucr
 
 test-rust:
 	@echo "[test] cargo test --workspace"
 	@$(CARGO) test --workspace
+
+# `make test` lints while it builds: clippy-driver compiles the workspace's
+# own crates for the tests (RUSTC_WORKSPACE_WRAPPER and CLIPPY_ARGS, what
+# `cargo clippy` itself sets), so every dependency is compiled once. `make
+# lint` and then `make test-rust` type-check the dependencies and then build
+# them: 441 of the 1,240 CPU-seconds of a clean `cargo clippy` were checks
+# that the build repeats. The benches are linted (and compiled) by the second
+# command; the lints are the same as `make lint`'s.
+CLIPPY_DRIVER := $(shell rustup which clippy-driver 2>/dev/null || command -v clippy-driver 2>/dev/null)
+CLIPPY_BUILD = RUSTC_WORKSPACE_WRAPPER="$(CLIPPY_DRIVER)" CLIPPY_ARGS=-D__CLIPPY_HACKERY__warnings__CLIPPY_HACKERY__
+test-rust-linted:
+	@[ -n "$(CLIPPY_DRIVER)" ] || { echo "error: no clippy-driver: rustup component add clippy (scripts/setup.sh does)" >&2; exit 1; }
+	@echo "[test] cargo test --workspace, compiled by clippy-driver (-D warnings)"
+	@$(CLIPPY_BUILD) $(CARGO) test --workspace
+	@echo "[test] cargo test --workspace --benches --no-run, compiled by clippy-driver (-D warnings)"
+	@$(CLIPPY_BUILD) $(CARGO) test -q --workspace --benches --no-run
 
 # The Python bindings (crates/gucr-py): `maturin build` makes the wheel a
 # user installs (abi3: one file for CPython 3.9+), and .venv gets that same
@@ -197,13 +215,30 @@ fuzz: setup
 soak: build
 	@python3 scripts/soak.py --gucr $(GUCR) --map $(DEFAULT_MAP)
 
-test: setup lint check-deps test-rust check-docs test-python
+# The cargo tests' gucr (target/debug/gucr) serves check-docs, pytest and
+# the web check: none builds its own.
+test: TESTED_GUCR = target/debug/gucr
+test: setup fmt-check check-deps test-rust-linted check-docs test-python test-web-quick
 	@echo "[test] all passed"
 
-# The web viewer in headless Chromium (not in `make test`: needs chromium and
-# a release wasm build): build, serve a tiny city, check the screenshot.
-test-web:
+# The web viewer in headless Chromium: build it (release, as shipped), serve
+# a tiny city, check the page's state and its screenshot.
+test-web: setup-web
 	@crates/gucr-view/web/test-web.sh
+
+# The same check as `make test` runs it: the wasm in the quick `web-test`
+# profile and the gucr the cargo tests built. The slower app needs more of
+# Chromium's virtual time before the selected panorama shows (30 s was too
+# little, 60 s enough, in 5 s of real time).
+test-web-quick: setup-web
+	@[ -n "$(TESTED_GUCR)" ] || $(CARGO) build -q -p gucr-cli
+	@WEB_PROFILE=web-test VIRTUAL_TIME_MS=90000 GUCR_BIN=target/debug/gucr \
+	  crates/gucr-view/web/test-web.sh
+
+# Headless Chromium, the wasm32 target and wasm-bindgen (scripts/build-web.sh
+# installs the last two when it runs).
+setup-web:
+	@scripts/setup.sh --web --no-python
 
 bench: setup
 	@$(CARGO) bench -p gucr-core --bench pose

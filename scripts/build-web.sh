@@ -5,7 +5,8 @@
 # version of the wasm-bindgen crate in Cargo.lock; they must match).
 #
 # Usage: scripts/build-web.sh            (release, as shipped)
-#        WEB_PROFILE=dev scripts/build-web.sh   (quicker build, slower app)
+#        WEB_PROFILE=web-test scripts/build-web.sh   (what `make test` checks:
+#        about half the build time, a slower app)
 # Serve it with `gucr view --serve --map M --results O`; `make test-web`
 # builds it and checks it renders in headless Chromium.
 set -euo pipefail
@@ -19,8 +20,11 @@ if ! rustup target list --installed | grep -qx wasm32-unknown-unknown; then
   rustup target add wasm32-unknown-unknown
 fi
 if ! wasm-bindgen --version 2>/dev/null | grep -q " ${WASM_BINDGEN_VERSION}\$"; then
-  echo "[build-web] cargo install wasm-bindgen-cli --version ${WASM_BINDGEN_VERSION} (a few minutes, once)"
-  cargo install wasm-bindgen-cli --version "${WASM_BINDGEN_VERSION}"
+  # A debug build: it installs in half the time of a release one (159 s
+  # against 300 s here) and still turns the viewer's wasm into the page's
+  # module in seconds (11 s against 2 s).
+  echo "[build-web] cargo install --debug wasm-bindgen-cli --version ${WASM_BINDGEN_VERSION} (a few minutes, once)"
+  cargo install --debug wasm-bindgen-cli --version "${WASM_BINDGEN_VERSION}"
 fi
 
 TARGET_DIR=${CARGO_TARGET_DIR:-target}

@@ -25,3 +25,23 @@ if bad=$(printf '%s\n' "$cli" | grep -E '^(font-kit|yeslogic-fontconfig-sys|serv
   exit 1
 fi
 echo "check-deps: gucr-cli draws plots without system fonts"
+
+# Proc macros are compiled for the build, not run by the tests: Cargo.toml
+# names each at opt-level 0 under [profile.dev.package] (the "*" entry would
+# build them at opt-level 3, the slowest part of a clean build).
+missing=$(cargo metadata --format-version 1 --offline 2>/dev/null | python3 -c '
+import json, re, sys
+meta = json.load(sys.stdin)
+used = {n["id"] for n in meta["resolve"]["nodes"]}
+macros = sorted({p["name"] for p in meta["packages"] if p["id"] in used and p["source"]
+                 and any("proc-macro" in t["kind"] for t in p["targets"])})
+toml = open("Cargo.toml").read()
+named = set(re.findall(r"^([A-Za-z0-9_-]+) = \{ opt-level = 0 \}", toml, re.M))
+print(" ".join(m for m in macros if m not in named))
+')
+if [ -n "$missing" ]; then
+  echo "error: proc macros built at opt-level 3: add to Cargo.toml's [profile.dev.package]:" >&2
+  for m in $missing; do echo "  $m = { opt-level = 0 }" >&2; done
+  exit 1
+fi
+echo "check-deps: every proc macro is built at opt-level 0"

@@ -4,9 +4,20 @@
 # virtual environment (.venv, with onnxruntime, numpy, pytest and the
 # benchmark peers) through scripts/setup-python.sh.
 #
-# Usage: scripts/setup.sh [--no-python]
+# Usage: scripts/setup.sh [--no-python] [--web]
+#   --web   also headless Chromium and the wasm32 target, for the web
+#           viewer's check (`make test-web`, part of `make test`)
 set -euo pipefail
 cd "$(dirname "$0")/.."
+
+python=1 web=0
+for arg in "$@"; do
+  case "$arg" in
+    --no-python) python=0 ;;
+    --web) web=1 ;;
+    *) echo "scripts/setup.sh: unknown option $arg (options: --no-python, --web)" >&2; exit 2 ;;
+  esac
+done
 
 say() { printf '\033[1;34m[setup]\033[0m %s\n' "$*"; }
 
@@ -16,6 +27,9 @@ say() { printf '\033[1;34m[setup]\033[0m %s\n' "$*"; }
 # (build-essential) and the Python environment needs python3-venv.
 APT_PACKAGES=(build-essential curl ca-certificates git pkg-config python3 python3-venv
               mesa-vulkan-drivers libvulkan1)
+# The web viewer's check renders the page in headless Chromium (WebGL2 on
+# SwiftShader, which Chromium ships).
+[ "$web" = 1 ] && APT_PACKAGES+=(chromium)
 missing=()
 for pkg in "${APT_PACKAGES[@]}"; do
   dpkg -s "$pkg" >/dev/null 2>&1 || missing+=("$pkg")
@@ -50,8 +64,14 @@ if command -v rustup >/dev/null 2>&1; then
   done
 fi
 
+if [ "$web" = 1 ] && command -v rustup >/dev/null 2>&1 \
+   && ! rustup target list --installed | grep -qx wasm32-unknown-unknown; then
+  say "adding rust target wasm32-unknown-unknown (the web viewer)"
+  rustup target add wasm32-unknown-unknown
+fi
+
 # --- Python -----------------------------------------------------------------
-if [ "${1:-}" != "--no-python" ]; then
+if [ "$python" = 1 ]; then
   scripts/setup-python.sh
 fi
 say "ready"

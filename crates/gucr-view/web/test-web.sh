@@ -12,7 +12,8 @@ set -euo pipefail
 cd "$(dirname "$0")/../../.."
 HERE=crates/gucr-view/web
 TARGET_DIR=${CARGO_TARGET_DIR:-target}
-WORK="$TARGET_DIR/web-test"
+# Not target/web-test: that is the web-test profile's build folder.
+WORK="$TARGET_DIR/web-check"
 CHROMIUM=${CHROMIUM:-$(command -v chromium || command -v chromium-browser || true)}
 if [ -z "$CHROMIUM" ]; then
   echo "error: no chromium found; apt-get install -y chromium (or set CHROMIUM=path)" >&2
@@ -21,8 +22,14 @@ fi
 W=1280 H=800
 
 scripts/build-web.sh
-cargo build -p gucr-cli
-GUCR="$TARGET_DIR/debug/gucr"
+# `make test` hands over the binary its cargo tests built (GUCR_BIN), as it
+# does to pytest; alone, this builds it.
+if [ -n "${GUCR_BIN:-}" ]; then
+  GUCR=$GUCR_BIN
+else
+  cargo build -p gucr-cli
+  GUCR="$TARGET_DIR/debug/gucr"
+fi
 
 rm -rf "$WORK" && mkdir -p "$WORK"
 echo "[test-web] a tiny city, its map and oracle results in $WORK"
@@ -77,11 +84,24 @@ case "$URL" in
   *) echo "error: gucr view --serve printed no URL:" >&2; cat "$WORK/serve.log" >&2; exit 1 ;;
 esac
 
+# Chromium's virtual time runs on while the server answers, so a panorama
+# it scales on the first request (then keeps) can come after the budget:
+# ask for every panorama of scene.json once first, as a browser would
+# eventually have it.
+python3 - "$URL" <<'PY'
+import json, sys, urllib.parse, urllib.request
+base = sys.argv[1].split("?", 1)[0]
+scene = json.load(urllib.request.urlopen(urllib.parse.urljoin(base, "data/scene.json"), timeout=60))
+for ref in scene.get("panoramas", []):
+    urllib.request.urlopen(urllib.parse.urljoin(base, ref["url"]), timeout=60).read()
+print(f"[test-web] the server scaled {len(scene.get('panoramas', []))} panoramas")
+PY
+
 chrome() {
   local profile
   profile=$(mktemp -d)
   PROFILE_DIRS+=("$profile")
-  timeout 180 "$CHROMIUM" --headless --no-sandbox --disable-gpu --enable-unsafe-swiftshader --disable-quic --no-first-run \
+  timeout 300 "$CHROMIUM" --headless --no-sandbox --disable-gpu --enable-unsafe-swiftshader --disable-quic --no-first-run \
     --disable-background-networking --disable-component-update --disable-sync \
     --user-data-dir="$profile" --window-size=$W,$H --hide-scrollbars \
     --virtual-time-budget="${VIRTUAL_TIME_MS:-30000}" "$@" 2>>"$WORK/chromium.log"
@@ -89,9 +109,12 @@ chrome() {
 
 echo "[test-web] headless Chromium: the page's state"
 # Chromium's virtual time can run out before a cold start (wasm compile under
-# load) has fetched everything: try up to three times.
-for attempt in 1 2 3; do
-  chrome --dump-dom "$PAGE" >"$WORK/dom.html"
+# load, the panorama's fetch and decode) has finished: with the quick
+# profile's slower app about one load in three, so try up to five times.
+for attempt in 1 2 3 4 5; do
+  started=$SECONDS
+  chrome --dump-dom "$PAGE" >"$WORK/dom.html" || echo "[test-web] chromium exit $?"
+  echo "[test-web] attempt $attempt took $((SECONDS - started)) s"
   STATE=$(grep -o '<body data-state="[a-z]*"' "$WORK/dom.html" | sed 's/<body //' || true)
   PANORAMA=$(grep -o '<body [^>]*data-panorama="[a-z]*"' "$WORK/dom.html" | grep -o 'data-panorama="[a-z]*"' || true)
   [ "$STATE" = 'data-state="loaded"' ] && [ "$PANORAMA" = 'data-panorama="shown"' ] && break
