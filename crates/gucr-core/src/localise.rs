@@ -8,7 +8,8 @@
 //! A pose is then judged against chance: RANSAC runs again on the same
 //! correspondences with their points shuffled (a seeded permutation of at
 //! most [`CHANCE_SAMPLE`] of them), which keeps every statistic of the
-//! predictions but their pairing with the bearings. A pose whose inliers are
+//! predictions but their pairing with the bearings, for as many iterations
+//! as the search that found the pose (see [`chance_inliers`]). A pose whose inliers are
 //! not [`LocaliseOptions::min_consensus_over_chance`] times what the
 //! shuffled set gives is [`GeometryError::NotLocalised`]. Measured with the
 //! default map (16.5 degree threshold): blank grey and noise images come to
@@ -138,7 +139,7 @@ fn localise_checked(
     let result = estimate_absolute_pose(&rays, &points, &options.pose)?;
     let min_ratio = options.min_consensus_over_chance;
     if min_ratio > 0.0 {
-        let chance = chance_inliers(&rays, &points, &options.pose);
+        let chance = chance_inliers(&rays, &points, &options.pose, result.iterations);
         let ratio =
             result.num_inliers as f64 / chance.max(options.pose.ransac.min_inliers).max(1) as f64;
         if ratio < min_ratio {
@@ -159,11 +160,17 @@ fn localise_checked(
 
 /// The inliers RANSAC finds on `rays` paired with a seeded shuffle of
 /// `points` (at most [`CHANCE_SAMPLE`] of them, scaled to all): the
-/// consensus the same predictions reach without their pairing.
+/// consensus the same predictions reach without their pairing, in the
+/// `iterations` of the search that found the pose being judged (chance's
+/// best grows with the number of tries, so each pose is weighed against a
+/// search of its own length). A blank image's search runs to the maximum
+/// and so does its chance one; a real query's adaptive search stops after
+/// a few hundred, and its verdict no longer costs a full-length search.
 pub fn chance_inliers(
     rays: &[Vector3<f64>],
     points: &[Vector3<f64>],
     options: &AbsolutePoseOptions,
+    iterations: usize,
 ) -> usize {
     let n = rays.len().min(points.len());
     let subset = spread_subset(n, Some(CHANCE_SAMPLE));
@@ -176,6 +183,10 @@ pub fn chance_inliers(
     let points: Vec<_> = shuffled.iter().map(|&k| points[k]).collect();
     let mut quick = options.clone();
     quick.refine.enabled = false;
+    let length = iterations.clamp(1, options.ransac.max_iterations.max(1));
+    quick.ransac.adaptive = false;
+    quick.ransac.max_iterations = length;
+    quick.ransac.min_iterations = length;
     estimate_absolute_pose(&rays, &points, &quick)
         .map_or(0, |r| r.num_inliers * n / subset.len().max(1))
 }

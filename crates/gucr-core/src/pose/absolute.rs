@@ -4,6 +4,7 @@
 use std::sync::atomic::{AtomicUsize, Ordering};
 
 use nalgebra::{Matrix3, Matrix3x6, SymmetricEigen, Vector3};
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use super::epnp::{EPNP_MIN_POINTS, epnp};
@@ -113,22 +114,79 @@ const LANES: usize = 8;
 const CHUNK: usize = 16;
 const _: () = assert!(CHUNK.is_multiple_of(LANES) && PREFIX_LEN.is_multiple_of(CHUNK));
 
-/// MSAC score of `model` with the early exits of [`ScoreBound`].
+/// Data per block of the passes over all data without early exits (a full
+/// score, the inliers of a model). Above [`PARALLEL_SCAN_MIN`] data the
+/// blocks run on rayon; a full score is always summed block by block in
+/// order, so it is the same on any number of threads. These passes run
+/// between RANSAC's parallel waves (local optimisation, the final fit), and
+/// serial they were a quarter of a 20,000-datum run's time on one thread.
+const SCAN_BLOCK: usize = 2048;
+const PARALLEL_SCAN_MIN: usize = 2 * SCAN_BLOCK;
+const _: () = assert!(SCAN_BLOCK.is_multiple_of(CHUNK));
+
+/// A model's rotation and translation as plain arrays, for the scoring loop.
+fn model_arrays(model: &Pose) -> ([[f64; 3]; 3], [f64; 3]) {
+    let r = model.rotation.matrix();
+    (
+        [
+            [r[(0, 0)], r[(0, 1)], r[(0, 2)]],
+            [r[(1, 0)], r[(1, 1)], r[(1, 2)]],
+            [r[(2, 0)], r[(2, 1)], r[(2, 2)]],
+        ],
+        [
+            model.translation.x,
+            model.translation.y,
+            model.translation.z,
+        ],
+    )
+}
+
+/// MSAC score of `model` with the early exits of [`ScoreBound`]; without
+/// any (a full score) on many data, in blocks (see [`SCAN_BLOCK`]).
 #[inline]
 fn score_lanes(e: &AbsolutePoseEstimator, model: &Pose, bound: &ScoreBound) -> Option<Score> {
-    let r = model.rotation.matrix();
-    let rot = [
-        [r[(0, 0)], r[(0, 1)], r[(0, 2)]],
-        [r[(1, 0)], r[(1, 1)], r[(1, 2)]],
-        [r[(2, 0)], r[(2, 1)], r[(2, 2)]],
-    ];
-    let t = [
-        model.translation.x,
-        model.translation.y,
-        model.translation.z,
-    ];
-    let thr = e.threshold_sin2;
+    let (rot, t) = model_arrays(model);
     let n = e.order.len();
+    let unbounded = bound.max_cost == f64::INFINITY && bound.prefix_min_inliers == 0;
+    if !unbounded || n < PARALLEL_SCAN_MIN {
+        return score_range(e, &rot, &t, 0..n, bound);
+    }
+    let block = |k: usize| {
+        let range = k * SCAN_BLOCK..((k + 1) * SCAN_BLOCK).min(n);
+        score_range(e, &rot, &t, range, &ScoreBound::NONE)
+    };
+    let blocks: Vec<Option<Score>> = if e.parallel {
+        (0..n.div_ceil(SCAN_BLOCK))
+            .into_par_iter()
+            .map(block)
+            .collect()
+    } else {
+        (0..n.div_ceil(SCAN_BLOCK)).map(block).collect()
+    };
+    let mut total = Score {
+        inliers: 0,
+        cost: 0.0,
+    };
+    for part in blocks {
+        let part = part?;
+        total.inliers += part.inliers;
+        total.cost += part.cost;
+    }
+    Some(total)
+}
+
+/// The scoring loop over the stored data `range` (the prefix test applies
+/// to a range that starts at 0).
+#[inline]
+fn score_range(
+    e: &AbsolutePoseEstimator,
+    rot: &[[f64; 3]; 3],
+    t: &[f64; 3],
+    range: std::ops::Range<usize>,
+    bound: &ScoreBound,
+) -> Option<Score> {
+    let thr = e.threshold_sin2;
+    let (first, n) = (range.start, range.end);
     let data = [
         &e.points.x[..n],
         &e.points.y[..n],
@@ -139,7 +197,7 @@ fn score_lanes(e: &AbsolutePoseEstimator, model: &Pose, bound: &ScoreBound) -> O
     ];
     let mut inliers = 0usize;
     let mut cost = 0.0f64;
-    let mut start = 0;
+    let mut start = first;
     while start + CHUNK <= n {
         let mut lane_cost = [0.0f64; LANES];
         let mut lane_inliers = [0u64; LANES];
@@ -148,7 +206,7 @@ fn score_lanes(e: &AbsolutePoseEstimator, model: &Pose, bound: &ScoreBound) -> O
             let [px, py, pz, bx, by, bz] = data.map(|d| &d[at..at + LANES]);
             for k in 0..LANES {
                 let (c, inlier) =
-                    residual(&rot, &t, thr, [px[k], py[k], pz[k]], [bx[k], by[k], bz[k]]);
+                    residual(rot, t, thr, [px[k], py[k], pz[k]], [bx[k], by[k], bz[k]]);
                 lane_cost[k] += c;
                 lane_inliers[k] += u64::from(inlier);
             }
@@ -159,7 +217,7 @@ fn score_lanes(e: &AbsolutePoseEstimator, model: &Pose, bound: &ScoreBound) -> O
         if cost > bound.max_cost {
             return None;
         }
-        if start == PREFIX_LEN && inliers < bound.prefix_min_inliers {
+        if first == 0 && start == PREFIX_LEN && inliers < bound.prefix_min_inliers {
             return None;
         }
     }
@@ -167,8 +225,8 @@ fn score_lanes(e: &AbsolutePoseEstimator, model: &Pose, bound: &ScoreBound) -> O
     let mut lane_cost = [0.0f64; LANES];
     for i in start..n {
         let (c, inlier) = residual(
-            &rot,
-            &t,
+            rot,
+            t,
             thr,
             [data[0][i], data[1][i], data[2][i]],
             [data[3][i], data[4][i], data[5][i]],
@@ -230,6 +288,8 @@ pub struct AbsolutePoseEstimator {
     threshold_sin2: f64,
     solver: MinimalSolver,
     refine: RefineOptions,
+    /// Full passes over the data on rayon ([`RansacOptions::parallel`]).
+    parallel: bool,
     /// The most inliers local optimisation has fitted EPnP on so far: EPnP
     /// runs again only when a new best model's support has grown past it (RANSAC
     /// calls local optimisation in a fixed order, so this stays
@@ -265,18 +325,44 @@ impl AbsolutePoseEstimator {
                 max_iterations: 5,
                 ..options.refine.clone()
             },
+            parallel: options.ransac.parallel,
             epnp_support: AtomicUsize::new(0),
         }
     }
 
     /// Indices (in stored order) of the inliers of a model.
     fn inlier_indices(&self, model: &Pose) -> Vec<usize> {
-        (0..self.order.len())
-            .filter(|&i| {
-                self.sin2_error(model, i)
-                    .is_some_and(|s| s < self.threshold_sin2)
-            })
+        self.inlier_scan(model)
+            .into_iter()
+            .flat_map(|(idx, _)| idx)
             .collect()
+    }
+
+    /// The inliers of a model (indices in stored order) and the sum of
+    /// their angular errors (radians), per [`SCAN_BLOCK`] in order.
+    fn inlier_scan(&self, model: &Pose) -> Vec<(Vec<usize>, f64)> {
+        let n = self.order.len();
+        let block = |k: usize| {
+            let mut idx = Vec::new();
+            let mut error = 0.0;
+            for i in k * SCAN_BLOCK..((k + 1) * SCAN_BLOCK).min(n) {
+                if let Some(s2) = self.sin2_error(model, i)
+                    && s2 < self.threshold_sin2
+                {
+                    idx.push(i);
+                    error += s2.sqrt().asin();
+                }
+            }
+            (idx, error)
+        };
+        if self.parallel && n >= PARALLEL_SCAN_MIN {
+            (0..n.div_ceil(SCAN_BLOCK))
+                .into_par_iter()
+                .map(block)
+                .collect()
+        } else {
+            (0..n.div_ceil(SCAN_BLOCK)).map(block).collect()
+        }
     }
 
     /// `sin²` of the angular error of datum `i`, `None` when behind its bearing.
@@ -579,15 +665,14 @@ pub fn estimate_absolute_pose(
     // Inlier mask in input order, and the mean inlier error.
     let mut inliers = vec![false; n];
     let mut error_sum = 0.0;
-    for k in 0..n {
-        if let Some(s2) = estimator.sin2_error(&model, k)
-            && s2 < estimator.threshold_sin2
-        {
+    let mut num_inliers = 0;
+    for (idx, error) in estimator.inlier_scan(&model) {
+        num_inliers += idx.len();
+        for k in idx {
             inliers[estimator.order[k]] = true;
-            error_sum += s2.sqrt().asin();
         }
+        error_sum += error;
     }
-    let num_inliers = inliers.iter().filter(|&&b| b).count();
     let (hessian, wsq, m) = hessian_and_residuals.unwrap_or_else(|| {
         let idx = estimator.inlier_indices(&model);
         let (b, x) = estimator.gather(&idx);
@@ -672,7 +757,9 @@ mod tests {
     /// costs up to rounding, and its inlier count exactly.
     #[test]
     fn scoring_matches_the_definition() {
-        for n in [0usize, 5, 16, 63, 64, 65, 1000, 2003] {
+        // Up to 2003 data the loop runs once; from 4096 (PARALLEL_SCAN_MIN)
+        // a full score is summed per SCAN_BLOCK, on rayon or not.
+        for n in [0usize, 5, 16, 63, 64, 65, 1000, 2003, 4096, 4111, 20_000] {
             let problem = generate(
                 &ProblemSpec {
                     n,
@@ -683,6 +770,10 @@ mod tests {
             );
             let options = AbsolutePoseOptions::default();
             let e = AbsolutePoseEstimator::new(&problem.bearings, &problem.points, &options);
+            let mut serial_options = options.clone();
+            serial_options.ransac.parallel = false;
+            let serial =
+                AbsolutePoseEstimator::new(&problem.bearings, &problem.points, &serial_options);
             let mut rng = Rng::new(3);
             for k in 0..20 {
                 // The truth (shifted into the centred frame), then perturbed poses.
@@ -708,6 +799,16 @@ mod tests {
                     }
                 }
                 assert_eq!(portable.inliers, inliers, "n = {n}, pose {k}");
+                // Bit for bit the same without rayon, and the inlier scan agrees.
+                assert_eq!(
+                    score_lanes(&serial, &model, &ScoreBound::NONE),
+                    Some(portable),
+                    "n = {n}, pose {k}"
+                );
+                let idx = e.inlier_indices(&model);
+                assert_eq!(idx.len(), inliers, "n = {n}, pose {k}");
+                assert!(idx.windows(2).all(|w| w[0] < w[1]), "stored order");
+                assert_eq!(idx, serial.inlier_indices(&model));
                 assert!(
                     (portable.cost - cost).abs() <= 1e-12 * (1.0 + cost),
                     "n = {n}, pose {k}"

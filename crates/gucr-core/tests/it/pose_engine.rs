@@ -531,29 +531,40 @@ fn paper_mode_recovers_the_pose_with_an_epnp_refit_on_all_inliers() {
 
 #[test]
 fn results_are_deterministic_for_a_seed() {
-    let spec = ProblemSpec {
-        n: 500,
-        outlier_ratio: 0.6,
-        noise_deg: 0.05,
-        ..ProblemSpec::default()
-    };
-    let problem = generate(&spec, 42);
-    let run = |parallel| {
-        let opts = AbsolutePoseOptions {
-            ransac: RansacOptions {
-                seed: 9,
-                parallel,
-                ..RansacOptions::default()
-            },
-            ..AbsolutePoseOptions::default()
+    // 20,000 data take the blocked passes (full scores, inlier scans) that
+    // run on rayon between the waves.
+    for n in [500, 20_000] {
+        let spec = ProblemSpec {
+            n,
+            outlier_ratio: 0.6,
+            noise_deg: 0.05,
+            ..ProblemSpec::default()
         };
-        estimate_absolute_pose(&problem.bearings, &problem.points, &opts).unwrap()
-    };
-    let a = run(true);
-    let b = run(true);
-    let c = run(false);
-    assert_eq!(a, b);
-    assert_eq!(a, c, "the thread count must not change the result");
+        let problem = generate(&spec, 42);
+        let run = |parallel| {
+            let opts = AbsolutePoseOptions {
+                ransac: RansacOptions {
+                    seed: 9,
+                    parallel,
+                    ..RansacOptions::default()
+                },
+                ..AbsolutePoseOptions::default()
+            };
+            estimate_absolute_pose(&problem.bearings, &problem.points, &opts).unwrap()
+        };
+        let a = run(true);
+        let b = run(true);
+        let c = run(false);
+        assert_eq!(a, b);
+        assert_eq!(a, c, "n = {n}: the thread count must not change the result");
+        for threads in [1, 3] {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
+            assert_eq!(a, pool.install(|| run(true)), "n = {n}, {threads} threads");
+        }
+    }
 }
 
 #[test]
