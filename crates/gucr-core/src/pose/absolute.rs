@@ -124,6 +124,22 @@ const SCAN_BLOCK: usize = 2048;
 const PARALLEL_SCAN_MIN: usize = 2 * SCAN_BLOCK;
 const _: () = assert!(SCAN_BLOCK.is_multiple_of(CHUNK));
 
+/// `block(k)` for every [`SCAN_BLOCK`] `k` of `n` data, in order; on rayon
+/// when `parallel` and it has more than one thread (the blocks and their
+/// order are the same either way).
+fn per_block<T: Send>(
+    parallel: bool,
+    n: usize,
+    block: impl Fn(usize) -> T + Sync + Send,
+) -> Vec<T> {
+    let blocks = 0..n.div_ceil(SCAN_BLOCK);
+    if parallel && rayon::current_num_threads() > 1 {
+        blocks.into_par_iter().map(block).collect()
+    } else {
+        blocks.map(block).collect()
+    }
+}
+
 /// A model's rotation and translation as plain arrays, for the scoring loop.
 fn model_arrays(model: &Pose) -> ([[f64; 3]; 3], [f64; 3]) {
     let r = model.rotation.matrix();
@@ -155,14 +171,7 @@ fn score_lanes(e: &AbsolutePoseEstimator, model: &Pose, bound: &ScoreBound) -> O
         let range = k * SCAN_BLOCK..((k + 1) * SCAN_BLOCK).min(n);
         score_range(e, &rot, &t, range, &ScoreBound::NONE)
     };
-    let blocks: Vec<Option<Score>> = if e.parallel {
-        (0..n.div_ceil(SCAN_BLOCK))
-            .into_par_iter()
-            .map(block)
-            .collect()
-    } else {
-        (0..n.div_ceil(SCAN_BLOCK)).map(block).collect()
-    };
+    let blocks = per_block(e.parallel, n, block);
     let mut total = Score {
         inliers: 0,
         cost: 0.0,
@@ -332,15 +341,15 @@ impl AbsolutePoseEstimator {
 
     /// Indices (in stored order) of the inliers of a model.
     fn inlier_indices(&self, model: &Pose) -> Vec<usize> {
-        self.inlier_scan(model)
+        self.inlier_scan(model, false)
             .into_iter()
             .flat_map(|(idx, _)| idx)
             .collect()
     }
 
-    /// The inliers of a model (indices in stored order) and the sum of
-    /// their angular errors (radians), per [`SCAN_BLOCK`] in order.
-    fn inlier_scan(&self, model: &Pose) -> Vec<(Vec<usize>, f64)> {
+    /// The inliers of a model (indices in stored order) and, `with_error`,
+    /// the sum of their angular errors (radians), per [`SCAN_BLOCK`] in order.
+    fn inlier_scan(&self, model: &Pose, with_error: bool) -> Vec<(Vec<usize>, f64)> {
         let n = self.order.len();
         let block = |k: usize| {
             let mut idx = Vec::new();
@@ -350,19 +359,14 @@ impl AbsolutePoseEstimator {
                     && s2 < self.threshold_sin2
                 {
                     idx.push(i);
-                    error += s2.sqrt().asin();
+                    if with_error {
+                        error += s2.sqrt().asin();
+                    }
                 }
             }
             (idx, error)
         };
-        if self.parallel && n >= PARALLEL_SCAN_MIN {
-            (0..n.div_ceil(SCAN_BLOCK))
-                .into_par_iter()
-                .map(block)
-                .collect()
-        } else {
-            (0..n.div_ceil(SCAN_BLOCK)).map(block).collect()
-        }
+        per_block(self.parallel && n >= PARALLEL_SCAN_MIN, n, block)
     }
 
     /// `sin²` of the angular error of datum `i`, `None` when behind its bearing.
@@ -666,7 +670,7 @@ pub fn estimate_absolute_pose(
     let mut inliers = vec![false; n];
     let mut error_sum = 0.0;
     let mut num_inliers = 0;
-    for (idx, error) in estimator.inlier_scan(&model) {
+    for (idx, error) in estimator.inlier_scan(&model, true) {
         num_inliers += idx.len();
         for k in idx {
             inliers[estimator.order[k]] = true;
