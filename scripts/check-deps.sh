@@ -29,7 +29,8 @@ echo "check-deps: gucr-cli draws plots without system fonts"
 # Proc macros are compiled for the build, not run by the tests: Cargo.toml
 # names each at opt-level 0 under [profile.dev.package] (the "*" entry would
 # build them at opt-level 3, the slowest part of a clean build).
-missing=$(cargo metadata --format-version 1 --offline 2>/dev/null | python3 -c '
+meta=$(cargo metadata --format-version 1 --offline 2>/dev/null || cargo metadata --format-version 1)
+missing=$(printf '%s' "$meta" | python3 -c '
 import json, re, sys
 meta = json.load(sys.stdin)
 used = {n["id"] for n in meta["resolve"]["nodes"]}
