@@ -90,12 +90,20 @@ struct Soa {
 }
 
 impl Soa {
+    /// `v` in `order`, in one pass (one random read per datum, not three).
     fn gather(v: &[Vector3<f64>], order: &[usize]) -> Self {
-        Self {
-            x: order.iter().map(|&i| v[i].x).collect(),
-            y: order.iter().map(|&i| v[i].y).collect(),
-            z: order.iter().map(|&i| v[i].z).collect(),
+        let mut soa = Self {
+            x: Vec::with_capacity(order.len()),
+            y: Vec::with_capacity(order.len()),
+            z: Vec::with_capacity(order.len()),
+        };
+        for &i in order {
+            let p = v[i];
+            soa.x.push(p.x);
+            soa.y.push(p.y);
+            soa.z.push(p.z);
         }
+        soa
     }
 
     fn get(&self, i: usize) -> Vector3<f64> {
@@ -184,10 +192,74 @@ fn score_lanes(e: &AbsolutePoseEstimator, model: &Pose, bound: &ScoreBound) -> O
     Some(total)
 }
 
-/// The scoring loop over the stored data `range` (the prefix test applies
-/// to a range that starts at 0).
-#[inline]
-fn score_range(
+/// `fn $name(args) -> R` that runs `$body` compiled for AVX2 where the CPU
+/// has it (checked by std once, then cached), else the portable build.
+///
+/// The portable build targets baseline x86-64 (SSE2: two `f64` per vector
+/// op); AVX2 doubles that. Both copies compute the same IEEE operations in
+/// the same order (no FMA: Rust never contracts `a * b + c`), so scores,
+/// and with them poses, are bit-for-bit the same on either path. `$body`
+/// must be `#[inline(always)]` so that each copy compiles it for its own
+/// features, and must not call closures in its loops (a closure does not
+/// inherit the features, and its loop stays scalar).
+macro_rules! avx2_or_portable {
+    ($(#[$meta:meta])* fn $name:ident / $avx2:ident = $body:ident
+        ($($arg:ident: $ty:ty),* $(,)?) -> $ret:ty) => {
+        $(#[$meta])*
+        #[inline]
+        fn $name($($arg: $ty),*) -> $ret {
+            #[cfg(target_arch = "x86_64")]
+            if std::arch::is_x86_feature_detected!("avx2") {
+                // SAFETY: the CPU has AVX2 (checked just above).
+                #[allow(
+                    unsafe_code,
+                    reason = "calling a target_feature function after detecting the feature"
+                )]
+                return unsafe { $avx2($($arg),*) };
+            }
+            $body($($arg),*)
+        }
+
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = "avx2")]
+        fn $avx2($($arg: $ty),*) -> $ret {
+            $body($($arg),*)
+        }
+    };
+}
+
+avx2_or_portable! {
+    /// The scoring loop over the stored data `range` (the prefix test
+    /// applies to a range that starts at 0).
+    fn score_range / score_range_avx2 = score_range_body(
+        e: &AbsolutePoseEstimator,
+        rot: &[[f64; 3]; 3],
+        t: &[f64; 3],
+        range: std::ops::Range<usize>,
+        bound: &ScoreBound,
+    ) -> Option<Score>
+}
+
+avx2_or_portable! {
+    /// The inliers among the stored data `range` (stored indices, in order)
+    /// and, `with_error`, the sum of their angular errors (radians).
+    fn scan_range / scan_range_avx2 = scan_range_body(
+        e: &AbsolutePoseEstimator,
+        rot: &[[f64; 3]; 3],
+        t: &[f64; 3],
+        range: std::ops::Range<usize>,
+        with_error: bool,
+    ) -> (Vec<usize>, f64)
+}
+
+/// The loop of [`score_range`]; always inlined, so that each caller
+/// compiles it for its own target features.
+#[allow(
+    clippy::inline_always,
+    reason = "must inline into score_range_avx2 to be compiled for AVX2"
+)]
+#[inline(always)]
+fn score_range_body(
     e: &AbsolutePoseEstimator,
     rot: &[[f64; 3]; 3],
     t: &[f64; 3],
@@ -212,7 +284,20 @@ fn score_range(
         let mut lane_inliers = [0u64; LANES];
         for group in 0..CHUNK / LANES {
             let at = start + group * LANES;
-            let [px, py, pz, bx, by, bz] = data.map(|d| &d[at..at + LANES]);
+            // Six slices, not `data.map(..)`: a closure would not inherit
+            // score_range_avx2's target features, and the loop would stay
+            // scalar there.
+            let lanes = at..at + LANES;
+            let (px, py, pz) = (
+                &data[0][lanes.clone()],
+                &data[1][lanes.clone()],
+                &data[2][lanes.clone()],
+            );
+            let (bx, by, bz) = (
+                &data[3][lanes.clone()],
+                &data[4][lanes.clone()],
+                &data[5][lanes],
+            );
             for k in 0..LANES {
                 let (c, inlier) =
                     residual(rot, t, thr, [px[k], py[k], pz[k]], [bx[k], by[k], bz[k]]);
@@ -250,6 +335,58 @@ fn score_range(
         return None;
     }
     Some(Score { inliers, cost })
+}
+
+/// The loop of [`scan_range`]: residuals a chunk at a time (branch-free, as
+/// in [`score_range_body`], so the inliers are exactly those it counts),
+/// then the chunk's inliers collected.
+#[allow(
+    clippy::inline_always,
+    reason = "must inline into scan_range_avx2 to be compiled for AVX2"
+)]
+#[inline(always)]
+fn scan_range_body(
+    e: &AbsolutePoseEstimator,
+    rot: &[[f64; 3]; 3],
+    t: &[f64; 3],
+    range: std::ops::Range<usize>,
+    with_error: bool,
+) -> (Vec<usize>, f64) {
+    let thr = e.threshold_sin2;
+    let n = range.end;
+    let (px, py, pz) = (&e.points.x[..n], &e.points.y[..n], &e.points.z[..n]);
+    let (bx, by, bz) = (&e.bearings.x[..n], &e.bearings.y[..n], &e.bearings.z[..n]);
+    let mut idx = Vec::new();
+    let mut error = 0.0;
+    let mut start = range.start;
+    while start < n {
+        let len = CHUNK.min(n - start);
+        let mut sin2 = [0.0f64; CHUNK];
+        let mut inlier = [false; CHUNK];
+        if len == CHUNK {
+            for k in 0..CHUNK {
+                let i = start + k;
+                (sin2[k], inlier[k]) =
+                    residual(rot, t, thr, [px[i], py[i], pz[i]], [bx[i], by[i], bz[i]]);
+            }
+        } else {
+            for k in 0..len {
+                let i = start + k;
+                (sin2[k], inlier[k]) =
+                    residual(rot, t, thr, [px[i], py[i], pz[i]], [bx[i], by[i], bz[i]]);
+            }
+        }
+        for k in 0..len {
+            if inlier[k] {
+                idx.push(start + k);
+                if with_error {
+                    error += sin2[k].sqrt().asin();
+                }
+            }
+        }
+        start += len;
+    }
+    (idx, error)
 }
 
 /// One datum's MSAC cost (`sin²` of the angle between the bearing and the
@@ -321,11 +458,29 @@ impl AbsolutePoseEstimator {
             order.swap(i, rng.below(i + 1));
         }
         let centroid = points.iter().sum::<Vector3<f64>>() / n as f64;
-        let centred: Vec<Vector3<f64>> = points.iter().map(|p| p - centroid).collect();
+        let gather_points = || {
+            let mut soa = Soa::gather(points, &order);
+            for (v, c) in [
+                (&mut soa.x, centroid.x),
+                (&mut soa.y, centroid.y),
+                (&mut soa.z, centroid.z),
+            ] {
+                for x in v.iter_mut() {
+                    *x -= c;
+                }
+            }
+            soa
+        };
+        let gather_bearings = || Soa::gather(bearings, &order);
+        let (bearings, points) = if options.ransac.parallel && n >= PARALLEL_SCAN_MIN {
+            rayon::join(gather_bearings, gather_points)
+        } else {
+            (gather_bearings(), gather_points())
+        };
         let sin = options.ransac.threshold_deg.to_radians().sin();
         Self {
-            bearings: Soa::gather(bearings, &order),
-            points: Soa::gather(&centred, &order),
+            bearings,
+            points,
             order,
             centroid,
             threshold_sin2: sin * sin,
@@ -351,26 +506,17 @@ impl AbsolutePoseEstimator {
     /// the sum of their angular errors (radians), per [`SCAN_BLOCK`] in order.
     fn inlier_scan(&self, model: &Pose, with_error: bool) -> Vec<(Vec<usize>, f64)> {
         let n = self.order.len();
+        let (rot, t) = model_arrays(model);
         let block = |k: usize| {
-            let mut idx = Vec::new();
-            let mut error = 0.0;
-            for i in k * SCAN_BLOCK..((k + 1) * SCAN_BLOCK).min(n) {
-                if let Some(s2) = self.sin2_error(model, i)
-                    && s2 < self.threshold_sin2
-                {
-                    idx.push(i);
-                    if with_error {
-                        error += s2.sqrt().asin();
-                    }
-                }
-            }
-            (idx, error)
+            let range = k * SCAN_BLOCK..((k + 1) * SCAN_BLOCK).min(n);
+            scan_range(self, &rot, &t, range, with_error)
         };
         per_block(self.parallel && n >= PARALLEL_SCAN_MIN, n, block)
     }
 
-    /// `sin²` of the angular error of datum `i`, `None` when behind its bearing.
-    #[inline]
+    /// `sin²` of the angular error of datum `i`, `None` when behind its
+    /// bearing: the definition that the tests check the scoring loops by.
+    #[cfg(test)]
     fn sin2_error(&self, model: &Pose, i: usize) -> Option<f64> {
         let q = model.transform_point(&self.points.get(i));
         let b = self.bearings.get(i);
@@ -792,6 +938,26 @@ mod tests {
                         .compose(&model);
                 }
                 let portable = score_lanes(&e, &model, &ScoreBound::NONE).expect("no bound");
+                // The dispatched loops (AVX2 where the CPU has it) against
+                // the portable build, bit for bit.
+                let (rot, t) = model_arrays(&model);
+                for range in [0..n, n / 3..n] {
+                    let none = &ScoreBound::NONE;
+                    assert_eq!(
+                        score_range(&e, &rot, &t, range.clone(), none),
+                        score_range_body(&e, &rot, &t, range.clone(), none),
+                        "n = {n}, pose {k}"
+                    );
+                    let (a, b) = (
+                        scan_range(&e, &rot, &t, range.clone(), true),
+                        scan_range_body(&e, &rot, &t, range, true),
+                    );
+                    assert_eq!(
+                        (a.0, a.1.to_bits()),
+                        (b.0, b.1.to_bits()),
+                        "n = {n}, pose {k}"
+                    );
+                }
                 let (mut cost, mut inliers) = (0.0, 0);
                 for i in 0..n {
                     match e.sin2_error(&model, i) {
