@@ -43,7 +43,7 @@ pub enum Command {
     /// method: pixels within a distance, sorted position and rotation
     /// errors, and with --log the training curve.
     Plot(crate::cmd::plot::PlotArgs),
-    /// Generate a SceneCity-like synthetic city: a database and three query
+    /// Generate a SceneCity-like synthetic city: a database and four query
     /// sets (track, missing, othercam, yaw) as dataset folders.
     Synth(crate::cmd::synth::SynthArgs),
     /// Write a dataset folder as an OpenSfM or COLMAP reconstruction with
@@ -199,6 +199,11 @@ pub struct LocaliseArgs {
     /// the sessions).
     #[arg(long, default_value_t = 0)]
     pub intra_threads: usize,
+    /// Let ONNX Runtime's threads spin between operators instead of
+    /// sleeping: can shave inference latency where nothing else needs the
+    /// cores, but takes them from decoding and RANSAC (off by default).
+    #[arg(long)]
+    pub ort_spin: bool,
     /// Keep only pixels whose label probability is at least this (default:
     /// all pixels).
     #[arg(long)]

@@ -195,6 +195,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 contract.clone(),
                 &NetworkOptions {
                     intra_threads: threads,
+                    ..NetworkOptions::default()
                 },
             )?;
             for n in [1usize, 4] {

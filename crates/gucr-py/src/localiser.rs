@@ -191,6 +191,7 @@ impl Localiser {
                     intra_threads: intra_threads.unwrap_or(0),
                     sessions: 1,
                     refine,
+                    ..MapLocaliserOptions::default()
                 },
             )
             .map_err(|e| match &e {

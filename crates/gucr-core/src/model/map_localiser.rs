@@ -33,6 +33,8 @@ pub struct MapLocaliserOptions {
     /// Network sessions to load (at least one): a batch runs one query per
     /// session at a time.
     pub sessions: usize,
+    /// ONNX Runtime's threads spin between operators ([`NetworkOptions::spin`]).
+    pub spin: bool,
     /// The pose refinement after RANSAC (`None`: the map's default,
     /// `ransac.label_align`).
     pub refine: Option<Refine>,
@@ -44,6 +46,7 @@ impl Default for MapLocaliserOptions {
             min_probability: None,
             intra_threads: 0,
             sessions: 1,
+            spin: false,
             refine: None,
         }
     }
@@ -188,6 +191,7 @@ impl MapLocaliser {
         let name = source.display().to_string();
         let network_options = NetworkOptions {
             intra_threads: options.intra_threads,
+            spin: options.spin,
         };
         let sessions = (0..options.sessions.max(1))
             .map(|_| {

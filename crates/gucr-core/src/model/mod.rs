@@ -177,6 +177,12 @@ pub struct NetworkOptions {
     /// Threads ONNX Runtime uses inside one operator; 0 (the default) lets
     /// it choose (one per physical core).
     pub intra_threads: usize,
+    /// Let ONNX Runtime's intra-op threads spin between operators instead
+    /// of sleeping (its own default). Off here: spinning threads take the
+    /// cores that decoding and RANSAC of other queries run on, and on two
+    /// cores `gucr localise` ran 1.3-1.9x faster without it (bench/README.md).
+    /// Worth trying only where inference runs alone on its cores.
+    pub spin: bool,
 }
 
 /// Seconds spent in a [`Network::run_timed`].
@@ -296,6 +302,13 @@ impl Network {
                     reason: e.to_string(),
                 })?;
         }
+        builder =
+            builder
+                .with_intra_op_spinning(options.spin)
+                .map_err(|e| ModelError::Runtime {
+                    context: format!("set intra-op spinning to {}", options.spin),
+                    reason: e.to_string(),
+                })?;
         let session = builder
             .commit_from_memory(onnx)
             .map_err(|e| ModelError::InvalidModel {

@@ -252,7 +252,10 @@ fn dynamic_models_take_the_contract_size_and_thread_options() {
         ..contract("dynamic")
     };
     let path = fixtures().join("dynamic.onnx");
-    let options = NetworkOptions { intra_threads: 1 };
+    let options = NetworkOptions {
+        intra_threads: 1,
+        ..NetworkOptions::default()
+    };
     let mut net = Network::from_file(&path, c.clone(), &options).unwrap();
     let batch = batch_of(&c, &images());
     let predictions = net.run(&batch).unwrap();

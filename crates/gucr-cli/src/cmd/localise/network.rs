@@ -412,6 +412,7 @@ pub(super) fn run(args: &LocaliseArgs) -> Result<Outcome> {
             min_probability: args.min_probability,
             intra_threads,
             sessions: workers,
+            spin: args.ort_spin,
             refine: args.refine.map(Into::into),
         },
     )
@@ -506,6 +507,7 @@ pub(super) fn run_single(args: &LocaliseArgs) -> Result<Outcome> {
             min_probability: args.min_probability,
             intra_threads,
             sessions: 1,
+            spin: args.ort_spin,
             refine: args.refine.map(Into::into),
         },
     )
