@@ -7,7 +7,7 @@
 //!   depth and scene coordinates.
 //! * [`trajectory`]: a drive over every road; database and query poses.
 //! * [`points`]: the map's labelled point cloud.
-//! * [`presets`]: `tiny`, `small`, `large`.
+//! * [`presets`]: `tiny`, `small`, `large`, `xlarge`.
 //!
 //! [`generate`] writes a database and three query sets as in the paper:
 //! `track` (poses between database frames), `missing` (the same poses with
