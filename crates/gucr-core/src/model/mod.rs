@@ -179,9 +179,10 @@ pub struct NetworkOptions {
     pub intra_threads: usize,
     /// Let ONNX Runtime's intra-op threads spin between operators instead
     /// of sleeping (its own default). Off here: spinning threads take the
-    /// cores that decoding and RANSAC of other queries run on, and on two
-    /// cores `gucr localise` ran 1.3-1.9x faster without it (bench/README.md).
-    /// Worth trying only where inference runs alone on its cores.
+    /// cores that decoding and RANSAC of other queries run on: on two busy
+    /// cores `gucr localise` ran 1.3-1.6x faster without it, on idle ones
+    /// about the same (bench/README.md). Worth trying only where inference
+    /// runs alone on its cores.
     pub spin: bool,
 }
 
