@@ -445,18 +445,28 @@ pub struct AbsolutePoseEstimator {
 
 impl AbsolutePoseEstimator {
     /// Builds the estimator. Inputs must already be validated (finite, unit bearings).
+    #[cfg(test)]
     fn new(
         bearings: &[Vector3<f64>],
         points: &[Vector3<f64>],
         options: &AbsolutePoseOptions,
     ) -> Self {
+        Self::with_order(
+            bearings,
+            points,
+            shuffled(points.len(), options.ransac.seed),
+            options,
+        )
+    }
+
+    /// Builds the estimator on data in `order` (from [`shuffled`]).
+    fn with_order(
+        bearings: &[Vector3<f64>],
+        points: &[Vector3<f64>],
+        order: Vec<usize>,
+        options: &AbsolutePoseOptions,
+    ) -> Self {
         let n = points.len();
-        let mut order: Vec<usize> = (0..n).collect();
-        // Fisher-Yates with the run's seed: the prefix test needs random order.
-        let mut rng = Rng::new(options.ransac.seed ^ 0x005E_ED0F_DA7A);
-        for i in (1..n).rev() {
-            order.swap(i, rng.below(i + 1));
-        }
         let centroid = points.iter().sum::<Vector3<f64>>() / n as f64;
         let gather_points = || {
             let mut soa = Soa::gather(points, &order);
@@ -528,10 +538,13 @@ impl AbsolutePoseEstimator {
     }
 
     fn gather(&self, indices: &[usize]) -> (Vec<Vector3<f64>>, Vec<Vector3<f64>>) {
-        (
-            indices.iter().map(|&i| self.bearings.get(i)).collect(),
-            indices.iter().map(|&i| self.points.get(i)).collect(),
-        )
+        let bearings = || indices.iter().map(|&i| self.bearings.get(i)).collect();
+        let points = || indices.iter().map(|&i| self.points.get(i)).collect();
+        if self.parallel && indices.len() >= PARALLEL_SCAN_MIN {
+            rayon::join(bearings, points)
+        } else {
+            (bearings(), points())
+        }
     }
 
     /// MSAC cost (`Σ min(sin² error, sin² threshold)`, the cost of
@@ -638,6 +651,17 @@ impl Estimator for AbsolutePoseEstimator {
     }
 }
 
+/// `0..n` in the random order of a run's seed (Fisher-Yates): the prefix
+/// test needs data in random order.
+fn shuffled(n: usize, seed: u64) -> Vec<usize> {
+    let mut order: Vec<usize> = (0..n).collect();
+    let mut rng = Rng::new(seed ^ 0x005E_ED0F_DA7A);
+    for i in (1..n).rev() {
+        order.swap(i, rng.below(i + 1));
+    }
+    order
+}
+
 /// Checks the inputs and returns unit bearings.
 fn validate(
     bearings: &[Vector3<f64>],
@@ -730,11 +754,26 @@ fn check_bearing_spread(unit: &[Vector3<f64>], threshold_deg: f64) -> Result<(),
 /// let result = estimate_absolute_pose(&problem.bearings, &problem.points, &AbsolutePoseOptions::default()).unwrap();
 /// assert!(result.pose.rotation_error_deg(&problem.pose) < 0.05);
 /// ```
+pub fn estimate_absolute_pose(
+    bearings: &[Vector3<f64>],
+    points_in_world: &[Vector3<f64>],
+    options: &AbsolutePoseOptions,
+) -> Result<AbsolutePoseResult, GeometryError> {
+    // On rayon, the whole estimate runs on one of the pool's threads: every
+    // parallel pass started from outside the pool hands the caller's work to
+    // the pool and waits for it (dozens per estimate, each a wake-up and a
+    // sleep), while from inside it a pass runs inline and idle threads steal.
+    if options.ransac.parallel && rayon::current_thread_index().is_none() {
+        return rayon::scope(|_| estimate(bearings, points_in_world, options));
+    }
+    estimate(bearings, points_in_world, options)
+}
+
 #[allow(
     clippy::too_many_lines,
     reason = "the estimator's stages (checks, minimal solver, RANSAC, refinement, verdict) in order, as PoseLib's estimate_absolute_pose"
 )]
-pub fn estimate_absolute_pose(
+fn estimate(
     bearings: &[Vector3<f64>],
     points_in_world: &[Vector3<f64>],
     options: &AbsolutePoseOptions,
@@ -745,10 +784,20 @@ pub fn estimate_absolute_pose(
         MinimalSolver::Epnp { sample_size } => sample_size,
     };
     let required = estimator_probe.max(options.ransac.min_inliers);
-    let unit = validate(bearings, points_in_world, required)?;
-    check_bearing_spread(&unit, options.ransac.threshold_deg)?;
-    options.refine.residual.validate(&unit)?;
-    let estimator = AbsolutePoseEstimator::new(&unit, points_in_world, options);
+    let checked = || {
+        let unit = validate(bearings, points_in_world, required)?;
+        check_bearing_spread(&unit, options.ransac.threshold_deg)?;
+        options.refine.residual.validate(&unit)?;
+        Ok(unit)
+    };
+    let shuffle = || shuffled(points_in_world.len(), options.ransac.seed);
+    // The order depends on the seed and the count only: drawn beside the checks.
+    let (unit, order) = if options.ransac.parallel && points_in_world.len() >= PARALLEL_SCAN_MIN {
+        rayon::join(checked, shuffle)
+    } else {
+        (checked(), shuffle())
+    };
+    let estimator = AbsolutePoseEstimator::with_order(&unit?, points_in_world, order, options);
     let n = points_in_world.len();
 
     let Some(found) = ransac(&estimator, &options.ransac) else {
@@ -773,12 +822,14 @@ pub fn estimate_absolute_pose(
     // inliers or more: a refit on the same support adds nothing before LM.
     let fitted =
         options.refine.enabled && estimator.epnp_support.load(Ordering::Relaxed) >= idx.len();
-    if options.refine.enabled {
-        // A starting point for LM needs no more than LO's random subset.
-        idx.truncate(LO_MAX_DATA);
-    }
     if !fitted && idx.len() >= EPNP_MIN_POINTS {
-        let (b, x) = estimator.gather(&idx);
+        // A starting point for LM needs no more than LO's random subset.
+        let subset = if options.refine.enabled {
+            &idx[..idx.len().min(LO_MAX_DATA)]
+        } else {
+            &idx[..]
+        };
+        let (b, x) = estimator.gather(subset);
         if let Ok(fit) = epnp(&b, &x)
             && let Some(fit_score) = estimator.score(&fit, &ScoreBound::NONE)
             && (fit_score.cost < score.cost
@@ -786,22 +837,21 @@ pub fn estimate_absolute_pose(
         {
             model = fit;
             score = fit_score;
+            // LM runs on the refit's inliers.
+            idx = estimator.inlier_indices(&model);
         }
     }
 
-    if options.refine.enabled {
-        let idx = estimator.inlier_indices(&model);
-        if idx.len() >= 6 {
-            let (b, x) = estimator.gather(&idx);
-            let refined = refine_pose(&model, &b, &x, &options.refine);
-            refine_iterations = refined.iterations;
-            if let Some(new_score) = estimator.score(&refined.pose, &ScoreBound::NONE)
-                && (new_score.cost <= score.cost || new_score.inliers >= score.inliers)
-            {
-                model = refined.pose;
-                score = new_score;
-                hessian_and_residuals = Some((refined.hessian, refined.weighted_sq_sum, idx.len()));
-            }
+    if options.refine.enabled && idx.len() >= 6 {
+        let (b, x) = estimator.gather(&idx);
+        let refined = refine_pose(&model, &b, &x, &options.refine);
+        refine_iterations = refined.iterations;
+        if let Some(new_score) = estimator.score(&refined.pose, &ScoreBound::NONE)
+            && (new_score.cost <= score.cost || new_score.inliers >= score.inliers)
+        {
+            model = refined.pose;
+            score = new_score;
+            hessian_and_residuals = Some((refined.hessian, refined.weighted_sq_sum, idx.len()));
         }
     }
     if score.inliers < options.ransac.min_inliers {

@@ -187,11 +187,37 @@ fn cauchy(s: f64, c2: f64) -> (f64, f64) {
     (c2 * (s / c2).ln_1p(), 1.0 / (1.0 + s / c2))
 }
 
-/// Correspondences per partial sum; above [`PARALLEL_MIN`] the partial sums
-/// run on rayon and are added in a fixed order, so results do not depend on
-/// the thread count.
-const CHUNK: usize = 2048;
-const PARALLEL_MIN: usize = 8192;
+/// From this many correspondences on, the normal equations are summed in
+/// [`parts`] partial sums that run on rayon and are added in a fixed order,
+/// so results do not depend on the thread count. Local optimisation's LM
+/// (on 1,024 inliers) is the serial part of a RANSAC run otherwise.
+const PARALLEL_MIN: usize = 1024;
+/// Partial sums come in multiples of this many, of equal size, so that
+/// two, four or eight threads share them evenly (five parts of 2,048 kept
+/// one of two threads busy for three while the other waited after two).
+const PART_GROUP: usize = 8;
+/// The largest partial sum, beyond which parts come in more groups.
+const MAX_PART: usize = 2048;
+
+/// The number of partial sums for `n` correspondences (`n >= PARALLEL_MIN`).
+fn parts(n: usize) -> usize {
+    PART_GROUP * n.div_ceil(PART_GROUP * MAX_PART)
+}
+
+/// The range of part `k` of `parts` over `n` correspondences.
+fn part_range(k: usize, parts: usize, n: usize) -> std::ops::Range<usize> {
+    k * n / parts..(k + 1) * n / parts
+}
+
+/// `f(i)` for every `i` in `0..n`, in order; on rayon from [`PARALLEL_MIN`] on.
+fn prepare<T: Send>(n: usize, f: impl Fn(usize) -> T + Sync + Send) -> Vec<T> {
+    if n >= PARALLEL_MIN {
+        use rayon::prelude::*;
+        (0..n).into_par_iter().map(f).collect()
+    } else {
+        (0..n).map(f).collect()
+    }
+}
 
 /// Robust cost, Gauss-Newton Hessian (upper triangle filled) and gradient
 /// at a pose, and the weighted squared residual sum.
@@ -334,15 +360,13 @@ fn linearise<M: ResidualModel>(
     let n = points.len();
     let mut total = if n >= PARALLEL_MIN {
         use rayon::prelude::*;
-        let parts: Vec<Linearisation> = (0..n.div_ceil(CHUNK))
+        let count = parts(n);
+        let sums: Vec<Linearisation> = (0..count)
             .into_par_iter()
-            .map(|k| {
-                let range = k * CHUNK..((k + 1) * CHUNK).min(n);
-                linearise_chunk(pose, model, points, range, c2, penalty)
-            })
+            .map(|k| linearise_chunk(pose, model, points, part_range(k, count, n), c2, penalty))
             .collect();
         let mut total = Linearisation::zero();
-        for part in &parts {
+        for part in &sums {
             total.add(part);
         }
         total
@@ -374,23 +398,21 @@ pub fn refine_pose(
         Residual::Angular => {
             let model = Tangent {
                 bearings,
-                bases: bearings.iter().map(tangent_basis).collect(),
+                bases: prepare(bearings.len(), |i| tangent_basis(&bearings[i])),
             };
             levenberg_marquardt(initial, &model, points, c * c, 1.0, options)
         }
         Residual::Pinhole { fx, fy } => {
             let f = 0.5 * (fx + fy);
             let model = Plane {
-                observed: bearings
-                    .iter()
-                    .map(|y| {
-                        if y.z > 0.0 {
-                            Vector2::new(y.x / y.z, y.y / y.z)
-                        } else {
-                            Vector2::new(f64::NAN, f64::NAN)
-                        }
-                    })
-                    .collect(),
+                observed: prepare(bearings.len(), |i| {
+                    let y = &bearings[i];
+                    if y.z > 0.0 {
+                        Vector2::new(y.x / y.z, y.y / y.z)
+                    } else {
+                        Vector2::new(f64::NAN, f64::NAN)
+                    }
+                }),
                 fx,
                 fy,
             };
