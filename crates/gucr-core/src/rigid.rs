@@ -170,10 +170,22 @@ pub fn axis_angle(rotation: &Rotation3<f64>) -> Vector3<f64> {
     v * (2.0 * s.atan2(w) / s)
 }
 
-/// The rotation closest to `m` in the Frobenius norm (polar decomposition by SVD).
+/// Iterations after which an eigen or singular value decomposition counts
+/// as failed. nalgebra's `new`/`svd` iterate until they converge, which
+/// non-finite or overflowing entries never do: a property-test input (points
+/// near 1e300) hung EPnP's SVD. Well-posed 3x3 to 12x12 problems converge in
+/// tens of iterations.
+pub(crate) const MAX_DECOMPOSITION_ITERATIONS: usize = 1000;
+
+/// The rotation closest to `m` in the Frobenius norm (polar decomposition by
+/// SVD); the identity when `m` cannot be decomposed (not finite).
 pub fn nearest_rotation(m: &Matrix3<f64>) -> Rotation3<f64> {
-    let svd = m.svd(true, true);
-    let (Some(u), Some(v_t)) = (svd.u, svd.v_t) else {
+    let svd = m
+        .iter()
+        .all(|v| v.is_finite())
+        .then(|| m.try_svd(true, true, f64::EPSILON, MAX_DECOMPOSITION_ITERATIONS))
+        .flatten();
+    let Some((Some(u), Some(v_t))) = svd.map(|svd| (svd.u, svd.v_t)) else {
         return Rotation3::identity();
     };
     let mut d = Matrix3::identity();

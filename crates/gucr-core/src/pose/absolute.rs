@@ -700,11 +700,25 @@ fn validate(
         let d = p - centroid;
         scatter += d * d.transpose();
     }
-    let mut eigenvalues: Vec<f64> = SymmetricEigen::new(scatter / n)
-        .eigenvalues
+    let scatter = scatter / n;
+    let Some(eigen) = scatter
         .iter()
-        .copied()
-        .collect();
+        .all(|v| v.is_finite())
+        .then(|| {
+            SymmetricEigen::try_new(
+                scatter,
+                f64::EPSILON,
+                crate::rigid::MAX_DECOMPOSITION_ITERATIONS,
+            )
+        })
+        .flatten()
+    else {
+        return Err(GeometryError::Degenerate {
+            reason: "the points' spread cannot be decomposed: coordinates too large \
+                     (shift them towards the origin)",
+        });
+    };
+    let mut eigenvalues: Vec<f64> = eigen.eigenvalues.iter().copied().collect();
     eigenvalues.sort_by(|a, b| b.total_cmp(a));
     let scale = centroid.norm().max(1.0);
     if eigenvalues[0] <= (1e-9 * scale).powi(2) {

@@ -27,7 +27,7 @@ use nalgebra::{
 };
 
 use crate::error::GeometryError;
-use crate::rigid::{Pose, nearest_rotation};
+use crate::rigid::{MAX_DECOMPOSITION_ITERATIONS, Pose, nearest_rotation};
 
 type Vector12 = SVector<f64, 12>;
 type Matrix6x10 = SMatrix<f64, 6, 10>;
@@ -53,6 +53,20 @@ const THIN_RATIO: f64 = 1e-4;
 /// points are collinear (no pose is defined).
 const COLLINEAR_RATIO: f64 = 1e-12;
 
+/// The eigen-decomposition of a symmetric matrix, `None` when its entries
+/// are not finite or it does not converge (a macro: nalgebra's bounds on the
+/// dimension do not name a const generic).
+macro_rules! eigen {
+    ($m:expr) => {{
+        let m = $m;
+        if m.iter().all(|v| v.is_finite()) {
+            SymmetricEigen::try_new(m, f64::EPSILON, MAX_DECOMPOSITION_ITERATIONS)
+        } else {
+            None
+        }
+    }};
+}
+
 /// Solves the absolute pose from 4 or more bearing/point pairs.
 ///
 /// Bearings must be unit vectors. Returns the pose with the smallest mean
@@ -74,7 +88,12 @@ pub fn epnp(bearings: &[Vector3<f64>], points: &[Vector3<f64>]) -> Result<Pose, 
         let d = p - centroid;
         scatter += d * d.transpose();
     }
-    let eig = SymmetricEigen::new(scatter / n as f64);
+    let Some(eig) = eigen!(scatter / n as f64) else {
+        return Err(GeometryError::Degenerate {
+            reason: "the points' spread cannot be decomposed: coordinates not finite or too large \
+                     (shift them towards the origin)",
+        });
+    };
     // Principal axes, largest spread first.
     let mut axes = [0usize, 1, 2];
     axes.sort_by(|&a, &b| eig.eigenvalues[b].total_cmp(&eig.eigenvalues[a]));
@@ -159,7 +178,9 @@ fn general(
         .collect();
 
     let mtm = normal_matrix::<4, 12>(&alphas, bearings);
-    let eig12 = SymmetricEigen::new(mtm);
+    let Some(eig12) = eigen!(mtm) else {
+        return Vec::new();
+    };
     let mut order: Vec<usize> = (0..12).collect();
     order.sort_by(|&a, &b| eig12.eigenvalues[a].total_cmp(&eig12.eigenvalues[b]));
     // v[0] belongs to the smallest eigenvalue.
@@ -222,7 +243,9 @@ fn planar(
     let weights = Weights::new(&alphas);
 
     let mtm = normal_matrix::<3, 9>(&alphas, bearings);
-    let eig9 = SymmetricEigen::new(mtm);
+    let Some(eig9) = eigen!(mtm) else {
+        return Vec::new();
+    };
     let mut order: Vec<usize> = (0..9).collect();
     order.sort_by(|&a, &b| eig9.eigenvalues[a].total_cmp(&eig9.eigenvalues[b]));
     let v: [Vector9; 3] = std::array::from_fn(|k| eig9.eigenvectors.column(order[k]).into_owned());
@@ -426,7 +449,12 @@ fn betas_four(l: &Matrix6x10, rho: &Vector6<f64>) -> Option<Vector4<f64>> {
 
 /// Least squares `argmin |A x - b|` through the SVD (tiny, so dynamic sizes are fine).
 fn least_squares(a: &DMatrix<f64>, b: &Vector6<f64>) -> Option<DVector<f64>> {
-    let svd = a.clone().svd(true, true);
+    if !(a.iter().all(|v| v.is_finite()) && b.iter().all(|v| v.is_finite())) {
+        return None;
+    }
+    let svd = a
+        .clone()
+        .try_svd(true, true, f64::EPSILON, MAX_DECOMPOSITION_ITERATIONS)?;
     let rhs = DVector::from_column_slice(b.as_slice());
     let x = svd.solve(&rhs, 1e-12).ok()?;
     x.iter().all(|v| v.is_finite()).then_some(x)

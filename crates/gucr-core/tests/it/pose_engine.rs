@@ -1023,3 +1023,53 @@ fn refinement_with_gross_outliers_in_its_input_stays_accurate() {
         "quadratic loss: rot {rot_q}° vs Cauchy {rot}°"
     );
 }
+
+/// Overflowing or non-finite inputs end in a result, never in a loop:
+/// nalgebra's decompositions iterate until they converge, and on such
+/// entries they never did (a property-test input hung EPnP's SVD).
+#[test]
+fn extreme_inputs_end_in_a_result() {
+    const VALUES: [f64; 9] = [
+        0.0,
+        1.0,
+        -3.5,
+        1e300,
+        -1e300,
+        1e-300,
+        1e154,
+        f64::NAN,
+        f64::INFINITY,
+    ];
+    let mut rng = Rng::new(11);
+    let draw = |rng: &mut Rng| {
+        if rng.below(2) == 0 {
+            VALUES[rng.below(VALUES.len())]
+        } else {
+            100.0 * rng.unit_f64() - 50.0
+        }
+    };
+    for case in 0..3000 {
+        let n = 4 + rng.below(6);
+        let mut v = || Vector3::new(draw(&mut rng), draw(&mut rng), draw(&mut rng));
+        let bearings: Vec<_> = (0..n).map(|_| v()).collect();
+        let points: Vec<_> = (0..n).map(|_| v()).collect();
+        if let Ok(pose) = epnp(&bearings, &points) {
+            assert!(pose.is_finite(), "case {case}");
+        }
+        let options = AbsolutePoseOptions {
+            ransac: RansacOptions {
+                max_iterations: 20,
+                solver: if case % 2 == 0 {
+                    MinimalSolver::P3p
+                } else {
+                    MinimalSolver::Epnp { sample_size: 4 }
+                },
+                ..RansacOptions::default()
+            },
+            ..AbsolutePoseOptions::default()
+        };
+        if let Ok(result) = estimate_absolute_pose(&bearings, &points, &options) {
+            assert!(result.pose.is_finite(), "case {case}");
+        }
+    }
+}
