@@ -445,28 +445,13 @@ pub struct AbsolutePoseEstimator {
 
 impl AbsolutePoseEstimator {
     /// Builds the estimator. Inputs must already be validated (finite, unit bearings).
-    #[cfg(test)]
     fn new(
         bearings: &[Vector3<f64>],
         points: &[Vector3<f64>],
         options: &AbsolutePoseOptions,
     ) -> Self {
-        Self::with_order(
-            bearings,
-            points,
-            shuffled(points.len(), options.ransac.seed),
-            options,
-        )
-    }
-
-    /// Builds the estimator on data in `order` (from [`shuffled`]).
-    fn with_order(
-        bearings: &[Vector3<f64>],
-        points: &[Vector3<f64>],
-        order: Vec<usize>,
-        options: &AbsolutePoseOptions,
-    ) -> Self {
         let n = points.len();
+        let order = shuffled(n, options.ransac.seed);
         let centroid = points.iter().sum::<Vector3<f64>>() / n as f64;
         let gather_points = || {
             let mut soa = Soa::gather(points, &order);
@@ -768,6 +753,10 @@ fn check_bearing_spread(unit: &[Vector3<f64>], threshold_deg: f64) -> Result<(),
 /// let result = estimate_absolute_pose(&problem.bearings, &problem.points, &AbsolutePoseOptions::default()).unwrap();
 /// assert!(result.pose.rotation_error_deg(&problem.pose) < 0.05);
 /// ```
+///
+/// With [`RansacOptions::parallel`] (the default) a call from outside rayon's
+/// pool runs on the global pool (one hand-over per call); from inside a pool
+/// it runs on the calling thread and that pool.
 pub fn estimate_absolute_pose(
     bearings: &[Vector3<f64>],
     points_in_world: &[Vector3<f64>],
@@ -798,20 +787,10 @@ fn estimate(
         MinimalSolver::Epnp { sample_size } => sample_size,
     };
     let required = estimator_probe.max(options.ransac.min_inliers);
-    let checked = || {
-        let unit = validate(bearings, points_in_world, required)?;
-        check_bearing_spread(&unit, options.ransac.threshold_deg)?;
-        options.refine.residual.validate(&unit)?;
-        Ok(unit)
-    };
-    let shuffle = || shuffled(points_in_world.len(), options.ransac.seed);
-    // The order depends on the seed and the count only: drawn beside the checks.
-    let (unit, order) = if options.ransac.parallel && points_in_world.len() >= PARALLEL_SCAN_MIN {
-        rayon::join(checked, shuffle)
-    } else {
-        (checked(), shuffle())
-    };
-    let estimator = AbsolutePoseEstimator::with_order(&unit?, points_in_world, order, options);
+    let unit = validate(bearings, points_in_world, required)?;
+    check_bearing_spread(&unit, options.ransac.threshold_deg)?;
+    options.refine.residual.validate(&unit)?;
+    let estimator = AbsolutePoseEstimator::new(&unit, points_in_world, options);
     let n = points_in_world.len();
 
     let Some(found) = ransac(&estimator, &options.ransac) else {
