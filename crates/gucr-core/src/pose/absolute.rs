@@ -192,42 +192,6 @@ fn score_lanes(e: &AbsolutePoseEstimator, model: &Pose, bound: &ScoreBound) -> O
     Some(total)
 }
 
-/// `fn $name(args) -> R` that runs `$body` compiled for AVX2 where the CPU
-/// has it (checked by std once, then cached), else the portable build.
-///
-/// The portable build targets baseline x86-64 (SSE2: two `f64` per vector
-/// op); AVX2 doubles that. Both copies compute the same IEEE operations in
-/// the same order (no FMA: Rust never contracts `a * b + c`), so scores,
-/// and with them poses, are bit-for-bit the same on either path. `$body`
-/// must be `#[inline(always)]` so that each copy compiles it for its own
-/// features, and must not call closures in its loops (a closure does not
-/// inherit the features, and its loop stays scalar).
-macro_rules! avx2_or_portable {
-    ($(#[$meta:meta])* fn $name:ident / $avx2:ident = $body:ident
-        ($($arg:ident: $ty:ty),* $(,)?) -> $ret:ty) => {
-        $(#[$meta])*
-        #[inline]
-        fn $name($($arg: $ty),*) -> $ret {
-            #[cfg(target_arch = "x86_64")]
-            if std::arch::is_x86_feature_detected!("avx2") {
-                // SAFETY: the CPU has AVX2 (checked just above).
-                #[allow(
-                    unsafe_code,
-                    reason = "calling a target_feature function after detecting the feature"
-                )]
-                return unsafe { $avx2($($arg),*) };
-            }
-            $body($($arg),*)
-        }
-
-        #[cfg(target_arch = "x86_64")]
-        #[target_feature(enable = "avx2")]
-        fn $avx2($($arg: $ty),*) -> $ret {
-            $body($($arg),*)
-        }
-    };
-}
-
 avx2_or_portable! {
     /// The scoring loop over the stored data `range` (the prefix test
     /// applies to a range that starts at 0).

@@ -181,11 +181,29 @@ pub fn apply_update(pose: &Pose, delta: &Vector6<f64>) -> Pose {
     )
 }
 
-/// Cauchy loss value and IRLS weight for a squared residual `s`.
-#[inline]
+/// Cauchy loss value and IRLS weight for a squared residual `s` (the
+/// reference the lane loops of [`linearise`] are tested against).
+#[cfg(test)]
 fn cauchy(s: f64, c2: f64) -> (f64, f64) {
     (c2 * (s / c2).ln_1p(), 1.0 / (1.0 + s / c2))
 }
+
+/// Correspondences per block: one AVX2 vector of `f64`. The normal
+/// equations are summed lane by lane (lane `k` of every block in one
+/// running sum), and the lanes added in a fixed order at the end, so that
+/// the loop vectorises and the sums are the same on every path.
+const LANES: usize = 4;
+/// Blocks between two logarithms of the Cauchy cost. The cost of a datum is
+/// `c² ln(1 + s/c²)`; each lane multiplies the `1 + s/c²` of its data and
+/// takes one logarithm per `GROUPS` of them, instead of one `ln_1p` per
+/// datum (a libm call that does not vectorise: a third of LM's time).
+const GROUPS: usize = 8;
+/// Bound on one datum's loss factor `1 + s/c²`, so that a product of
+/// [`GROUPS`] of them stays finite (`1e38⁸ < f64::MAX`). The angular
+/// residual never reaches it (`s <= 1` and `c >= 1e-9` rad give at most
+/// `1e18`); a pinhole residual can, only for a point on the camera plane,
+/// whose loss then stops growing at `c² ln 1e38`.
+const FACTOR_MAX: f64 = 1e38;
 
 /// From this many correspondences on, the normal equations are summed in
 /// [`parts`] partial sums that run on rayon and are added in a fixed order,
@@ -196,7 +214,8 @@ const PARALLEL_MIN: usize = 1024;
 /// two, four or eight threads share them evenly (five parts of 2,048 kept
 /// one of two threads busy for three while the other waited after two).
 const PART_GROUP: usize = 8;
-/// The largest partial sum, beyond which parts come in more groups.
+/// The largest partial sum (correspondences), beyond which parts come in
+/// more groups.
 const MAX_PART: usize = 2048;
 
 /// The number of partial sums for `n` correspondences (`n >= PARALLEL_MIN`).
@@ -204,19 +223,9 @@ fn parts(n: usize) -> usize {
     PART_GROUP * n.div_ceil(PART_GROUP * MAX_PART)
 }
 
-/// The range of part `k` of `parts` over `n` correspondences.
+/// The range of part `k` of `parts` over `n` blocks.
 fn part_range(k: usize, parts: usize, n: usize) -> std::ops::Range<usize> {
     k * n / parts..(k + 1) * n / parts
-}
-
-/// `f(i)` for every `i` in `0..n`, in order; on rayon from [`PARALLEL_MIN`] on.
-fn prepare<T: Send>(n: usize, f: impl Fn(usize) -> T + Sync + Send) -> Vec<T> {
-    if n >= PARALLEL_MIN {
-        use rayon::prelude::*;
-        (0..n).into_par_iter().map(f).collect()
-    } else {
-        (0..n).map(f).collect()
-    }
 }
 
 /// Robust cost, Gauss-Newton Hessian (upper triangle filled) and gradient
@@ -247,138 +256,440 @@ impl Linearisation {
     }
 }
 
-/// A residual and its derivative with respect to the camera-frame point:
-/// `(r1, r2, ∂r1/∂p, ∂r2/∂p)`, or `None` where it cannot be linearised.
-type PointResidual = Option<(f64, f64, Vector3<f64>, Vector3<f64>)>;
+/// A residual in one lane of a block, branch-free: whether it can be
+/// linearised (`ok`), `(r1, r2)` and their derivatives with respect to the
+/// camera-frame point. Where `ok` is false the other values are
+/// meaningless (they may be NaN) and are never summed.
+type LaneResidual = (bool, f64, f64, [f64; 3], [f64; 3]);
 
-/// Per-correspondence data of a residual, prepared once per refinement.
-trait ResidualModel: Sync {
-    fn eval(&self, i: usize, p: &Vector3<f64>) -> PointResidual;
+/// [`LANES`] correspondences of a residual model in structure-of-arrays
+/// layout: the world points and what the residual needs per datum.
+trait Block: Copy + Send + Sync {
+    /// What the residual needs besides the block (focal lengths, say).
+    type Params: Sync;
+    /// The world point of lane `k`.
+    fn point(&self, k: usize) -> [f64; 3];
+    /// The residual of lane `k` at the camera-frame point `p`.
+    fn eval(&self, params: &Self::Params, k: usize, p: [f64; 3]) -> LaneResidual;
 }
 
-/// Angular residuals in the tangent plane of each bearing.
-struct Tangent<'a> {
-    bearings: &'a [Vector3<f64>],
-    bases: Vec<(Vector3<f64>, Vector3<f64>)>,
+/// Angular residuals in the tangent plane of each bearing: the point, the
+/// bearing `y` and its tangent basis `(e1, e2)`.
+#[derive(Debug, Clone, Copy, Default)]
+struct Tangent {
+    p: [[f64; LANES]; 3],
+    y: [[f64; LANES]; 3],
+    e1: [[f64; LANES]; 3],
+    e2: [[f64; LANES]; 3],
 }
 
-impl ResidualModel for Tangent<'_> {
-    #[inline]
-    fn eval(&self, i: usize, p: &Vector3<f64>) -> PointResidual {
-        let y = &self.bearings[i];
-        let (e1, e2) = &self.bases[i];
-        let norm = p.norm();
-        if !(norm > 0.0) || p.dot(y) <= 0.0 {
-            return None;
-        }
+impl Block for Tangent {
+    type Params = ();
+
+    #[allow(
+        clippy::inline_always,
+        reason = "the lane loop's body: must inline to vectorise"
+    )]
+    #[inline(always)]
+    fn point(&self, k: usize) -> [f64; 3] {
+        [self.p[0][k], self.p[1][k], self.p[2][k]]
+    }
+
+    #[allow(
+        clippy::inline_always,
+        reason = "the lane loop's body: must inline to vectorise"
+    )]
+    #[inline(always)]
+    fn eval(&self, (): &(), k: usize, p: [f64; 3]) -> LaneResidual {
+        let y = [self.y[0][k], self.y[1][k], self.y[2][k]];
+        let e1 = [self.e1[0][k], self.e1[1][k], self.e1[2][k]];
+        let e2 = [self.e2[0][k], self.e2[1][k], self.e2[2][k]];
+        let norm = dot(p, p).sqrt();
+        #[allow(
+            clippy::needless_bitwise_bool,
+            reason = "`&` evaluates both sides: no branch in the vectorised loop"
+        )]
+        let ok = (norm > 0.0) & (dot(p, y) > 0.0);
         let inv = 1.0 / norm;
-        let p_hat = p * inv;
-        let r1 = e1.dot(&p_hat);
-        let r2 = e2.dot(&p_hat);
+        let h = [p[0] * inv, p[1] * inv, p[2] * inv];
+        let r1 = dot(e1, h);
+        let r2 = dot(e2, h);
         // d r_k / d p = (e_k - r_k p̂) / |p|.
-        Some((r1, r2, (e1 - p_hat * r1) * inv, (e2 - p_hat * r2) * inv))
+        let j1 = [
+            (e1[0] - h[0] * r1) * inv,
+            (e1[1] - h[1] * r1) * inv,
+            (e1[2] - h[2] * r1) * inv,
+        ];
+        let j2 = [
+            (e2[0] - h[0] * r2) * inv,
+            (e2[1] - h[1] * r2) * inv,
+            (e2[2] - h[2] * r2) * inv,
+        ];
+        (ok, r1, r2, j1, j2)
     }
 }
 
-/// Pixel reprojection residuals of a pinhole camera.
+/// Pixel reprojection residuals of a pinhole camera: the point and the
+/// observed normalised image coordinates `(y_x/y_z, y_y/y_z)`.
+#[derive(Debug, Clone, Copy, Default)]
 struct Plane {
-    /// Observed normalised image coordinates `(y_x/y_z, y_y/y_z)`.
-    observed: Vec<Vector2<f64>>,
-    fx: f64,
-    fy: f64,
+    p: [[f64; LANES]; 3],
+    o: [[f64; LANES]; 2],
 }
 
-impl ResidualModel for Plane {
-    #[inline]
-    fn eval(&self, i: usize, p: &Vector3<f64>) -> PointResidual {
-        if !(p.z > 1e-12 * p.norm()) {
-            return None;
-        }
-        let inv_z = 1.0 / p.z;
-        let (u, v) = (p.x * inv_z, p.y * inv_z);
-        let o = &self.observed[i];
-        let r1 = self.fx * (u - o.x);
-        let r2 = self.fy * (v - o.y);
-        Some((
+impl Block for Plane {
+    /// Focal lengths `(fx, fy)`, pixels.
+    type Params = (f64, f64);
+
+    #[allow(
+        clippy::inline_always,
+        reason = "the lane loop's body: must inline to vectorise"
+    )]
+    #[inline(always)]
+    fn point(&self, k: usize) -> [f64; 3] {
+        [self.p[0][k], self.p[1][k], self.p[2][k]]
+    }
+
+    #[allow(
+        clippy::inline_always,
+        reason = "the lane loop's body: must inline to vectorise"
+    )]
+    #[inline(always)]
+    fn eval(&self, &(fx, fy): &(f64, f64), k: usize, p: [f64; 3]) -> LaneResidual {
+        // An observation that cannot be a pinhole one (NaN) fails `ok` too.
+        #[allow(
+            clippy::needless_bitwise_bool,
+            reason = "`&` evaluates both sides: no branch in the vectorised loop"
+        )]
+        let ok = (p[2] > 1e-12 * dot(p, p).sqrt()) & !self.o[0][k].is_nan();
+        let inv_z = 1.0 / p[2];
+        let (u, v) = (p[0] * inv_z, p[1] * inv_z);
+        let r1 = fx * (u - self.o[0][k]);
+        let r2 = fy * (v - self.o[1][k]);
+        (
+            ok,
             r1,
             r2,
-            Vector3::new(self.fx * inv_z, 0.0, -self.fx * u * inv_z),
-            Vector3::new(0.0, self.fy * inv_z, -self.fy * v * inv_z),
-        ))
+            [fx * inv_z, 0.0, -fx * u * inv_z],
+            [0.0, fy * inv_z, -fy * v * inv_z],
+        )
     }
 }
 
-/// Cost and normal equations of the correspondences in `range`, in one pass.
+#[allow(
+    clippy::inline_always,
+    reason = "the lane loop's body: must inline to vectorise"
+)]
+#[inline(always)]
+fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
+    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+}
+
+#[allow(
+    clippy::inline_always,
+    reason = "the lane loop's body: must inline to vectorise"
+)]
+#[inline(always)]
+fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
+    [
+        a[1] * b[2] - a[2] * b[1],
+        a[2] * b[0] - a[0] * b[2],
+        a[0] * b[1] - a[1] * b[0],
+    ]
+}
+
+/// The blocks of `n` correspondences, `make(i, block, k)` filling lane `k`
+/// with datum `i`; the last block's unused lanes stay at their default
+/// (the loops skip them). On rayon from [`PARALLEL_MIN`] on.
+fn blocks<B: Block + Default>(n: usize, make: impl Fn(usize, &mut B, usize) + Sync) -> Vec<B> {
+    let block = |b: usize| {
+        let mut block = B::default();
+        for (k, i) in (b * LANES..((b + 1) * LANES).min(n)).enumerate() {
+            make(i, &mut block, k);
+        }
+        block
+    };
+    let count = n.div_ceil(LANES);
+    if n >= PARALLEL_MIN {
+        use rayon::prelude::*;
+        (0..count).into_par_iter().map(block).collect()
+    } else {
+        (0..count).map(block).collect()
+    }
+}
+
+/// Per-lane running sums of [`linearise_body`].
+struct LaneSums {
+    /// The Hessian's upper triangle, row by row.
+    h: [[f64; LANES]; 21],
+    g: [[f64; LANES]; 6],
+    wsq: [f64; LANES],
+    /// Product of the loss factors `1 + s/c²` since the last logarithm.
+    factors: [f64; LANES],
+    cost: f64,
+}
+
+impl LaneSums {
+    /// Adds the lanes' products of loss factors to the cost (`c² ln`, lane
+    /// by lane in order) and starts them again.
+    #[allow(
+        clippy::inline_always,
+        reason = "the lane loop's body: must inline to vectorise"
+    )]
+    #[inline(always)]
+    fn take_logs(&mut self, c2: f64) {
+        for k in 0..LANES {
+            self.cost += c2 * self.factors[k].ln();
+            self.factors[k] = 1.0;
+        }
+    }
+
+    /// Lane `k`'s datum with camera-frame offset `q = R X` and residual `d`.
+    #[allow(
+        clippy::inline_always,
+        reason = "the lane loop's body: must inline to vectorise"
+    )]
+    #[inline(always)]
+    fn add(&mut self, k: usize, q: [f64; 3], d: LaneResidual, inv_c2: f64, penalty: f64) {
+        let (ok, r1, r2, j1, j2) = d;
+        // Selects, not branches (and not products with 0: NaN * 0 is NaN).
+        let (r1, r2) = (if ok { r1 } else { 0.0 }, if ok { r2 } else { 0.0 });
+        let mut rows = [[0.0; 3]; 2];
+        for a in 0..3 {
+            rows[0][a] = if ok { j1[a] } else { 0.0 };
+            rows[1][a] = if ok { j2[a] } else { 0.0 };
+        }
+        let [j1, j2] = rows;
+        let s = r1 * r1 + r2 * r2;
+        let factor = 1.0 + s * inv_c2;
+        let w = if ok { 1.0 / factor } else { 0.0 };
+        self.factors[k] *= if ok { factor.min(FACTOR_MAX) } else { penalty };
+        self.wsq[k] += w * s;
+        // d p / d ω = -[q]×, so the ω row of a residual is q × (d r / d p).
+        let a1 = cross(q, j1);
+        let a2 = cross(q, j2);
+        let row1 = [a1[0], a1[1], a1[2], j1[0], j1[1], j1[2]];
+        let row2 = [a2[0], a2[1], a2[2], j2[0], j2[1], j2[2]];
+        let mut at = 0;
+        for i in 0..6 {
+            let (u1, u2) = (w * row1[i], w * row2[i]);
+            self.g[i][k] += u1 * r1 + u2 * r2;
+            for m in i..6 {
+                self.h[at][k] += u1 * row1[m] + u2 * row2[m];
+                at += 1;
+            }
+        }
+    }
+}
+
+/// Cost and normal equations of the correspondences in `blocks` (the first
+/// `live` lanes in all; later lanes are padding), in one pass.
 ///
 /// A correspondence that cannot be linearised (behind its bearing, or at the
 /// camera centre) is charged the squared residual `penalty` (one radian², or
 /// one focal length² of pixels) with zero weight.
-fn linearise_chunk<M: ResidualModel>(
-    pose: &Pose,
-    model: &M,
-    points: &[Vector3<f64>],
-    range: std::ops::Range<usize>,
+#[allow(
+    clippy::inline_always,
+    reason = "must inline into each linearise_*_avx2 to be compiled for AVX2"
+)]
+#[inline(always)]
+fn linearise_body<B: Block>(
+    rot: &[[f64; 3]; 3],
+    t: &[f64; 3],
+    blocks: &[B],
+    params: &B::Params,
+    live: usize,
     c2: f64,
     penalty: f64,
 ) -> Linearisation {
-    let mut acc = Linearisation::zero();
-    let r = pose.rotation.matrix();
-    for i in range {
-        let q = r * points[i];
-        let p = q + pose.translation;
-        let Some((r1, r2, j1, j2)) = model.eval(i, &p) else {
-            acc.cost += cauchy(penalty, c2).0;
-            continue;
-        };
-        let s = r1 * r1 + r2 * r2;
-        let (loss, w) = cauchy(s, c2);
-        acc.cost += loss;
-        acc.wsq += w * s;
-        // d p / d ω = -[q]×, so the ω row of a residual is q × (d r / d p).
-        let a1 = q.cross(&j1);
-        let a2 = q.cross(&j2);
-        let row1 = [a1.x, a1.y, a1.z, j1.x, j1.y, j1.z];
-        let row2 = [a2.x, a2.y, a2.z, j2.x, j2.y, j2.z];
-        for i in 0..6 {
-            let (u1, u2) = (w * row1[i], w * row2[i]);
-            acc.g[i] += u1 * r1 + u2 * r2;
-            for k in i..6 {
-                acc.h[(i, k)] += u1 * row1[k] + u2 * row2[k];
+    let inv_c2 = 1.0 / c2;
+    let penalty = (1.0 + penalty * inv_c2).min(FACTOR_MAX);
+    let mut sums = LaneSums {
+        h: [[0.0; LANES]; 21],
+        g: [[0.0; LANES]; 6],
+        wsq: [0.0; LANES],
+        factors: [1.0; LANES],
+        cost: 0.0,
+    };
+    let full = live / LANES;
+    for chunk in blocks[..full].chunks(GROUPS) {
+        for block in chunk {
+            for k in 0..LANES {
+                let x = block.point(k);
+                let q = [
+                    rot[0][0] * x[0] + rot[0][1] * x[1] + rot[0][2] * x[2],
+                    rot[1][0] * x[0] + rot[1][1] * x[1] + rot[1][2] * x[2],
+                    rot[2][0] * x[0] + rot[2][1] * x[1] + rot[2][2] * x[2],
+                ];
+                let p = [q[0] + t[0], q[1] + t[1], q[2] + t[2]];
+                sums.add(k, q, block.eval(params, k, p), inv_c2, penalty);
             }
         }
+        sums.take_logs(c2);
     }
-    acc
+    // The last, partly filled block, lane by lane.
+    if let Some(block) = blocks.get(full) {
+        for k in 0..live - full * LANES {
+            let x = block.point(k);
+            let q = [
+                rot[0][0] * x[0] + rot[0][1] * x[1] + rot[0][2] * x[2],
+                rot[1][0] * x[0] + rot[1][1] * x[1] + rot[1][2] * x[2],
+                rot[2][0] * x[0] + rot[2][1] * x[1] + rot[2][2] * x[2],
+            ];
+            let p = [q[0] + t[0], q[1] + t[1], q[2] + t[2]];
+            sums.add(k, q, block.eval(params, k, p), inv_c2, penalty);
+        }
+        sums.take_logs(c2);
+    }
+    let mut lin = Linearisation::zero();
+    lin.cost = sums.cost;
+    let mut at = 0;
+    for i in 0..6 {
+        lin.g[i] = sums.g[i].iter().sum();
+        for m in i..6 {
+            lin.h[(i, m)] = sums.h[at].iter().sum();
+            at += 1;
+        }
+    }
+    lin.wsq = sums.wsq.iter().sum();
+    lin
 }
 
-fn linearise<M: ResidualModel>(
-    pose: &Pose,
-    model: &M,
-    points: &[Vector3<f64>],
-    c2: f64,
-    penalty: f64,
-) -> Linearisation {
-    let n = points.len();
-    let mut total = if n >= PARALLEL_MIN {
-        use rayon::prelude::*;
-        let count = parts(n);
-        let sums: Vec<Linearisation> = (0..count)
-            .into_par_iter()
-            .map(|k| linearise_chunk(pose, model, points, part_range(k, count, n), c2, penalty))
-            .collect();
-        let mut total = Linearisation::zero();
-        for part in &sums {
-            total.add(part);
+avx2_or_portable! {
+    /// [`linearise_body`] on angular residuals.
+    fn linearise_tangent / linearise_tangent_avx2 = linearise_body(
+        rot: &[[f64; 3]; 3],
+        t: &[f64; 3],
+        blocks: &[Tangent],
+        params: &(),
+        live: usize,
+        c2: f64,
+        penalty: f64,
+    ) -> Linearisation
+}
+
+avx2_or_portable! {
+    /// [`linearise_body`] on pinhole residuals.
+    fn linearise_plane / linearise_plane_avx2 = linearise_body(
+        rot: &[[f64; 3]; 3],
+        t: &[f64; 3],
+        blocks: &[Plane],
+        params: &(f64, f64),
+        live: usize,
+        c2: f64,
+        penalty: f64,
+    ) -> Linearisation
+}
+
+/// A linearisation loop: [`linearise_body`] compiled for one block type.
+type LineariseFn<B> =
+    fn(&[[f64; 3]; 3], &[f64; 3], &[B], &<B as Block>::Params, usize, f64, f64) -> Linearisation;
+
+/// A residual model's blocks and its linearisation loop.
+struct Model<B: Block> {
+    blocks: Vec<B>,
+    params: B::Params,
+    /// Correspondences (the blocks' live lanes).
+    n: usize,
+    body: LineariseFn<B>,
+}
+
+impl<B: Block> Model<B> {
+    /// Cost and normal equations at `pose`, in [`parts`] on rayon from
+    /// [`PARALLEL_MIN`] correspondences on.
+    fn linearise(&self, pose: &Pose, c2: f64, penalty: f64) -> Linearisation {
+        let m = pose.rotation.matrix();
+        let rot = [
+            [m[(0, 0)], m[(0, 1)], m[(0, 2)]],
+            [m[(1, 0)], m[(1, 1)], m[(1, 2)]],
+            [m[(2, 0)], m[(2, 1)], m[(2, 2)]],
+        ];
+        let t = [pose.translation.x, pose.translation.y, pose.translation.z];
+        let run = |range: std::ops::Range<usize>| {
+            let live = (self.n - range.start * LANES).min(range.len() * LANES);
+            (self.body)(
+                &rot,
+                &t,
+                &self.blocks[range],
+                &self.params,
+                live,
+                c2,
+                penalty,
+            )
+        };
+        let nb = self.blocks.len();
+        let mut total = if self.n >= PARALLEL_MIN {
+            use rayon::prelude::*;
+            let count = parts(self.n);
+            let sums: Vec<Linearisation> = (0..count)
+                .into_par_iter()
+                .map(|k| run(part_range(k, count, nb)))
+                .collect();
+            let mut total = Linearisation::zero();
+            for part in &sums {
+                total.add(part);
+            }
+            total
+        } else {
+            run(0..nb)
+        };
+        for i in 0..6 {
+            for k in 0..i {
+                total.h[(i, k)] = total.h[(k, i)];
+            }
         }
         total
-    } else {
-        linearise_chunk(pose, model, points, 0..n, c2, penalty)
-    };
-    for i in 0..6 {
-        for k in 0..i {
-            total.h[(i, k)] = total.h[(k, i)];
-        }
     }
-    total
+}
+
+/// The angular model of `bearings` and `points`.
+fn tangent_model(bearings: &[Vector3<f64>], points: &[Vector3<f64>]) -> Model<Tangent> {
+    let blocks = blocks(points.len(), |i, b: &mut Tangent, k| {
+        let (y, x) = (&bearings[i], &points[i]);
+        let (e1, e2) = tangent_basis(y);
+        for a in 0..3 {
+            b.p[a][k] = x[a];
+            b.y[a][k] = y[a];
+            b.e1[a][k] = e1[a];
+            b.e2[a][k] = e2[a];
+        }
+    });
+    Model {
+        blocks,
+        params: (),
+        n: points.len(),
+        body: linearise_tangent,
+    }
+}
+
+/// The pinhole model of `bearings` and `points` with focal lengths `fx, fy`;
+/// a bearing that does not point forward gets a NaN observation (charged
+/// as a point behind the camera).
+fn plane_model(
+    bearings: &[Vector3<f64>],
+    points: &[Vector3<f64>],
+    fx: f64,
+    fy: f64,
+) -> Model<Plane> {
+    let blocks = blocks(points.len(), |i, b: &mut Plane, k| {
+        let (y, x) = (&bearings[i], &points[i]);
+        for a in 0..3 {
+            b.p[a][k] = x[a];
+        }
+        let (u, v) = if y.z > 0.0 {
+            (y.x / y.z, y.y / y.z)
+        } else {
+            (f64::NAN, f64::NAN)
+        };
+        b.o[0][k] = u;
+        b.o[1][k] = v;
+    });
+    Model {
+        blocks,
+        params: (fx, fy),
+        n: points.len(),
+        body: linearise_plane,
+    }
 }
 
 /// Refines `initial` on the given correspondences (typically the inliers).
@@ -396,45 +707,40 @@ pub fn refine_pose(
     let c = options.loss_scale_deg.to_radians().max(1e-9);
     match options.residual {
         Residual::Angular => {
-            let model = Tangent {
-                bearings,
-                bases: prepare(bearings.len(), |i| tangent_basis(&bearings[i])),
-            };
-            levenberg_marquardt(initial, &model, points, c * c, 1.0, options)
+            let model = tangent_model(bearings, points);
+            levenberg_marquardt(initial, &model, c * c, 1.0, options)
         }
         Residual::Pinhole { fx, fy } => {
             let f = 0.5 * (fx + fy);
-            let model = Plane {
-                observed: prepare(bearings.len(), |i| {
-                    let y = &bearings[i];
-                    if y.z > 0.0 {
-                        Vector2::new(y.x / y.z, y.y / y.z)
-                    } else {
-                        Vector2::new(f64::NAN, f64::NAN)
-                    }
-                }),
-                fx,
-                fy,
-            };
+            let model = plane_model(bearings, points, fx, fy);
             let c_px = f * c.tan();
-            levenberg_marquardt(initial, &model, points, c_px * c_px, f * f, options)
+            levenberg_marquardt(initial, &model, c_px * c_px, f * f, options)
         }
     }
 }
 
-fn levenberg_marquardt<M: ResidualModel>(
+fn levenberg_marquardt<B: Block>(
     initial: &Pose,
-    model: &M,
-    points: &[Vector3<f64>],
+    model: &Model<B>,
     c2: f64,
     penalty: f64,
     options: &RefineOptions,
 ) -> Refined {
     let mut pose = *initial;
-    let mut lin = linearise(&pose, model, points, c2, penalty);
+    let mut lin = model.linearise(&pose, c2, penalty);
     let mut lambda = 1e-4;
     let mut iterations = 0;
     while iterations < options.max_iterations {
+        // Converged when even the undamped Gauss-Newton step would gain at
+        // most the acceptance tolerance: its predicted gain is `gᵀ H⁻¹ g`
+        // (`g` and `H` are half the cost's derivatives). Without this test
+        // a converged start spent a linearisation on each of a dozen
+        // rejected steps until λ gave up.
+        if let Some(chol) = lin.h.cholesky()
+            && lin.g.dot(&chol.solve(&lin.g)) <= 1e-10 * lin.cost
+        {
+            break;
+        }
         iterations += 1;
         let mut damped = lin.h;
         for k in 0..6 {
@@ -452,7 +758,7 @@ fn levenberg_marquardt<M: ResidualModel>(
             break;
         }
         let candidate = apply_update(&pose, &delta);
-        let next = linearise(&candidate, model, points, c2, penalty);
+        let next = model.linearise(&candidate, c2, penalty);
         if next.cost < lin.cost {
             let gain = lin.cost - next.cost;
             pose = candidate;
@@ -533,27 +839,32 @@ mod tests {
     }
 
     /// Residuals of correspondence `i` at `pose`, from the model alone.
-    fn residual_at<M: ResidualModel>(
-        model: &M,
+    fn residual_at<B: Block>(
+        model: &Model<B>,
         pose: &Pose,
         point: &Vector3<f64>,
         i: usize,
     ) -> Vector2<f64> {
-        let (r1, r2, _, _) = model.eval(i, &pose.transform_point(point)).unwrap();
+        let p = pose.transform_point(point);
+        let (ok, r1, r2, _, _) =
+            model.blocks[i / LANES].eval(&model.params, i % LANES, [p.x, p.y, p.z]);
+        assert!(ok);
         Vector2::new(r1, r2)
     }
 
-    /// The normal equations of `linearise` equal `Jᵀ W J` and `Jᵀ W r` built
-    /// from finite-difference Jacobians of the model's residuals.
-    fn check_normal_equations<M: ResidualModel>(
-        model: &M,
+    /// The normal equations and cost of `linearise` equal `Jᵀ W J`, `Jᵀ W r`
+    /// and the Cauchy cost built datum by datum from finite-difference
+    /// Jacobians of the model's residuals.
+    fn check_normal_equations<B: Block>(
+        model: &Model<B>,
         pose: &Pose,
         points: &[Vector3<f64>],
         c2: f64,
     ) {
-        let lin = linearise(pose, model, points, c2, 1.0);
+        let lin = model.linearise(pose, c2, 1.0);
         let mut h = Matrix6::zeros();
         let mut g = Vector6::zeros();
+        let mut cost = 0.0;
         let step = 1e-6;
         for (i, x) in points.iter().enumerate() {
             let r = residual_at(model, pose, x, i);
@@ -566,12 +877,14 @@ mod tests {
                 let minus = residual_at(model, &apply_update(pose, &d), x, i);
                 j.set_column(k, &((plus - minus) / (2.0 * step)));
             }
-            let w = cauchy(r.norm_squared(), c2).1;
+            let (loss, w) = cauchy(r.norm_squared(), c2);
+            cost += loss;
             h += j.transpose() * j * w;
             g += j.transpose() * r * w;
         }
         assert_relative_eq!(lin.h, h, max_relative = 1e-5, epsilon = 1e-6 * h.norm());
         assert_relative_eq!(lin.g, g, max_relative = 1e-5, epsilon = 1e-6 * g.norm());
+        assert_relative_eq!(lin.cost, cost, max_relative = 1e-12);
     }
 
     /// Forward-looking correspondences with a little noise.
@@ -594,21 +907,51 @@ mod tests {
     fn normal_equations_match_finite_differences_angular_and_pinhole() {
         let mut rng = Rng::new(31);
         let pose = Pose::from_axis_angle(Vector3::new(0.2, 0.1, -0.4), Vector3::new(0.5, 0.2, 1.0));
-        let (bearings, points) = forward_problem(&mut rng, &pose, 20);
-        let tangent = Tangent {
-            bearings: &bearings,
-            bases: bearings.iter().map(tangent_basis).collect(),
-        };
-        check_normal_equations(&tangent, &pose, &points, 1e-6);
-        let plane = Plane {
-            observed: bearings
+        // Sizes around the lane, chunk and parallel boundaries.
+        for n in [1, 3, 20, 37, 1500] {
+            let (bearings, points) = forward_problem(&mut rng, &pose, n);
+            check_normal_equations(&tangent_model(&bearings, &points), &pose, &points, 1e-6);
+            check_normal_equations(
+                &plane_model(&bearings, &points, 500.0, 480.0),
+                &pose,
+                &points,
+                4.0,
+            );
+        }
+    }
+
+    #[test]
+    fn points_behind_are_charged_the_penalty_with_zero_weight() {
+        let mut rng = Rng::new(5);
+        let pose = Pose::from_axis_angle(Vector3::new(0.1, -0.2, 0.3), Vector3::new(0.3, 0.1, 0.5));
+        let (bearings, points) = forward_problem(&mut rng, &pose, 45);
+        // Every third point mirrored through the camera centre: behind its bearing.
+        let centre = pose.inverse().translation;
+        let mixed: Vec<Vector3<f64>> = points
+            .iter()
+            .enumerate()
+            .map(|(i, x)| if i % 3 == 0 { 2.0 * centre - x } else { *x })
+            .collect();
+        let c2 = 1e-6;
+        for penalty in [1.0, 0.25] {
+            let all = tangent_model(&bearings, &mixed).linearise(&pose, c2, penalty);
+            let (front_b, front_x): (Vec<_>, Vec<_>) = bearings
                 .iter()
-                .map(|y| Vector2::new(y.x / y.z, y.y / y.z))
-                .collect(),
-            fx: 500.0,
-            fy: 480.0,
-        };
-        check_normal_equations(&plane, &pose, &points, 4.0);
+                .zip(&mixed)
+                .enumerate()
+                .filter(|(i, _)| i % 3 != 0)
+                .map(|(_, (b, x))| (*b, *x))
+                .unzip();
+            let front = tangent_model(&front_b, &front_x).linearise(&pose, c2, penalty);
+            let behind = bearings.len().div_ceil(3) as f64;
+            assert_relative_eq!(
+                all.cost,
+                front.cost + behind * cauchy(penalty, c2).0,
+                max_relative = 1e-12
+            );
+            assert_relative_eq!(all.h, front.h, max_relative = 1e-12);
+            assert_relative_eq!(all.g, front.g, max_relative = 1e-12);
+        }
     }
 
     #[test]
@@ -623,11 +966,7 @@ mod tests {
             .unwrap();
         let observed_px = projected + Vector2::new(1.5, -2.0);
         let bearing = camera.bearing_from_pixel(observed_px);
-        let plane = Plane {
-            observed: vec![Vector2::new(bearing.x / bearing.z, bearing.y / bearing.z)],
-            fx: 500.0,
-            fy: 520.0,
-        };
+        let plane = plane_model(&[bearing], &[point], 500.0, 520.0);
         let r = residual_at(&plane, &pose, &point, 0);
         assert_relative_eq!(r, projected - observed_px, epsilon = 1e-9);
     }
