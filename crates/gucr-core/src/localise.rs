@@ -11,7 +11,10 @@
 //! predictions but their pairing with the bearings, for as many iterations
 //! as the search that found the pose (see [`chance_inliers`]). A pose whose inliers are
 //! not [`LocaliseOptions::min_consensus_over_chance`] times what the
-//! shuffled set gives is [`GeometryError::NotLocalised`]. Measured with the
+//! shuffled set gives is [`GeometryError::NotLocalised`]. Only the verdict
+//! is needed, so the shuffled search asks whether some model reaches the
+//! inliers that would refuse the pose, and drops each chance model as soon
+//! as its first data show it will not ([`first_model_reaching`]). Measured with the
 //! default map (16.5 degree threshold): blank grey and noise images come to
 //! 1.1-1.4x, track queries 6.6-8.8x, queries from another camera 2.4-4x; the
 //! oracle's, whose threshold is tight, far more. It tests the pairing, not
@@ -24,6 +27,7 @@ use serde::{Deserialize, Serialize};
 use crate::camera::BearingTable;
 use crate::error::GeometryError;
 use crate::labels::LabelId;
+use crate::pose::absolute::first_model_reaching;
 use crate::pose::{AbsolutePoseOptions, AbsolutePoseResult, estimate_absolute_pose};
 use crate::rng::Rng;
 use crate::unwhiten::{InstanceTable, ScenePoint, unwhiten_image};
@@ -139,23 +143,47 @@ fn localise_checked(
     let result = estimate_absolute_pose(&rays, &points, &options.pose)?;
     let min_ratio = options.min_consensus_over_chance;
     if min_ratio > 0.0 {
-        let chance = chance_inliers(&rays, &points, &options.pose, result.iterations);
-        let ratio =
-            result.num_inliers as f64 / chance.max(options.pose.ransac.min_inliers).max(1) as f64;
-        if ratio < min_ratio {
-            return Err(GeometryError::NotLocalised {
-                inliers: result.num_inliers,
-                chance,
-                ratio,
-                min_ratio,
-            });
-        }
+        judge_against_chance(&rays, &points, &options.pose, &result, min_ratio)?;
     }
     Ok(Localised {
         result,
         scene_points,
         used,
     })
+}
+
+/// `rays` with a seeded shuffle of `points`, both at most [`CHANCE_SAMPLE`]
+/// evenly spread ones, and the number of correspondences they stand for.
+fn chance_pairs(
+    rays: &[Vector3<f64>],
+    points: &[Vector3<f64>],
+    seed: u64,
+) -> (Vec<Vector3<f64>>, Vec<Vector3<f64>>, usize) {
+    let n = rays.len().min(points.len());
+    let subset = spread_subset(n, Some(CHANCE_SAMPLE));
+    let mut shuffled = subset.clone();
+    let mut rng = Rng::new(seed ^ 0x9e37_79b9_7f4a_7c15);
+    for i in (1..shuffled.len()).rev() {
+        shuffled.swap(i, rng.below(i + 1));
+    }
+    let rays = subset.iter().map(|&k| rays[k]).collect();
+    let points = shuffled.iter().map(|&k| points[k]).collect();
+    (rays, points, n)
+}
+
+/// The options of a chance search as long as the search it judges:
+/// exactly `iterations` (within the options' bounds), no refinement.
+fn chance_options(
+    options: &AbsolutePoseOptions,
+    iterations: usize,
+) -> (AbsolutePoseOptions, usize) {
+    let mut quick = options.clone();
+    quick.refine.enabled = false;
+    let length = iterations.clamp(1, options.ransac.max_iterations.max(1));
+    quick.ransac.adaptive = false;
+    quick.ransac.max_iterations = length;
+    quick.ransac.min_iterations = length;
+    (quick, length)
 }
 
 /// The inliers RANSAC finds on `rays` paired with a seeded shuffle of
@@ -166,29 +194,75 @@ fn localise_checked(
 /// search of its own length). A blank image's search runs to the maximum
 /// and so does its chance one; a real query's adaptive search stops after
 /// a few hundred, and its verdict no longer costs a full-length search.
+///
+/// [`localise`] needs only the verdict, which [`first_model_reaching`]
+/// reaches far sooner; this is the figure itself.
 pub fn chance_inliers(
     rays: &[Vector3<f64>],
     points: &[Vector3<f64>],
     options: &AbsolutePoseOptions,
     iterations: usize,
 ) -> usize {
-    let n = rays.len().min(points.len());
-    let subset = spread_subset(n, Some(CHANCE_SAMPLE));
-    let mut shuffled = subset.clone();
-    let mut rng = Rng::new(options.ransac.seed ^ 0x9e37_79b9_7f4a_7c15);
-    for i in (1..shuffled.len()).rev() {
-        shuffled.swap(i, rng.below(i + 1));
-    }
-    let rays: Vec<_> = subset.iter().map(|&k| rays[k]).collect();
-    let points: Vec<_> = shuffled.iter().map(|&k| points[k]).collect();
-    let mut quick = options.clone();
-    quick.refine.enabled = false;
-    let length = iterations.clamp(1, options.ransac.max_iterations.max(1));
-    quick.ransac.adaptive = false;
-    quick.ransac.max_iterations = length;
-    quick.ransac.min_iterations = length;
+    let (rays, points, n) = chance_pairs(rays, points, options.ransac.seed);
+    let (quick, _) = chance_options(options, iterations);
     estimate_absolute_pose(&rays, &points, &quick)
-        .map_or(0, |r| r.num_inliers * n / subset.len().max(1))
+        .map_or(0, |r| r.num_inliers * n / rays.len().max(1))
+}
+
+/// [`GeometryError::NotLocalised`] when `result`'s inliers are not
+/// `min_ratio` times chance's (see [`chance_inliers`]; chance counts no
+/// less than the minimum support). Where only chance's consensus decides,
+/// the question is whether chance's search finds a model with more than
+/// `inliers / min_ratio` inliers (scaled), which [`first_model_reaching`]
+/// answers without scoring every chance model in full; the figure in the
+/// error is that model's.
+fn judge_against_chance(
+    rays: &[Vector3<f64>],
+    points: &[Vector3<f64>],
+    options: &AbsolutePoseOptions,
+    result: &AbsolutePoseResult,
+    min_ratio: f64,
+) -> Result<(), GeometryError> {
+    let inliers = result.num_inliers;
+    let floor = options.ransac.min_inliers.max(1);
+    let verdict = |chance: usize| {
+        let ratio = inliers as f64 / chance.max(floor) as f64;
+        if ratio < min_ratio {
+            Err(GeometryError::NotLocalised {
+                inliers,
+                chance,
+                ratio,
+                min_ratio,
+            })
+        } else {
+            Ok(())
+        }
+    };
+    // Too few inliers for any chance figure at or below the floor.
+    if (inliers as f64) < min_ratio * floor as f64 {
+        return verdict(chance_inliers(rays, points, options, result.iterations));
+    }
+    // Otherwise refused exactly when chance's (scaled) figure exceeds
+    // inliers / min_ratio: the least sample count that does so is the target.
+    let limit = inliers as f64 / min_ratio;
+    let (rays, points, n) = chance_pairs(rays, points, options.ransac.seed);
+    let s = rays.len().max(1);
+    let scaled = |k: usize| k * n / s;
+    let mut target = ((limit * s as f64 / n.max(1) as f64).floor() as usize).min(s);
+    while target <= s && scaled(target) as f64 <= limit {
+        target += 1;
+    }
+    while target > 0 && scaled(target - 1) as f64 > limit {
+        target -= 1;
+    }
+    if target > s {
+        return Ok(());
+    }
+    let (quick, length) = chance_options(options, result.iterations);
+    match first_model_reaching(&rays, &points, &quick, length, target) {
+        Ok(Some(found)) => verdict(scaled(found)),
+        Ok(None) | Err(_) => Ok(()),
+    }
 }
 
 /// `n` indices evenly spread over `0..len` (all of them when `len <= n`).

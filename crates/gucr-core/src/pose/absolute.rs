@@ -10,7 +10,7 @@ use serde::{Deserialize, Serialize};
 use super::epnp::{EPNP_MIN_POINTS, epnp};
 use super::p3p::p3p;
 use super::ransac::{
-    Estimator, MinimalSolver, PREFIX_LEN, RansacOptions, Score, ScoreBound, ransac,
+    Estimator, MinimalSolver, PREFIX_LEN, PREFIX_SIGMAS, RansacOptions, Score, ScoreBound, ransac,
 };
 use super::refine::{RefineOptions, refine_pose};
 use crate::error::GeometryError;
@@ -453,6 +453,35 @@ impl AbsolutePoseEstimator {
         }
     }
 
+    /// The inliers of `model` if it has `target` or more, counted in
+    /// doubling prefixes of the (randomly ordered) data; `None` once a
+    /// prefix shows [`PREFIX_SIGMAS`] standard deviations fewer than a model
+    /// with `target` inliers would (see [`first_model_reaching`]).
+    fn reaches(&self, model: &Pose, target: usize) -> Option<usize> {
+        let n = self.order.len();
+        let (rot, t) = model_arrays(model);
+        let count = |range: std::ops::Range<usize>| {
+            score_range(self, &rot, &t, range, &ScoreBound::NONE).map_or(0, |s| s.inliers)
+        };
+        let ratio = (target as f64 / n.max(1) as f64).min(1.0);
+        let (mut inliers, mut end) = (0, 0);
+        while end < n {
+            // max-then-min, not clamp: n may be below PREFIX_LEN.
+            let next = (2 * end).max(PREFIX_LEN).min(n);
+            inliers += count(end..next);
+            end = next;
+            if inliers >= target {
+                return Some(inliers + count(end..n));
+            }
+            let m = end as f64;
+            let least = m * ratio - PREFIX_SIGMAS * (m * ratio * (1.0 - ratio)).sqrt();
+            if (inliers as f64) < least {
+                return None;
+            }
+        }
+        None
+    }
+
     /// Indices (in stored order) of the inliers of a model.
     fn inlier_indices(&self, model: &Pose) -> Vec<usize> {
         self.inlier_scan(model, false)
@@ -736,6 +765,51 @@ pub fn estimate_absolute_pose(
     estimate(bearings, points_in_world, options)
 }
 
+/// Whether RANSAC's first `iterations` samples (drawn as [`ransac`] draws
+/// them, from `options.ransac.seed`) give a model with at least `target`
+/// inliers: the inliers of the first such model in sample order, or `None`.
+///
+/// It answers that question at a fraction of a search's cost where the
+/// answer is no, as it is for the chance test of [`crate::localise`] on
+/// shuffled correspondences: MSAC scoring without a good model to bound it
+/// scores nearly every model in full (that test was 40% of a query's pose
+/// time), while here a model is dropped once its inliers so far (the data
+/// are in random order) fall [`PREFIX_SIGMAS`] standard deviations below
+/// what a model with `target` inliers shows, checked after 64, 128, 256, ...
+/// data. A model that has `target` inliers is dropped with a probability
+/// of about 1e-5. No local optimisation, refit or refinement.
+///
+/// # Errors
+/// As [`estimate_absolute_pose`]'s input checks.
+pub fn first_model_reaching(
+    bearings: &[Vector3<f64>],
+    points_in_world: &[Vector3<f64>],
+    options: &AbsolutePoseOptions,
+    iterations: usize,
+    target: usize,
+) -> Result<Option<usize>, GeometryError> {
+    options.ransac.validate()?;
+    let sample_size = match options.ransac.solver {
+        MinimalSolver::P3p => 3,
+        MinimalSolver::Epnp { sample_size } => sample_size,
+    };
+    let unit = validate(bearings, points_in_world, sample_size)?;
+    let estimator = AbsolutePoseEstimator::new(&unit, points_in_world, options);
+    let n = points_in_world.len();
+    let mut sample = vec![0usize; sample_size];
+    let mut models = Vec::with_capacity(4);
+    for iteration in 0..iterations {
+        let mut rng = Rng::fork(options.ransac.seed, iteration as u64);
+        rng.distinct_indices(n, &mut sample);
+        models.clear();
+        estimator.generate(&sample, &mut models);
+        if let Some(inliers) = models.iter().find_map(|m| estimator.reaches(m, target)) {
+            return Ok(Some(inliers));
+        }
+    }
+    Ok(None)
+}
+
 #[allow(
     clippy::too_many_lines,
     reason = "the estimator's stages (checks, minimal solver, RANSAC, refinement, verdict) in order, as PoseLib's estimate_absolute_pose"
@@ -909,6 +983,45 @@ fn sigmas(
 mod tests {
     use super::*;
     use crate::pose::problems::{ProblemSpec, generate};
+
+    #[test]
+    fn the_first_model_reaching_a_target_is_found_and_an_unreachable_one_is_not() {
+        let options = AbsolutePoseOptions::default();
+        for seed in 0..4 {
+            let p = generate(
+                &ProblemSpec {
+                    n: 1500,
+                    outlier_ratio: 0.5,
+                    noise_deg: 0.05,
+                    ..ProblemSpec::default()
+                },
+                seed,
+            );
+            // Half are inliers: 40% is reached (by the first all-inlier
+            // sample), 60% never is, and the search says so.
+            let found = first_model_reaching(&p.bearings, &p.points, &options, 300, 600)
+                .unwrap()
+                .expect("a model with 600 of the 750 inliers");
+            assert!((600..=800).contains(&found), "{found}");
+            assert_eq!(
+                first_model_reaching(&p.bearings, &p.points, &options, 300, 900).unwrap(),
+                None
+            );
+            // Shuffled pairs (chance): no model gets near 10%, while a target
+            // of one inlier is met at once.
+            let mut shuffled = p.points.clone();
+            shuffled.reverse();
+            assert_eq!(
+                first_model_reaching(&p.bearings, &shuffled, &options, 300, 150).unwrap(),
+                None
+            );
+            assert!(
+                first_model_reaching(&p.bearings, &shuffled, &options, 300, 1)
+                    .unwrap()
+                    .is_some()
+            );
+        }
+    }
 
     /// The scoring loop's lanes give the sequential sum of the per-datum
     /// costs up to rounding, and its inlier count exactly.

@@ -33,7 +33,7 @@ pub const BLOCK_LEN: usize = 16;
 /// Iterations per wave (between merges, local optimisation and adaptive updates).
 pub const WAVE_LEN: usize = 128;
 /// Standard deviations below the expected prefix inlier count at which a model is dropped.
-const PREFIX_SIGMAS: f64 = 4.5;
+pub(crate) const PREFIX_SIGMAS: f64 = 4.5;
 
 /// The cost and support of a model.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
