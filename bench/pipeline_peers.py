@@ -34,7 +34,7 @@ inference.
 
 Usage::
 
-    .venv/bin/python bench/pipeline_peers.py            # 60 queries at 512x256
+    .venv/bin/python bench/pipeline_peers.py            # 300 queries at 512x256
     .venv/bin/python bench/pipeline_peers.py --quick    # smoke: 6 queries at 128x64, nothing saved
 
 `make bench-pipeline` runs the first after building gucr in release mode.
@@ -319,7 +319,10 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--gucr", type=Path, default=DEFAULT_GUCR)
     ap.add_argument("--width", type=int, default=512)
-    ap.add_argument("--queries", type=int, default=60)
+    # 300: gucr's run lasts ~3 s, so that filling and draining the pipeline
+    # and ONNX Runtime's first call (a few per cent of a 60-query run) no
+    # longer move the share of everything but inference.
+    ap.add_argument("--queries", type=int, default=300)
     ap.add_argument("--eps", type=float, default=EPS)
     ap.add_argument("--threads", type=int, default=os.cpu_count() or 1)
     ap.add_argument("--work", type=Path, default=DEFAULT_WORK)

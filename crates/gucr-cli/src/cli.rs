@@ -204,6 +204,12 @@ pub struct LocaliseArgs {
     /// cores, but takes them from decoding and RANSAC (off by default).
     #[arg(long)]
     pub ort_spin: bool,
+    /// Niceness of the decoding and pose threads (Linux; 0: the process's
+    /// own priority). The network is the pipeline's slowest stage and its
+    /// threads meet at every operator, so a helper that preempts one stalls
+    /// both; at a lower priority the helpers run in the network's gaps.
+    #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(i32).range(0..=19))]
+    pub helper_nice: i32,
     /// Keep only pixels whose label probability is at least this (default:
     /// all pixels).
     #[arg(long)]

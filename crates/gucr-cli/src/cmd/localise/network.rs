@@ -370,6 +370,27 @@ fn prepare(
     }
 }
 
+/// Raises the calling thread's niceness by `nice` (`--helper-nice`), at
+/// most to 19: on Linux `setpriority(PRIO_PROCESS, 0, ..)` applies to the
+/// calling thread alone, and lowering one's own priority needs no
+/// privilege. Elsewhere, or should it fail, the thread keeps its priority
+/// (only speed depends on it).
+fn lower_priority(nice: i32) {
+    #[cfg(target_os = "linux")]
+    if nice > 0 {
+        // SAFETY: getpriority and setpriority take plain integers and touch
+        // no memory of ours; getpriority's -1 on error is a valid niceness
+        // too, and at worst makes the new one 1 lower than meant.
+        #[allow(unsafe_code, reason = "two libc calls with integer arguments")]
+        unsafe {
+            let current = libc::getpriority(libc::PRIO_PROCESS, 0);
+            let _ = libc::setpriority(libc::PRIO_PROCESS, 0, (current + nice).min(19));
+        }
+    }
+    #[cfg(not(target_os = "linux"))]
+    let _ = nice;
+}
+
 /// Runs `gucr localise` without `--oracle`.
 #[allow(
     clippy::too_many_lines,
@@ -418,6 +439,7 @@ pub(super) fn run(args: &LocaliseArgs) -> Result<Outcome> {
     )
     .map_err(open_error)?;
     let contract = localiser.contract();
+    let nice = args.helper_nice;
     let pool = |threads: usize, what: &str| {
         rayon::ThreadPoolBuilder::new()
             .num_threads(threads)
@@ -425,6 +447,7 @@ pub(super) fn run(args: &LocaliseArgs) -> Result<Outcome> {
                 let what = what.to_owned();
                 move |k| format!("gucr-{what}-{k}")
             })
+            .start_handler(move |_| lower_priority(nice))
             .build()
             .with_context(|| format!("cannot start the {what} threads"))
     };
