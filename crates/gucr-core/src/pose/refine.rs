@@ -267,8 +267,18 @@ type LaneResidual = (bool, f64, f64, [f64; 3], [f64; 3]);
 trait Block: Copy + Send + Sync {
     /// What the residual needs besides the block (focal lengths, say).
     type Params: Sync;
+    /// The world points, lane by lane.
+    fn points(&self) -> &[[f64; LANES]; 3];
     /// The world point of lane `k`.
-    fn point(&self, k: usize) -> [f64; 3];
+    #[allow(
+        clippy::inline_always,
+        reason = "the lane loop's body: must inline to vectorise"
+    )]
+    #[inline(always)]
+    fn point(&self, k: usize) -> [f64; 3] {
+        let p = self.points();
+        [p[0][k], p[1][k], p[2][k]]
+    }
     /// The residual of lane `k` at the camera-frame point `p`.
     fn eval(&self, params: &Self::Params, k: usize, p: [f64; 3]) -> LaneResidual;
 }
@@ -286,13 +296,8 @@ struct Tangent {
 impl Block for Tangent {
     type Params = ();
 
-    #[allow(
-        clippy::inline_always,
-        reason = "the lane loop's body: must inline to vectorise"
-    )]
-    #[inline(always)]
-    fn point(&self, k: usize) -> [f64; 3] {
-        [self.p[0][k], self.p[1][k], self.p[2][k]]
+    fn points(&self) -> &[[f64; LANES]; 3] {
+        &self.p
     }
 
     #[allow(
@@ -341,13 +346,8 @@ impl Block for Plane {
     /// Focal lengths `(fx, fy)`, pixels.
     type Params = (f64, f64);
 
-    #[allow(
-        clippy::inline_always,
-        reason = "the lane loop's body: must inline to vectorise"
-    )]
-    #[inline(always)]
-    fn point(&self, k: usize) -> [f64; 3] {
-        [self.p[0][k], self.p[1][k], self.p[2][k]]
+    fn points(&self) -> &[[f64; LANES]; 3] {
+        &self.p
     }
 
     #[allow(
@@ -444,6 +444,36 @@ impl LaneSums {
         }
     }
 
+    /// Lane `k` of `block` at the pose `(rot, t)`.
+    #[allow(
+        clippy::inline_always,
+        reason = "the lane loop's body: must inline to vectorise"
+    )]
+    #[allow(
+        clippy::too_many_arguments,
+        reason = "the loop's state, passed to be inlined"
+    )]
+    #[inline(always)]
+    fn datum<B: Block>(
+        &mut self,
+        block: &B,
+        params: &B::Params,
+        k: usize,
+        rot: &[[f64; 3]; 3],
+        t: &[f64; 3],
+        inv_c2: f64,
+        penalty: f64,
+    ) {
+        let x = block.point(k);
+        let q = [
+            rot[0][0] * x[0] + rot[0][1] * x[1] + rot[0][2] * x[2],
+            rot[1][0] * x[0] + rot[1][1] * x[1] + rot[1][2] * x[2],
+            rot[2][0] * x[0] + rot[2][1] * x[1] + rot[2][2] * x[2],
+        ];
+        let p = [q[0] + t[0], q[1] + t[1], q[2] + t[2]];
+        self.add(k, q, block.eval(params, k, p), inv_c2, penalty);
+    }
+
     /// Lane `k`'s datum with camera-frame offset `q = R X` and residual `d`.
     #[allow(
         clippy::inline_always,
@@ -515,14 +545,7 @@ fn linearise_body<B: Block>(
     for chunk in blocks[..full].chunks(GROUPS) {
         for block in chunk {
             for k in 0..LANES {
-                let x = block.point(k);
-                let q = [
-                    rot[0][0] * x[0] + rot[0][1] * x[1] + rot[0][2] * x[2],
-                    rot[1][0] * x[0] + rot[1][1] * x[1] + rot[1][2] * x[2],
-                    rot[2][0] * x[0] + rot[2][1] * x[1] + rot[2][2] * x[2],
-                ];
-                let p = [q[0] + t[0], q[1] + t[1], q[2] + t[2]];
-                sums.add(k, q, block.eval(params, k, p), inv_c2, penalty);
+                sums.datum(block, params, k, rot, t, inv_c2, penalty);
             }
         }
         sums.take_logs(c2);
@@ -530,14 +553,7 @@ fn linearise_body<B: Block>(
     // The last, partly filled block, lane by lane.
     if let Some(block) = blocks.get(full) {
         for k in 0..live - full * LANES {
-            let x = block.point(k);
-            let q = [
-                rot[0][0] * x[0] + rot[0][1] * x[1] + rot[0][2] * x[2],
-                rot[1][0] * x[0] + rot[1][1] * x[1] + rot[1][2] * x[2],
-                rot[2][0] * x[0] + rot[2][1] * x[1] + rot[2][2] * x[2],
-            ];
-            let p = [q[0] + t[0], q[1] + t[1], q[2] + t[2]];
-            sums.add(k, q, block.eval(params, k, p), inv_c2, penalty);
+            sums.datum(block, params, k, rot, t, inv_c2, penalty);
         }
         sums.take_logs(c2);
     }
