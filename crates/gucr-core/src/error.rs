@@ -67,7 +67,9 @@ pub enum GeometryError {
     NotLocalised {
         /// Inliers of the pose found.
         inliers: usize,
-        /// Inliers RANSAC finds on the shuffled correspondences (scaled to all).
+        /// Inliers of a model RANSAC finds on the shuffled correspondences
+        /// (scaled to all): the first above `inliers / min_ratio`, or, for a
+        /// pose under `min_ratio` times the minimum support, the best one.
         chance: usize,
         /// `inliers / max(chance, min_inliers)`.
         ratio: f64,

@@ -238,31 +238,41 @@ fn judge_against_chance(
             Ok(())
         }
     };
-    // Too few inliers for any chance figure at or below the floor.
+    // Refused whatever chance finds (even a chance figure at or below the
+    // floor gives too small a ratio): the full search only gives the figure
+    // the error reports.
     if (inliers as f64) < min_ratio * floor as f64 {
         return verdict(chance_inliers(rays, points, options, result.iterations));
     }
     // Otherwise refused exactly when chance's (scaled) figure exceeds
     // inliers / min_ratio: the least sample count that does so is the target.
-    let limit = inliers as f64 / min_ratio;
     let (rays, points, n) = chance_pairs(rays, points, options.ransac.seed);
     let s = rays.len().max(1);
-    let scaled = |k: usize| k * n / s;
-    let mut target = ((limit * s as f64 / n.max(1) as f64).floor() as usize).min(s);
-    while target <= s && scaled(target) as f64 <= limit {
-        target += 1;
-    }
-    while target > 0 && scaled(target - 1) as f64 > limit {
-        target -= 1;
-    }
-    if target > s {
+    let Some(target) = least_count_above(inliers as f64 / min_ratio, n, s) else {
         return Ok(());
-    }
+    };
     let (quick, length) = chance_options(options, result.iterations);
     match first_model_reaching(&rays, &points, &quick, length, target) {
-        Ok(Some(found)) => verdict(scaled(found)),
+        Ok(Some(found)) => verdict(found * n / s),
         Ok(None) | Err(_) => Ok(()),
     }
+}
+
+/// The least count `k` in `0..=s` of a sample of `s` whose figure scaled to
+/// `n` (`k n / s`, as [`chance_inliers`] scales it) exceeds `limit`; `None`
+/// when not even all `s` do.
+fn least_count_above(limit: f64, n: usize, s: usize) -> Option<usize> {
+    let s = s.max(1);
+    let scaled = |k: usize| (k * n / s) as f64;
+    // The estimate is within one of the answer; the loops settle it.
+    let mut k = ((limit * s as f64 / n.max(1) as f64).floor().max(0.0) as usize).min(s);
+    while k <= s && scaled(k) <= limit {
+        k += 1;
+    }
+    while k > 0 && scaled(k - 1) > limit {
+        k -= 1;
+    }
+    (k <= s).then_some(k)
 }
 
 /// `n` indices evenly spread over `0..len` (all of them when `len <= n`).
@@ -276,6 +286,29 @@ fn spread_subset(len: usize, max: Option<usize>) -> Vec<usize> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_refusing_count_is_the_least_whose_scaled_figure_exceeds_the_limit() {
+        for (n, s) in [
+            (1, 1),
+            (7, 7),
+            (1327, 1327),
+            (5000, 2000),
+            (20_000, 2000),
+            (2001, 2000),
+        ] {
+            for limit in [
+                0.0, 0.5, 1.0, 6.0, 249.5, 250.0, 1000.0, 4999.9, 20_000.0, 1e9,
+            ] {
+                let brute = (0..=s).find(|&k| (k * n / s) as f64 > limit);
+                assert_eq!(
+                    least_count_above(limit, n, s),
+                    brute,
+                    "n {n} s {s} limit {limit}"
+                );
+            }
+        }
+    }
     use crate::camera::Camera;
     use crate::rigid::Pose;
     use crate::unwhiten::InstanceStats;

@@ -948,18 +948,15 @@ mod tests {
             .enumerate()
             .map(|(i, x)| if i % 3 == 0 { 2.0 * centre - x } else { *x })
             .collect();
-        let c2 = 1e-6;
-        for penalty in [1.0, 0.25] {
-            let all = tangent_model(&bearings, &mixed).linearise(&pose, c2, penalty);
-            let (front_b, front_x): (Vec<_>, Vec<_>) = bearings
-                .iter()
-                .zip(&mixed)
-                .enumerate()
-                .filter(|(i, _)| i % 3 != 0)
-                .map(|(_, (b, x))| (*b, *x))
-                .unzip();
-            let front = tangent_model(&front_b, &front_x).linearise(&pose, c2, penalty);
-            let behind = bearings.len().div_ceil(3) as f64;
+        let (front_b, front_x): (Vec<_>, Vec<_>) = bearings
+            .iter()
+            .zip(&mixed)
+            .enumerate()
+            .filter(|(i, _)| i % 3 != 0)
+            .map(|(_, (b, x))| (*b, *x))
+            .unzip();
+        let behind = bearings.len().div_ceil(3) as f64;
+        let check = |all: Linearisation, front: Linearisation, c2: f64, penalty: f64| {
             assert_relative_eq!(
                 all.cost,
                 front.cost + behind * cauchy(penalty, c2).0,
@@ -967,6 +964,29 @@ mod tests {
             );
             assert_relative_eq!(all.h, front.h, max_relative = 1e-12);
             assert_relative_eq!(all.g, front.g, max_relative = 1e-12);
+            assert_relative_eq!(all.wsq, front.wsq, max_relative = 1e-12);
+        };
+        for penalty in [1.0, 0.25] {
+            let c2 = 1e-6;
+            check(
+                tangent_model(&bearings, &mixed).linearise(&pose, c2, penalty),
+                tangent_model(&front_b, &front_x).linearise(&pose, c2, penalty),
+                c2,
+                penalty,
+            );
+            // Pinhole: the same points behind the camera, and one more
+            // correspondence whose bearing points backwards (no pinhole
+            // observation at all).
+            let c2 = 4.0;
+            let mut back_b = bearings.clone();
+            back_b.push(Vector3::new(0.0, 0.0, -1.0));
+            let mut back_x = mixed.clone();
+            back_x.push(points[1]);
+            let all = plane_model(&back_b, &back_x, 500.0, 480.0).linearise(&pose, c2, penalty);
+            let mut front =
+                plane_model(&front_b, &front_x, 500.0, 480.0).linearise(&pose, c2, penalty);
+            front.cost += cauchy(penalty, c2).0;
+            check(all, front, c2, penalty);
         }
     }
 
