@@ -32,6 +32,7 @@
 //! No UI, no Python, no argument parsing lives here.
 #![warn(missing_docs)]
 
+mod awake;
 pub mod camera;
 pub mod dataset;
 pub mod error;
@@ -52,6 +53,7 @@ pub mod pose;
 pub mod results;
 pub mod rigid;
 pub mod rng;
+mod scratch;
 pub mod synth;
 pub mod targets;
 pub mod unwhiten;

@@ -16,6 +16,7 @@ use super::refine::{RefineOptions, refine_pose};
 use crate::error::GeometryError;
 use crate::rigid::Pose;
 use crate::rng::Rng;
+use crate::scratch::{self, Scratch};
 
 /// Options of [`estimate_absolute_pose`].
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
@@ -84,18 +85,18 @@ const LO_MAX_DATA: usize = 1024;
 /// Structure-of-arrays data in random order, for fast scoring.
 #[derive(Debug, Clone)]
 struct Soa {
-    x: Vec<f64>,
-    y: Vec<f64>,
-    z: Vec<f64>,
+    x: Scratch<f64>,
+    y: Scratch<f64>,
+    z: Scratch<f64>,
 }
 
 impl Soa {
     /// `v` in `order`, in one pass (one random read per datum, not three).
     fn gather(v: &[Vector3<f64>], order: &[usize]) -> Self {
         let mut soa = Self {
-            x: Vec::with_capacity(order.len()),
-            y: Vec::with_capacity(order.len()),
-            z: Vec::with_capacity(order.len()),
+            x: scratch::take(order.len()),
+            y: scratch::take(order.len()),
+            z: scratch::take(order.len()),
         };
         for &i in order {
             let p = v[i];
@@ -392,7 +393,7 @@ pub struct AbsolutePoseEstimator {
     bearings: Soa,
     points: Soa,
     /// `order[k]` is the input index of the `k`-th stored datum.
-    order: Vec<usize>,
+    order: Scratch<usize>,
     centroid: Vector3<f64>,
     /// `sin²` of the inlier threshold.
     threshold_sin2: f64,
@@ -409,14 +410,10 @@ pub struct AbsolutePoseEstimator {
 
 impl AbsolutePoseEstimator {
     /// Builds the estimator. Inputs must already be validated (finite, unit bearings).
-    fn new(
-        bearings: &[Vector3<f64>],
-        points: &[Vector3<f64>],
-        options: &AbsolutePoseOptions,
-    ) -> Self {
+    fn new(checked: &Checked, points: &[Vector3<f64>], options: &AbsolutePoseOptions) -> Self {
+        let (bearings, centroid) = (&checked.unit, checked.centroid);
         let n = points.len();
         let order = shuffled(n, options.ransac.seed);
-        let centroid = points.iter().sum::<Vector3<f64>>() / n as f64;
         let gather_points = || {
             let mut soa = Soa::gather(points, &order);
             for (v, c) in [
@@ -483,11 +480,13 @@ impl AbsolutePoseEstimator {
     }
 
     /// Indices (in stored order) of the inliers of a model.
-    fn inlier_indices(&self, model: &Pose) -> Vec<usize> {
-        self.inlier_scan(model, false)
-            .into_iter()
-            .flat_map(|(idx, _)| idx)
-            .collect()
+    fn inlier_indices(&self, model: &Pose) -> Scratch<usize> {
+        let blocks = self.inlier_scan(model, false);
+        let mut all = scratch::take(blocks.iter().map(|(idx, _)| idx.len()).sum());
+        for (idx, _) in blocks {
+            all.extend(idx);
+        }
+        all
     }
 
     /// The inliers of a model (indices in stored order) and, `with_error`,
@@ -515,9 +514,14 @@ impl AbsolutePoseEstimator {
         Some(b.cross(&q).norm_squared() / q.norm_squared())
     }
 
-    fn gather(&self, indices: &[usize]) -> (Vec<Vector3<f64>>, Vec<Vector3<f64>>) {
-        let bearings = || indices.iter().map(|&i| self.bearings.get(i)).collect();
-        let points = || indices.iter().map(|&i| self.points.get(i)).collect();
+    fn gather(&self, indices: &[usize]) -> (Scratch<Vector3<f64>>, Scratch<Vector3<f64>>) {
+        let gather = |soa: &Soa| {
+            let mut v = scratch::take(indices.len());
+            v.extend(indices.iter().map(|&i| soa.get(i)));
+            v
+        };
+        let bearings = || gather(&self.bearings);
+        let points = || gather(&self.points);
         if self.parallel && indices.len() >= PARALLEL_SCAN_MIN {
             rayon::join(bearings, points)
         } else {
@@ -631,8 +635,9 @@ impl Estimator for AbsolutePoseEstimator {
 
 /// `0..n` in the random order of a run's seed (Fisher-Yates): the prefix
 /// test needs data in random order.
-fn shuffled(n: usize, seed: u64) -> Vec<usize> {
-    let mut order: Vec<usize> = (0..n).collect();
+fn shuffled(n: usize, seed: u64) -> Scratch<usize> {
+    let mut order = scratch::take(n);
+    order.extend(0..n);
     let mut rng = Rng::new(seed ^ 0x005E_ED0F_DA7A);
     for i in (1..n).rev() {
         order.swap(i, rng.below(i + 1));
@@ -640,51 +645,149 @@ fn shuffled(n: usize, seed: u64) -> Vec<usize> {
     order
 }
 
-/// Checks the inputs and returns unit bearings.
+/// Inputs that passed [`validate`].
+struct Checked {
+    /// The bearings scaled to unit length.
+    unit: Scratch<Vector3<f64>>,
+    /// The points' centroid.
+    centroid: Vector3<f64>,
+}
+
+/// What one [`SCAN_BLOCK`] of the inputs contributes to [`validate`]'s first pass.
+struct InputBlock {
+    /// The first point with a non-finite coordinate.
+    bad_point: Option<usize>,
+    /// The first bearing with a zero or non-finite length.
+    bad_bearing: Option<usize>,
+    point_sum: Vector3<f64>,
+    unit_sum: Vector3<f64>,
+}
+
+/// Checks the inputs, in two passes over blocks of [`SCAN_BLOCK`] (on rayon
+/// when `parallel` and there are enough of them, summed in block order, so
+/// the same on any number of threads): finite points and bearings, the
+/// bearings scaled to unit length, the points' centroid; then their spread
+/// (not concentrated on a point or a line) and, with `threshold_deg`, the
+/// bearings' (not all within the threshold of one direction: see
+/// [`bearing_spread_error`]). An error names the first bad datum.
 fn validate(
     bearings: &[Vector3<f64>],
     points: &[Vector3<f64>],
     required: usize,
-) -> Result<Vec<Vector3<f64>>, GeometryError> {
+    threshold_deg: Option<f64>,
+    parallel: bool,
+) -> Result<Checked, GeometryError> {
     crate::error::check_same_len("bearings", bearings.len(), "points", points.len())?;
-    if points.len() < required {
+    let len = points.len();
+    if len < required {
         return Err(GeometryError::InsufficientCorrespondences {
             required,
-            actual: points.len(),
+            actual: len,
         });
     }
-    if let Some(index) = points.iter().position(|p| !p.iter().all(|v| v.is_finite())) {
+    let parallel = parallel && len >= PARALLEL_SCAN_MIN;
+    let mut unit = scratch::take(len);
+    unit.resize(len, Vector3::zeros());
+    let first_pass = |(k, unit): (usize, &mut [Vector3<f64>])| {
+        let offset = k * SCAN_BLOCK;
+        let range = offset..offset + unit.len();
+        let mut block = InputBlock {
+            bad_point: None,
+            bad_bearing: None,
+            point_sum: Vector3::zeros(),
+            unit_sum: Vector3::zeros(),
+        };
+        for (i, p) in points[range.clone()].iter().enumerate() {
+            if block.bad_point.is_none() && !p.iter().all(|v| v.is_finite()) {
+                block.bad_point = Some(offset + i);
+            }
+            block.point_sum += p;
+        }
+        for ((i, b), u) in bearings[range].iter().enumerate().zip(unit.iter_mut()) {
+            let norm = b.norm();
+            if !(norm.is_finite() && norm > 0.0) {
+                block.bad_bearing.get_or_insert(offset + i);
+                continue;
+            }
+            *u = b / norm;
+            block.unit_sum += *u;
+        }
+        block
+    };
+    let blocks: Vec<InputBlock> = if parallel {
+        unit.par_chunks_mut(SCAN_BLOCK)
+            .enumerate()
+            .map(first_pass)
+            .collect()
+    } else {
+        unit.chunks_mut(SCAN_BLOCK)
+            .enumerate()
+            .map(first_pass)
+            .collect()
+    };
+    if let Some(index) = blocks.iter().find_map(|b| b.bad_point) {
         return Err(GeometryError::NonFinite {
             what: "points",
             index,
         });
     }
-    let mut unit = Vec::with_capacity(bearings.len());
-    for (index, b) in bearings.iter().enumerate() {
-        let n = b.norm();
-        if !(n.is_finite() && n > 0.0) {
-            return Err(GeometryError::NonFinite {
-                what: "bearings",
-                index,
-            });
+    if let Some(index) = blocks.iter().find_map(|b| b.bad_bearing) {
+        return Err(GeometryError::NonFinite {
+            what: "bearings",
+            index,
+        });
+    }
+    let (mut point_sum, mut unit_sum) = (Vector3::zeros(), Vector3::zeros());
+    for b in &blocks {
+        point_sum += b.point_sum;
+        unit_sum += b.unit_sum;
+    }
+    let centroid = point_sum / len as f64;
+
+    // The second pass: the points' scatter about their centroid and whether
+    // some bearing lies outside the threshold around the bearings' mean
+    // direction (none do only when there is such a direction, see below).
+    let spread = threshold_deg.and_then(|deg| {
+        unit_sum
+            .try_normalize(1e-12)
+            .map(|mean| (mean, deg.to_radians().cos()))
+    });
+    let second_pass = |k: usize| {
+        let range = k * SCAN_BLOCK..((k + 1) * SCAN_BLOCK).min(len);
+        let mut scatter = Matrix3::zeros();
+        for p in &points[range.clone()] {
+            let d = p - centroid;
+            scatter += d * d.transpose();
         }
-        unit.push(b / n);
-    }
-    // Degeneracy: the points' spread must not be concentrated on a line or a point.
-    let n = points.len() as f64;
-    let centroid = points.iter().sum::<Vector3<f64>>() / n;
+        let spread_out = spread.is_none_or(|(mean, cos_threshold)| {
+            unit[range].iter().any(|b| b.dot(&mean) < cos_threshold)
+        });
+        (scatter, spread_out)
+    };
+    let blocks = per_block(parallel, len, second_pass);
     let mut scatter = Matrix3::zeros();
-    for p in points {
-        let d = p - centroid;
-        scatter += d * d.transpose();
+    for (s, _) in &blocks {
+        scatter += s;
     }
-    let scatter = scatter / n;
+    check_point_spread(&(scatter / len as f64), &centroid)?;
+    if !blocks.iter().any(|&(_, spread_out)| spread_out) {
+        return Err(bearing_spread_error());
+    }
+    Ok(Checked { unit, centroid })
+}
+
+/// Degeneracy: the points' spread (`scatter`, their covariance) must not be
+/// concentrated on a point or a line.
+fn check_point_spread(
+    scatter: &Matrix3<f64>,
+    centroid: &Vector3<f64>,
+) -> Result<(), GeometryError> {
     let Some(eigen) = scatter
         .iter()
         .all(|v| v.is_finite())
         .then(|| {
             SymmetricEigen::try_new(
-                scatter,
+                *scatter,
                 f64::EPSILON,
                 crate::rigid::MAX_DECOMPOSITION_ITERATIONS,
             )
@@ -709,27 +812,20 @@ fn validate(
             reason: "all points are collinear",
         });
     }
-    Ok(unit)
+    Ok(())
 }
 
-/// Refuses bearings that all lie within the inlier threshold of one
-/// direction: every pose that puts the points far enough along it "fits"
-/// them all, so any answer would be arbitrary (a query whose every bearing is
-/// the same came out "ok" before, with a position sigma of 1e8 m).
-fn check_bearing_spread(unit: &[Vector3<f64>], threshold_deg: f64) -> Result<(), GeometryError> {
-    let sum: Vector3<f64> = unit.iter().sum();
-    let Some(mean) = sum.try_normalize(1e-12) else {
-        return Ok(()); // bearings in opposite directions: spread
-    };
-    let cos_threshold = threshold_deg.to_radians().cos();
-    if unit.iter().all(|b| b.dot(&mean) >= cos_threshold) {
-        return Err(GeometryError::Degenerate {
-            reason: "every bearing lies within the inlier threshold of one direction, so the \
-                     points fit any pose that puts them along it: a threshold below the \
-                     image's field of view is needed",
-        });
+/// Bearings that all lie within the inlier threshold of one direction (their
+/// mean) are refused: every pose that puts the points far enough along it
+/// "fits" them all, so any answer would be arbitrary (a query whose every
+/// bearing is the same came out "ok" before, with a position sigma of 1e8 m).
+/// Bearings whose sum vanishes point in opposite directions: spread.
+fn bearing_spread_error() -> GeometryError {
+    GeometryError::Degenerate {
+        reason: "every bearing lies within the inlier threshold of one direction, so the \
+                 points fit any pose that puts them along it: a threshold below the \
+                 image's field of view is needed",
     }
-    Ok(())
 }
 
 /// Estimates `camera_from_world` from bearings and world points: RANSAC with
@@ -759,10 +855,22 @@ pub fn estimate_absolute_pose(
     // parallel pass started from outside the pool hands the caller's work to
     // the pool and waits for it (dozens per estimate, each a wake-up and a
     // sleep), while from inside it a pass runs inline and idle threads steal.
+    //
+    // With enough data for its passes to run in parallel, the pool's other
+    // threads are kept awake for the estimate (see `crate::awake`). Below
+    // that, a helper spinning through the estimate would cost the rest of
+    // the machine more than it saves.
+    let run = || {
+        if options.ransac.parallel && points_in_world.len() >= PARALLEL_SCAN_MIN {
+            crate::awake::with_pool_awake(|| estimate(bearings, points_in_world, options))
+        } else {
+            estimate(bearings, points_in_world, options)
+        }
+    };
     if options.ransac.parallel && rayon::current_thread_index().is_none() {
-        return rayon::scope(|_| estimate(bearings, points_in_world, options));
+        return rayon::scope(|_| run());
     }
-    estimate(bearings, points_in_world, options)
+    run()
 }
 
 /// Whether RANSAC's first `iterations` samples (drawn as [`ransac`] draws
@@ -793,8 +901,14 @@ pub fn first_model_reaching(
         MinimalSolver::P3p => 3,
         MinimalSolver::Epnp { sample_size } => sample_size,
     };
-    let unit = validate(bearings, points_in_world, sample_size)?;
-    let estimator = AbsolutePoseEstimator::new(&unit, points_in_world, options);
+    let checked = validate(
+        bearings,
+        points_in_world,
+        sample_size,
+        None,
+        options.ransac.parallel,
+    )?;
+    let estimator = AbsolutePoseEstimator::new(&checked, points_in_world, options);
     let n = points_in_world.len();
     let mut sample = vec![0usize; sample_size];
     let mut models = Vec::with_capacity(4);
@@ -825,10 +939,15 @@ fn estimate(
         MinimalSolver::Epnp { sample_size } => sample_size,
     };
     let required = estimator_probe.max(options.ransac.min_inliers);
-    let unit = validate(bearings, points_in_world, required)?;
-    check_bearing_spread(&unit, options.ransac.threshold_deg)?;
-    options.refine.residual.validate(&unit)?;
-    let estimator = AbsolutePoseEstimator::new(&unit, points_in_world, options);
+    let checked = validate(
+        bearings,
+        points_in_world,
+        required,
+        Some(options.ransac.threshold_deg),
+        options.ransac.parallel,
+    )?;
+    options.refine.residual.validate(&checked.unit)?;
+    let estimator = AbsolutePoseEstimator::new(&checked, points_in_world, options);
     let n = points_in_world.len();
 
     let Some(found) = ransac(&estimator, &options.ransac) else {
@@ -984,6 +1103,91 @@ mod tests {
     use super::*;
     use crate::pose::problems::{ProblemSpec, generate};
 
+    /// The input checks over several blocks, on rayon or not: the first bad
+    /// datum of all blocks is named (points before bearings), the centroid
+    /// is the mean, and the bearings' spread is judged over all of them.
+    #[test]
+    fn input_checks_name_the_first_bad_datum_of_any_block() {
+        let n = 2 * SCAN_BLOCK + 905; // three blocks, the last one short
+        let p = generate(
+            &ProblemSpec {
+                n,
+                outlier_ratio: 0.3,
+                ..ProblemSpec::default()
+            },
+            5,
+        );
+        let scaled: Vec<_> = p
+            .bearings
+            .iter()
+            .enumerate()
+            .map(|(i, b)| b * (1.0 + (i % 7) as f64))
+            .collect();
+        let check = |b: &[Vector3<f64>], x: &[Vector3<f64>], parallel: bool| {
+            validate(b, x, 6, Some(0.22), parallel)
+        };
+        let mut results = Vec::new();
+        for parallel in [true, false] {
+            let ok = check(&scaled, &p.points, parallel).unwrap();
+            let mean = p.points.iter().sum::<Vector3<f64>>() / n as f64;
+            assert!((ok.centroid - mean).norm() <= 1e-12 * mean.norm().max(1.0));
+            for (u, b) in ok.unit.iter().zip(&p.bearings) {
+                assert!((u - b).norm() < 1e-15);
+            }
+            results.push(ok);
+
+            let (mut x, mut b) = (p.points.clone(), scaled.clone());
+            x[n - 3].z = f64::INFINITY;
+            x[SCAN_BLOCK + 1].x = f64::NAN;
+            b[7] = Vector3::zeros();
+            assert_eq!(
+                check(&b, &x, parallel).err(),
+                Some(GeometryError::NonFinite {
+                    what: "points",
+                    index: SCAN_BLOCK + 1
+                })
+            );
+            b[SCAN_BLOCK] = Vector3::new(f64::NAN, 0.0, 1.0);
+            assert_eq!(
+                check(&b, &p.points, parallel).err(),
+                Some(GeometryError::NonFinite {
+                    what: "bearings",
+                    index: 7
+                })
+            );
+            b[7] = scaled[7];
+            assert_eq!(
+                check(&b, &p.points, parallel).err(),
+                Some(GeometryError::NonFinite {
+                    what: "bearings",
+                    index: SCAN_BLOCK
+                })
+            );
+
+            // All bearings within the threshold of one direction but the
+            // very last: spread. Without it: refused. Without a threshold
+            // (the chance verdict's checks): not judged.
+            let mut same = vec![Vector3::new(0.0, 0.0, 2.0); n];
+            same[n - 1] = Vector3::new(1.0, 0.0, 0.0);
+            assert!(check(&same, &p.points, parallel).is_ok());
+            same[n - 1] = Vector3::new(0.0, 1e-4, 1.0);
+            assert!(matches!(
+                check(&same, &p.points, parallel),
+                Err(GeometryError::Degenerate { reason }) if reason.contains("one direction")
+            ));
+            assert!(validate(&same, &p.points, 6, None, parallel).is_ok());
+
+            let line: Vec<_> = (0..n).map(|i| Vector3::new(i as f64, 1.0, 2.0)).collect();
+            assert!(matches!(
+                check(&scaled, &line, parallel),
+                Err(GeometryError::Degenerate { reason }) if reason.contains("collinear")
+            ));
+        }
+        // The same sums on rayon or not.
+        assert_eq!(results[0].centroid, results[1].centroid);
+        assert_eq!(results[0].unit[..], results[1].unit[..]);
+    }
+
     #[test]
     fn the_first_model_reaching_a_target_is_found_and_an_unreachable_one_is_not() {
         let options = AbsolutePoseOptions::default();
@@ -1039,11 +1243,19 @@ mod tests {
                 n as u64,
             );
             let options = AbsolutePoseOptions::default();
-            let e = AbsolutePoseEstimator::new(&problem.bearings, &problem.points, &options);
+            // Unit bearings already; the centroid as `validate` would have it.
+            let checked = Checked {
+                unit: {
+                    let mut unit = scratch::take(n);
+                    unit.extend_from_slice(&problem.bearings);
+                    unit
+                },
+                centroid: problem.points.iter().sum::<Vector3<f64>>() / n as f64,
+            };
+            let e = AbsolutePoseEstimator::new(&checked, &problem.points, &options);
             let mut serial_options = options.clone();
             serial_options.ransac.parallel = false;
-            let serial =
-                AbsolutePoseEstimator::new(&problem.bearings, &problem.points, &serial_options);
+            let serial = AbsolutePoseEstimator::new(&checked, &problem.points, &serial_options);
             let mut rng = Rng::new(3);
             for k in 0..20 {
                 // The truth (shifted into the centred frame), then perturbed poses.

@@ -12,13 +12,14 @@
 //!   probability of about 3e-6) is dropped after those few data.
 //! * **Parallel, deterministic blocks**: iteration `i` always draws its
 //!   sample from a generator seeded by `(seed, i)`. Iterations run in waves
-//!   of 16, 32, 64 and then [`WAVE_LEN`] iterations (the first wave, one block,
-//!   finds a good model cheaply so that the later waves' prefix tests can
-//!   prune), split into blocks of [`BLOCK_LEN`] that run in parallel,
-//!   each bounded by the best model of the earlier waves. After each wave the
-//!   best model is merged (ties go to the earlier iteration), improved by
-//!   local optimisation, and the adaptive iteration count is updated. The
-//!   result for a seed is therefore the same on any number of threads.
+//!   of 16, 32, 64 and then [`WAVE_LEN`] iterations (the first wave, one block
+//!   of [`FIRST_WAVE_LEN`], finds a good model cheaply so that the later
+//!   waves' prefix tests can prune), split into blocks of [`BLOCK_LEN`] that
+//!   run in parallel, each bounded by the best model of the earlier waves.
+//!   After each wave the best model is merged (ties go to the earlier
+//!   iteration), improved by local optimisation, and the adaptive iteration
+//!   count is updated. The result for a seed is therefore the same on any
+//!   number of threads.
 
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -28,8 +29,15 @@ use crate::rng::Rng;
 
 /// Data scored before the preemptive test decides.
 pub const PREFIX_LEN: usize = 64;
-/// Iterations per parallel block.
-pub const BLOCK_LEN: usize = 16;
+/// Iterations of the first wave, run as one block: with no bound yet, each
+/// model tightens the next one's within the block.
+pub const FIRST_WAVE_LEN: usize = 16;
+/// Iterations per parallel block of the later waves, each block its own
+/// rayon job. A wave ends when its slowest thread does, and blocks cost
+/// unequal times (a model that passes the prefix test scores all the data):
+/// with blocks of 16, which rayon's default split ran two at a time, one of
+/// two threads often waited for most of a block at a wave's end.
+pub const BLOCK_LEN: usize = 8;
 /// Iterations per wave (between merges, local optimisation and adaptive updates).
 pub const WAVE_LEN: usize = 128;
 /// Standard deviations below the expected prefix inlier count at which a model is dropped.
@@ -238,7 +246,8 @@ pub fn ransac<E: Estimator>(
     while done < required {
         // Waves grow 16, 32, 64, 128, 128, ...: the first, single block finds a
         // good model cheaply, after which the prefix test prunes bad ones.
-        let wave_len = (BLOCK_LEN << wave.min(8)).min(WAVE_LEN);
+        let wave_len = (FIRST_WAVE_LEN << wave.min(8)).min(WAVE_LEN);
+        let block_len = if wave == 0 { FIRST_WAVE_LEN } else { BLOCK_LEN };
         wave += 1;
         let wave_end = (done + wave_len).min(required);
         let bound_cost = best.as_ref().map_or(f64::INFINITY, |(sc, _, _)| sc.cost);
@@ -246,14 +255,14 @@ pub fn ransac<E: Estimator>(
             .as_ref()
             .map_or(0.0, |(sc, _, _)| sc.inliers as f64 / n as f64);
         let blocks: Vec<(usize, usize)> = (done..wave_end)
-            .step_by(BLOCK_LEN)
-            .map(|start| (start, (start + BLOCK_LEN).min(wave_end)))
+            .step_by(block_len)
+            .map(|start| (start, (start + block_len).min(wave_end)))
             .collect();
         let run = |&(start, end): &(usize, usize)| {
             run_block(estimator, options, start, end, bound_cost, best_ratio)
         };
         let results: Vec<Option<(Score, usize, E::Model)>> = if options.parallel {
-            blocks.par_iter().map(run).collect()
+            blocks.par_iter().with_max_len(1).map(run).collect()
         } else {
             blocks.iter().map(run).collect()
         };

@@ -23,6 +23,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::GeometryError;
 use crate::rigid::Pose;
+use crate::scratch::{self, Pooled, Scratch};
 
 /// A 2x6 Jacobian block.
 pub type Matrix2x6 = SMatrix<f64, 2, 6>;
@@ -264,7 +265,9 @@ type LaneResidual = (bool, f64, f64, [f64; 3], [f64; 3]);
 
 /// [`LANES`] correspondences of a residual model in structure-of-arrays
 /// layout: the world points and what the residual needs per datum.
-trait Block: Copy + Send + Sync {
+/// Blocks come from a per-thread pool ([`Pooled`]): the refinement of
+/// 10,000 correspondences builds 1.9 MB of them each time.
+trait Block: Copy + Send + Sync + Pooled {
     /// What the residual needs besides the block (focal lengths, say).
     type Params: Sync;
     /// The world points, lane by lane.
@@ -292,6 +295,8 @@ struct Tangent {
     e1: [[f64; LANES]; 3],
     e2: [[f64; LANES]; 3],
 }
+
+crate::scratch::pooled!(Tangent => TANGENT_POOL, Plane => PLANE_POOL);
 
 impl Block for Tangent {
     type Params = ();
@@ -401,7 +406,7 @@ fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
 /// The blocks of `n` correspondences, `make(i, block, k)` filling lane `k`
 /// with datum `i`; the last block's unused lanes stay at their default
 /// (the loops skip them). On rayon from [`PARALLEL_MIN`] on.
-fn blocks<B: Block + Default>(n: usize, make: impl Fn(usize, &mut B, usize) + Sync) -> Vec<B> {
+fn blocks<B: Block + Default>(n: usize, make: impl Fn(usize, &mut B, usize) + Sync) -> Scratch<B> {
     let block = |b: usize| {
         let mut block = B::default();
         for (k, i) in (b * LANES..((b + 1) * LANES).min(n)).enumerate() {
@@ -410,12 +415,14 @@ fn blocks<B: Block + Default>(n: usize, make: impl Fn(usize, &mut B, usize) + Sy
         block
     };
     let count = n.div_ceil(LANES);
+    let mut blocks = scratch::take(count);
     if n >= PARALLEL_MIN {
         use rayon::prelude::*;
-        (0..count).into_par_iter().map(block).collect()
+        blocks.par_extend((0..count).into_par_iter().map(block));
     } else {
-        (0..count).map(block).collect()
+        blocks.extend((0..count).map(block));
     }
+    blocks
 }
 
 /// Per-lane running sums of [`linearise_body`].
@@ -603,7 +610,7 @@ type LineariseFn<B> =
 
 /// A residual model's blocks and its linearisation loop.
 struct Model<B: Block> {
-    blocks: Vec<B>,
+    blocks: Scratch<B>,
     params: B::Params,
     /// Correspondences (the blocks' live lanes).
     n: usize,
