@@ -249,5 +249,5 @@ bench-pnp: build
 bench-pnp-quick: build
 	@$(PY) bench/pnp_peers.py --quick --no-save
 
-bench-pipeline: build
+bench-pipeline: build py-wheel
 	@$(PY) bench/pipeline_peers.py
