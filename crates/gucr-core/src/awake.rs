@@ -5,10 +5,11 @@
 //! moments between them: merging a wave, EPnP on the inliers. A rayon thread
 //! that finds no work yields a few dozen times and then sleeps on a condition
 //! variable, and the next pass must wake it: on a virtual machine, whose idle
-//! virtual CPU has halted, that wake-up took from 20 µs to more than a whole
-//! 128-hypothesis wave (measured on the 2-core development machine: the second
-//! thread ran no block at all in 30% of the waves of a 20,000-point estimate,
-//! so two threads took 1.35x less time than one on those waves instead of ~2x).
+//! virtual CPU has halted, that wake-up takes tens of microseconds, a
+//! noticeable part of a 128-hypothesis wave (~0.3 ms on two threads of the
+//! 2-core development machine; keeping the threads awake and the blocks of
+//! `BLOCK_LEN` together took a 20,000-point estimate from 5.4 to 5.0 ms there,
+//! alternating per estimate in one process).
 //!
 //! [`with_pool_awake`] runs a closure while one helper job per other thread of
 //! the current pool loops on [`rayon::yield_now`], stealing and running the
