@@ -20,8 +20,15 @@
 //! may have started it on top of a job that something else waits for (a
 //! thread waiting in a `join` runs whatever it can steal, and a helper is
 //! such a job). So a helper gives up after [`IDLE_LIMIT`] without finding
-//! work, as well as when the closure returns: in that rare case the cost is
-//! a pause of at most that long, never a hang.
+//! work, as well as when the closure returns. On a pool of two threads this
+//! cannot bite: the helper is the oldest job in the owner's queue, so the
+//! other thread steals it before any piece of the closure's work. With three
+//! or more, a thread may steal a piece of the work and, waiting inside it,
+//! the helper: the piece then waits until the helper runs out of work,
+//! 1 ms after the pool has nothing else to run. The pool keeps working
+//! meanwhile (throughput is kept); that estimate's latency grows. Never a
+//! hang: `nested_and_concurrent_uses_finish` runs 24 estimates with nested
+//! work on three threads.
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};

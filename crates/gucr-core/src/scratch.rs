@@ -11,9 +11,11 @@
 //! vectors, emptied, in a small pool of the thread that drops them, for the
 //! next estimate on that thread to take.
 //!
-//! A pool keeps at most [`POOL_LEN`] vectors per element type and none larger
-//! than [`MAX_RETAINED_BYTES`], so a thread holds a few megabytes for the
-//! sizes the engine meets every day and nothing for a one-off huge problem.
+//! A pool keeps at most [`POOL_LEN`] vectors per element type, none larger
+//! than [`MAX_RETAINED_BYTES`], and a thread's pools together at most
+//! [`MAX_THREAD_BYTES`]: a thread holds a few megabytes for the sizes the
+//! engine meets every day (about 4 MB for 20,000 correspondences) and no
+//! more than that bound after a huge problem.
 
 use std::cell::RefCell;
 use std::ops::{Deref, DerefMut};
@@ -24,6 +26,18 @@ pub(crate) const POOL_LEN: usize = 8;
 
 /// The largest vector (capacity in bytes) a pool keeps.
 pub(crate) const MAX_RETAINED_BYTES: usize = 16 << 20;
+
+/// The most bytes (capacity) a thread's pools keep together.
+pub(crate) const MAX_THREAD_BYTES: usize = 32 << 20;
+
+thread_local! {
+    /// Bytes (capacity) in this thread's pools, all element types together.
+    static POOLED_BYTES: std::cell::Cell<usize> = const { std::cell::Cell::new(0) };
+}
+
+fn bytes<T>(v: &Vec<T>) -> usize {
+    v.capacity() * size_of::<T>()
+}
 
 /// An element type with a per-thread pool of vectors.
 pub(crate) trait Pooled: Sized + 'static {
@@ -67,7 +81,9 @@ pub(crate) fn take<T: Pooled>(capacity: usize) -> Scratch<T> {
                 .filter(|&k| fits(&pool[k]))
                 .min_by_key(|&k| pool[k].capacity())
                 .or_else(|| (0..pool.len()).max_by_key(|&k| pool[k].capacity()))?;
-            Some(pool.swap_remove(k))
+            let vec = pool.swap_remove(k);
+            let _ = POOLED_BYTES.try_with(|b| b.set(b.get().saturating_sub(bytes(&vec))));
+            Some(vec)
         })
         .ok()
         .flatten();
@@ -105,18 +121,25 @@ impl<T: Pooled + Clone> Clone for Scratch<T> {
 impl<T: Pooled> Drop for Scratch<T> {
     fn drop(&mut self) {
         let mut vec = std::mem::take(&mut self.0);
-        if vec.capacity() == 0 || vec.capacity() * size_of::<T>() > MAX_RETAINED_BYTES {
+        let size = bytes(&vec);
+        if size == 0 || size > MAX_RETAINED_BYTES {
             return;
         }
         vec.clear();
-        // During the thread's teardown the pool may be gone: then the vector
-        // is simply freed.
-        let _ = T::pool().try_with(|pool| {
-            if let Ok(mut pool) = pool.try_borrow_mut()
-                && pool.len() < POOL_LEN
-            {
-                pool.push(vec);
+        // During the thread's teardown the pools may be gone: then the
+        // vector is simply freed.
+        let _ = POOLED_BYTES.try_with(|pooled| {
+            if pooled.get() + size > MAX_THREAD_BYTES {
+                return;
             }
+            let _ = T::pool().try_with(|pool| {
+                if let Ok(mut pool) = pool.try_borrow_mut()
+                    && pool.len() < POOL_LEN
+                {
+                    pool.push(vec);
+                    pooled.set(pooled.get() + size);
+                }
+            });
         });
     }
 }
@@ -154,6 +177,20 @@ mod tests {
         let capacity = huge.capacity();
         drop(huge);
         assert!(!pooled_capacities().contains(&capacity));
+        // All types together: three vectors of 12 MB, the third not kept.
+        let n = (12 << 20) / size_of::<usize>();
+        let big: Vec<_> = (0..3).map(|_| take::<usize>(n)).collect();
+        drop(big);
+        let kept: usize = usize::pool().with(|p| p.borrow().iter().map(bytes).sum());
+        let all = POOLED_BYTES.with(std::cell::Cell::get);
+        assert!(
+            kept == 2 * n * size_of::<usize>() && all <= MAX_THREAD_BYTES,
+            "{kept} {all}"
+        );
+        // Taking them back gives the bytes back to the budget.
+        let again: Vec<_> = (0..2).map(|_| take::<usize>(n)).collect();
+        assert!(POOLED_BYTES.with(std::cell::Cell::get) <= all - kept);
+        drop(again);
     }
 
     #[test]
