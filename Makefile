@@ -16,7 +16,7 @@ export PATH := $(HOME)/.cargo/bin:$(PATH)
 export XDG_RUNTIME_DIR ?= /tmp/gucr-runtime-$(shell id -u)
 _xdg := $(shell mkdir -p -m 700 $(XDG_RUNTIME_DIR))
 
-.PHONY: fuzz soak all setup setup-web build demo demo-pose test test-rust test-rust-linted test-python test-sfm test-web test-web-quick py-wheel wheel fmt-check lint check-deps check-docs bench bench-pnp bench-pnp-quick bench-pipeline bench-mapping help train-default map
+.PHONY: fuzz soak all setup setup-web build demo demo-pose test test-rust test-rust-linted test-python test-sfm test-web test-web-quick py-wheel wheel fmt-check lint check-deps check-docs bench bench-threads bench-pnp bench-pnp-quick bench-pipeline bench-mapping help train-default map
 
 all: build
 
@@ -30,6 +30,7 @@ help:
 	@echo "make soak       gucr localise on 1,000 queries with 10% hostile files, killed 3 times and resumed, against an uninterrupted run"
 	@echo "make wheel      the release wheel and sdist of the gucr Python package into dist/, installed and tested in a clean venv"
 	@echo "make bench      criterion benchmarks of the pose engine"
+	@echo "make bench-threads  RANSAC on 1 and 2 threads in turn, against 2 one-thread runs at once (the machine's ceiling)"
 	@echo "make map DATA=<database folder> OUT=<map.gmap> [MINUTES=30] [ARGS='trainer options']"
 	@echo "                map a city: statistics, training for MINUTES, export, calibration (python -m gucr_train.map)"
 	@echo "make train-default  retrain maps/default.gmap on the demo city with make map (CPU, ~35 min)"
@@ -242,6 +243,9 @@ setup-web:
 
 bench: setup
 	@$(CARGO) bench -p gucr-core --bench pose
+
+bench-threads: setup
+	@$(CARGO) bench -p gucr-core --bench threads
 
 bench-pnp: build
 	@$(PY) bench/pnp_peers.py
