@@ -133,16 +133,15 @@ const SCAN_BLOCK: usize = 2048;
 const PARALLEL_SCAN_MIN: usize = 2 * SCAN_BLOCK;
 const _: () = assert!(SCAN_BLOCK.is_multiple_of(CHUNK));
 
-/// `block(k)` for every [`SCAN_BLOCK`] `k` of `n` data, in order; on rayon
-/// when `parallel` and it has more than one thread (the blocks and their
-/// order are the same either way).
+/// `block(k)` for every [`SCAN_BLOCK`] `k` of `blocks`, in order; on rayon
+/// when `parallel`, there are two blocks or more and rayon has more than one
+/// thread (the blocks and their order are the same either way).
 fn per_block<T: Send>(
     parallel: bool,
-    n: usize,
+    blocks: std::ops::Range<usize>,
     block: impl Fn(usize) -> T + Sync + Send,
 ) -> Vec<T> {
-    let blocks = 0..n.div_ceil(SCAN_BLOCK);
-    if parallel && rayon::current_num_threads() > 1 {
+    if parallel && blocks.len() > 1 && rayon::current_num_threads() > 1 {
         blocks.into_par_iter().map(block).collect()
     } else {
         blocks.map(block).collect()
@@ -180,7 +179,7 @@ fn score_lanes(e: &AbsolutePoseEstimator, model: &Pose, bound: &ScoreBound) -> O
         let range = k * SCAN_BLOCK..((k + 1) * SCAN_BLOCK).min(n);
         score_range(e, &rot, &t, range, &ScoreBound::NONE)
     };
-    let blocks = per_block(e.parallel, n, block);
+    let blocks = per_block(e.parallel, 0..n.div_ceil(SCAN_BLOCK), block);
     let mut total = Score {
         inliers: 0,
         cost: 0.0,
@@ -481,7 +480,7 @@ impl AbsolutePoseEstimator {
 
     /// Indices (in stored order) of the inliers of a model.
     fn inlier_indices(&self, model: &Pose) -> Scratch<usize> {
-        let blocks = self.inlier_scan(model, false);
+        let blocks = self.inlier_scan(model, 0..self.num_blocks(), false);
         let mut all = scratch::take(blocks.iter().map(|(idx, _)| idx.len()).sum());
         for (idx, _) in blocks {
             all.extend(idx);
@@ -489,16 +488,54 @@ impl AbsolutePoseEstimator {
         all
     }
 
+    /// The first `limit` inliers of `model` in stored (random) order, of its
+    /// `support` inliers in all: [`Self::inlier_indices`] cut to `limit`,
+    /// from a scan of the blocks expected to hold them (a quarter more, and
+    /// the rest only if they fall short) instead of all data. Local
+    /// optimisation fits on 1,024 inliers: at 50% inliers that is a fifth
+    /// of 20,000 data.
+    fn first_inliers(&self, model: &Pose, limit: usize, support: usize) -> Scratch<usize> {
+        let n = self.order.len();
+        let blocks = self.num_blocks();
+        let wanted = limit.min(support) as f64;
+        let expected =
+            (1.25 * wanted / support.max(1) as f64 * n as f64 / SCAN_BLOCK as f64).ceil();
+        // max-then-min: never panics, and the scan covers at least one block.
+        let first = (expected as usize).max(1).min(blocks);
+        let mut idx = scratch::take(limit);
+        for (part, _) in self.inlier_scan(model, 0..first, false) {
+            idx.extend(part);
+        }
+        if idx.len() < limit && first < blocks {
+            for (part, _) in self.inlier_scan(model, first..blocks, false) {
+                idx.extend(part);
+            }
+        }
+        idx.truncate(limit);
+        idx
+    }
+
+    /// Blocks of [`SCAN_BLOCK`] data.
+    fn num_blocks(&self) -> usize {
+        self.order.len().div_ceil(SCAN_BLOCK)
+    }
+
     /// The inliers of a model (indices in stored order) and, `with_error`,
-    /// the sum of their angular errors (radians), per [`SCAN_BLOCK`] in order.
-    fn inlier_scan(&self, model: &Pose, with_error: bool) -> Vec<(Vec<usize>, f64)> {
+    /// the sum of their angular errors (radians), per [`SCAN_BLOCK`] of
+    /// `blocks` in order.
+    fn inlier_scan(
+        &self,
+        model: &Pose,
+        blocks: std::ops::Range<usize>,
+        with_error: bool,
+    ) -> Vec<(Vec<usize>, f64)> {
         let n = self.order.len();
         let (rot, t) = model_arrays(model);
         let block = |k: usize| {
             let range = k * SCAN_BLOCK..((k + 1) * SCAN_BLOCK).min(n);
             scan_range(self, &rot, &t, range, with_error)
         };
-        per_block(self.parallel && n >= PARALLEL_SCAN_MIN, n, block)
+        per_block(self.parallel, blocks, block)
     }
 
     /// `sin²` of the angular error of datum `i`, `None` when behind its
@@ -606,15 +643,14 @@ impl Estimator for AbsolutePoseEstimator {
         score_lanes(self, model, bound)
     }
 
-    fn refine(&self, model: &Pose, step: usize) -> Option<Pose> {
-        let mut idx = self.inlier_indices(model);
-        if idx.len() < 6 {
+    fn refine(&self, model: &Pose, score: &Score, step: usize) -> Option<Pose> {
+        let support = score.inliers;
+        if support < 6 {
             return None;
         }
-        let support = idx.len();
         // Data are in random order, so the first inliers are a random subset:
         // enough to improve the model, at a bounded cost on huge images.
-        idx.truncate(LO_MAX_DATA);
+        let idx = self.first_inliers(model, LO_MAX_DATA, support);
         let (b, x) = self.gather(&idx);
         // EPnP on the inliers (the paper's non-minimal fit), on the first
         // step of a local optimisation whose support has grown past every
@@ -764,7 +800,7 @@ fn validate(
         });
         (scatter, spread_out)
     };
-    let blocks = per_block(parallel, len, second_pass);
+    let blocks = per_block(parallel, 0..len.div_ceil(SCAN_BLOCK), second_pass);
     let mut scatter = Matrix3::zeros();
     for (s, _) in &blocks {
         scatter += s;
@@ -1016,7 +1052,7 @@ fn estimate(
     let mut inliers = vec![false; n];
     let mut error_sum = 0.0;
     let mut num_inliers = 0;
-    for (idx, error) in estimator.inlier_scan(&model, true) {
+    for (idx, error) in estimator.inlier_scan(&model, 0..estimator.num_blocks(), true) {
         num_inliers += idx.len();
         for k in idx {
             inliers[estimator.order[k]] = true;
@@ -1311,6 +1347,21 @@ mod tests {
                 assert_eq!(idx.len(), inliers, "n = {n}, pose {k}");
                 assert!(idx.windows(2).all(|w| w[0] < w[1]), "stored order");
                 assert_eq!(idx, serial.inlier_indices(&model));
+                // Local optimisation's first inliers: the full list cut, for
+                // any limit, and whatever support it is told (a wrong
+                // support only changes how much is scanned first).
+                for limit in [0, 1, 6, 100, LO_MAX_DATA, n + 1] {
+                    let cut = &idx[..limit.min(idx.len())];
+                    for support in [inliers, 0, 1, inliers / 3, 3 * inliers + 7, n] {
+                        for est in [&e, &serial] {
+                            assert_eq!(
+                                &est.first_inliers(&model, limit, support)[..],
+                                cut,
+                                "n = {n}, pose {k}, limit {limit}, support {support}"
+                            );
+                        }
+                    }
+                }
                 assert!(
                     (portable.cost - cost).abs() <= 1e-12 * (1.0 + cost),
                     "n = {n}, pose {k}"

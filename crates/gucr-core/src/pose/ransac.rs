@@ -20,6 +20,15 @@
 //!   iteration), improved by local optimisation, and the adaptive iteration
 //!   count is updated. The result for a seed is therefore the same on any
 //!   number of threads.
+//! * **Local optimisation beside the next wave**: at a fixed iteration count
+//!   (not adaptive) the next wave's extent does not depend on what local
+//!   optimisation finds, so the two run together (`rayon::join`), the wave
+//!   bounded by the best model before its optimisation; the optimised model
+//!   then takes part in that wave's merge as an earlier iteration. Local
+//!   optimisation is a chain of short passes with serial steps between them
+//!   (EPnP and LM on 1,024 inliers), and run alone it left one of two
+//!   threads idle for a tenth of a millisecond at a time. Adaptive runs keep
+//!   it between the waves: there its result sets how many iterations remain.
 
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -36,8 +45,10 @@ pub const FIRST_WAVE_LEN: usize = 16;
 /// rayon job. A wave ends when its slowest thread does, and blocks cost
 /// unequal times (a model that passes the prefix test scores all the data):
 /// with blocks of 16, which rayon's default split ran two at a time, one of
-/// two threads often waited for most of a block at a wave's end.
-pub const BLOCK_LEN: usize = 8;
+/// two threads often waited for most of a block at a wave's end. Blocks of
+/// 4 rather than 8 took 0-3% off 20,000-point estimates on two threads and
+/// 1% on one (alternating per estimate in one process).
+pub const BLOCK_LEN: usize = 4;
 /// Iterations per wave (between merges, local optimisation and adaptive updates).
 pub const WAVE_LEN: usize = 128;
 /// Standard deviations below the expected prefix inlier count at which a model is dropped.
@@ -88,10 +99,11 @@ pub trait Estimator: Sync {
     fn score(&self, model: &Self::Model, bound: &ScoreBound) -> Option<Score>;
 
     /// Local optimisation: a better model from this model's inliers, or `None`.
-    /// `step` counts the refinements of one new best model: 0 for the first,
-    /// then 1, 2, ... while each improves on the last (an estimator may run
-    /// its costlier non-minimal fit on the first step only).
-    fn refine(&self, model: &Self::Model, step: usize) -> Option<Self::Model>;
+    /// `score` is the model's full score (its inlier count exact). `step`
+    /// counts the refinements of one new best model: 0 for the first, then
+    /// 1, 2, ... while each improves on the last (an estimator may run its
+    /// costlier non-minimal fit on the first step only).
+    fn refine(&self, model: &Self::Model, score: &Score, step: usize) -> Option<Self::Model>;
 }
 
 /// RANSAC settings. Defaults are the paper's (1000 iterations, 0.22°) with
@@ -241,6 +253,11 @@ pub fn ransac<E: Estimator>(
     let mut best: Option<(Score, usize, E::Model)> = None;
     let mut done = 0usize;
     let mut required = options.max_iterations;
+    // At a fixed iteration count the next wave does not depend on local
+    // optimisation's result: the two run together (see the module docs).
+    let overlap = options.local_optimisation && !options.adaptive;
+    // A new best whose local optimisation is still to run (with `overlap`).
+    let mut pending = false;
 
     let mut wave = 0u32;
     while done < required {
@@ -261,10 +278,29 @@ pub fn ransac<E: Estimator>(
         let run = |&(start, end): &(usize, usize)| {
             run_block(estimator, options, start, end, bound_cost, best_ratio)
         };
-        let results: Vec<Option<(Score, usize, E::Model)>> = if options.parallel {
-            blocks.par_iter().with_max_len(1).map(run).collect()
-        } else {
-            blocks.iter().map(run).collect()
+        let run_wave = || -> Vec<Option<(Score, usize, E::Model)>> {
+            if options.parallel {
+                blocks.par_iter().with_max_len(1).map(run).collect()
+            } else {
+                blocks.iter().map(run).collect()
+            }
+        };
+        let results = match best.take() {
+            Some((score, iteration, model)) if pending => {
+                pending = false;
+                let optimise = || local_optimisation(estimator, score, iteration, model);
+                let (optimised, results) = if options.parallel {
+                    rayon::join(optimise, run_wave)
+                } else {
+                    (optimise(), run_wave())
+                };
+                best = Some(optimised);
+                results
+            }
+            taken => {
+                best = taken;
+                run_wave()
+            }
         };
         let mut improved = false;
         for candidate in results.into_iter().flatten() {
@@ -275,7 +311,9 @@ pub fn ransac<E: Estimator>(
         }
         done = wave_end;
 
-        if improved
+        if improved && overlap {
+            pending = true;
+        } else if improved
             && options.local_optimisation
             && let Some((score, iteration, model)) = best.take()
         {
@@ -291,6 +329,10 @@ pub fn ransac<E: Estimator>(
                 .max(options.min_iterations.max(1))
                 .min(options.max_iterations.max(1));
         }
+    }
+    // The last wave's new best, if any, is optimised on its own.
+    if pending && let Some((score, iteration, model)) = best.take() {
+        best = Some(local_optimisation(estimator, score, iteration, model));
     }
     best.map(|(score, _, model)| RansacOutput {
         model,
@@ -355,7 +397,7 @@ fn local_optimisation<E: Estimator>(
     mut model: E::Model,
 ) -> (Score, usize, E::Model) {
     for step in 0..3 {
-        let Some(candidate) = estimator.refine(&model, step) else {
+        let Some(candidate) = estimator.refine(&model, &score, step) else {
             break;
         };
         let Some(new_score) = estimator.score(&candidate, &ScoreBound::NONE) else {
@@ -453,7 +495,7 @@ mod tests {
             }
             Some(score)
         }
-        fn refine(&self, _: &(f64, f64), _: usize) -> Option<(f64, f64)> {
+        fn refine(&self, _: &(f64, f64), _: &Score, _: usize) -> Option<(f64, f64)> {
             None
         }
     }
