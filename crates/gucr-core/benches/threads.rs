@@ -24,7 +24,8 @@
 //!
 //! Run: `cargo bench -p gucr-core --bench threads` (or `make bench-threads`);
 //! `-- --rounds R --threads N --batch-ms MS` change the defaults (31 rounds,
-//! 2 threads, 120 ms).
+//! 2 threads, 120 ms), and `-- --filter NAME` runs only the problems whose
+//! name (`sphere/20000/adaptive`, ...) contains `NAME`.
 
 use gucr_core::camera::Camera;
 use gucr_core::pose::problems::{Coverage, Problem, ProblemSpec, generate};
@@ -41,6 +42,8 @@ const PAUSE: Duration = Duration::from_millis(15);
 
 struct Args {
     rounds: usize,
+    /// Only the problems whose name contains this.
+    filter: Option<String>,
     threads: usize,
     batch: Duration,
 }
@@ -48,6 +51,7 @@ struct Args {
 fn parse_args() -> Result<Args, String> {
     let mut args = Args {
         rounds: 31,
+        filter: None,
         threads: 2,
         batch: Duration::from_millis(BATCH_MS),
     };
@@ -64,11 +68,14 @@ fn parse_args() -> Result<Args, String> {
             "--rounds" => args.rounds = value("--rounds")? as usize,
             "--threads" => args.threads = value("--threads")? as usize,
             "--batch-ms" => args.batch = Duration::from_millis(value("--batch-ms")?),
+            "--filter" => {
+                args.filter = Some(it.next().ok_or("--filter needs a value")?);
+            }
             // cargo bench passes --bench; criterion-style filters are not used here.
             "--bench" => {}
             other => {
                 return Err(format!(
-                    "unknown argument {other:?} (expected --rounds R, --threads N, --batch-ms MS)"
+                    "unknown argument {other:?} (expected --rounds R, --threads N, --batch-ms MS, --filter NAME)"
                 ));
             }
         }
@@ -183,6 +190,23 @@ fn main() -> ExitCode {
     let many = pool(n);
     let singles: Vec<ThreadPool> = (0..n).map(|_| pool(1)).collect();
     let cases = cases();
+    let chosen: Vec<&Case> = cases
+        .iter()
+        .filter(|c| {
+            args.filter
+                .as_ref()
+                .is_none_or(|f| c.name.contains(f.as_str()))
+        })
+        .collect();
+    if chosen.is_empty() {
+        let names: Vec<&str> = cases.iter().map(|c| c.name.as_str()).collect();
+        eprintln!(
+            "threads bench: no problem matches --filter {:?} (problems: {})",
+            args.filter.as_deref().unwrap_or_default(),
+            names.join(", ")
+        );
+        return ExitCode::from(2);
+    }
 
     println!(
         "RANSAC, 20,000 correspondences, 50% outliers: 1 thread / {n} threads / {n} one-thread \
@@ -196,7 +220,7 @@ fn main() -> ExitCode {
          | ceiling: {n} one-thread pools at once | speed-up / ceiling |"
     );
     println!("|---|---|---|---|---|---|");
-    for case in &cases {
+    for case in chosen {
         // Same pose on 1 and N threads: the engine's determinism, checked here
         // so that a speed-up is never reported for different work.
         let run = |p: &ThreadPool| {
