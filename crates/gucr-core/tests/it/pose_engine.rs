@@ -532,8 +532,9 @@ fn paper_mode_recovers_the_pose_with_an_epnp_refit_on_all_inliers() {
 #[test]
 fn results_are_deterministic_for_a_seed() {
     // 20,000 data take the blocked passes (full scores, inlier scans) that
-    // run on rayon between the waves.
-    for n in [500, 20_000] {
+    // run on rayon between the waves; at a fixed count local optimisation
+    // runs beside the next wave.
+    for (n, adaptive) in [(500, true), (20_000, true), (20_000, false)] {
         let spec = ProblemSpec {
             n,
             outlier_ratio: 0.6,
@@ -546,6 +547,7 @@ fn results_are_deterministic_for_a_seed() {
                 ransac: RansacOptions {
                     seed: 9,
                     parallel,
+                    adaptive,
                     ..RansacOptions::default()
                 },
                 ..AbsolutePoseOptions::default()
@@ -555,14 +557,15 @@ fn results_are_deterministic_for_a_seed() {
         let a = run(true);
         let b = run(true);
         let c = run(false);
-        assert_eq!(a, b);
-        assert_eq!(a, c, "n = {n}: the thread count must not change the result");
-        for threads in [1, 3] {
+        let case = format!("n = {n}, adaptive {adaptive}");
+        assert_eq!(a, b, "{case}");
+        assert_eq!(a, c, "{case}: the thread count must not change the result");
+        for threads in [1, 2, 3] {
             let pool = rayon::ThreadPoolBuilder::new()
                 .num_threads(threads)
                 .build()
                 .unwrap();
-            assert_eq!(a, pool.install(|| run(true)), "n = {n}, {threads} threads");
+            assert_eq!(a, pool.install(|| run(true)), "{case}, {threads} threads");
         }
     }
 }
