@@ -297,7 +297,16 @@ fn least_squares_plane(points: &[Vector3<f64>]) -> Option<Plane3> {
         let d = p - mean;
         cov += d * d.transpose();
     }
-    let eig = cov.symmetric_eigen();
+    // Bounded: a covariance that overflowed (coordinates beyond ~1e150)
+    // gives no plane rather than an unbounded eigen-solver run.
+    if !cov.iter().all(|v| v.is_finite()) {
+        return None;
+    }
+    let eig = nalgebra::SymmetricEigen::try_new(
+        cov,
+        f64::EPSILON,
+        crate::rigid::MAX_DECOMPOSITION_ITERATIONS,
+    )?;
     let (k, _) = eig
         .eigenvalues
         .iter()

@@ -162,7 +162,8 @@ pub fn whiten_instances(
             continue;
         }
         let covariance = second[i] / count[i] as f64;
-        let (stats, std_devs_m, floored) = stats_from_moments(label, mean[i], &covariance, options);
+        let (stats, std_devs_m, floored) =
+            stats_from_moments(label, mean[i], &covariance, options)?;
         out.stats.push(stats);
         out.summaries.push(InstanceSummary {
             label,
@@ -201,7 +202,7 @@ pub fn stats_from_points(
         .map(|p| (p - mean) * (p - mean).transpose())
         .sum::<Matrix3<f64>>()
         / n;
-    Ok(stats_from_moments(label, mean, &covariance, options).0)
+    Ok(stats_from_moments(label, mean, &covariance, options)?.0)
 }
 
 /// Whitening statistics of the surfaces of cuboids (for maps made of cuboids:
@@ -238,22 +239,51 @@ pub fn cuboid_stats(
             }
             let r = c.world_from_local_rotation();
             let covariance = r * local * r.transpose();
-            Ok(stats_from_moments(c.label, c.centre, &covariance, options).0)
+            Ok(stats_from_moments(c.label, c.centre, &covariance, options)?.0)
         })
         .collect()
 }
 
 /// The whitening of a distribution with this mean and covariance: returns
 /// the statistics, the raw standard deviations (descending) and which were floored.
+///
+/// # Errors
+/// [`MapError::InvalidContent`], naming the instance, when the mean or the
+/// covariance is not finite or cannot be decomposed: finite points far
+/// enough from the origin (beyond ~1e150 m) overflow their squared spread,
+/// and the statistics came out NaN without a word before.
 pub fn stats_from_moments(
     label: LabelId,
     mean: Vector3<f64>,
     covariance: &Matrix3<f64>,
     options: &WhiteningOptions,
-) -> (InstanceStats, [f64; 3], [bool; 3]) {
+) -> Result<(InstanceStats, [f64; 3], [bool; 3]), MapError> {
+    let too_large = |what: &str| MapError::InvalidContent {
+        what: format!("instance {label}"),
+        reason: format!(
+            "its points' {what} is not finite in double precision (mean {:?} m): the \
+             coordinates are too large; shift the point cloud towards the origin \
+             (subtract a reference point, as OpenSfM's reference_lla does)",
+            mean.as_slice()
+        ),
+    };
     // Symmetrise against rounding before the eigen-solver.
     let sym = (covariance + covariance.transpose()) * 0.5;
-    let eigen = SymmetricEigen::new(sym);
+    if !mean.iter().all(|v| v.is_finite()) {
+        return Err(too_large("mean"));
+    }
+    let eigen = sym
+        .iter()
+        .all(|v| v.is_finite())
+        .then(|| {
+            SymmetricEigen::try_new(
+                sym,
+                f64::EPSILON,
+                crate::rigid::MAX_DECOMPOSITION_ITERATIONS,
+            )
+        })
+        .flatten()
+        .ok_or_else(|| too_large("spread (covariance)"))?;
     let mut order = [0usize, 1, 2];
     order.sort_by(|&a, &b| {
         eigen.eigenvalues[b]
@@ -275,7 +305,10 @@ pub fn stats_from_moments(
 
     let unwhitening = axes * Matrix3::from_diagonal(&Vector3::from(std));
     let whitening = Matrix3::from_diagonal(&Vector3::from(std.map(|s| 1.0 / s))) * axes.transpose();
-    (
+    if !(unwhitening.iter().chain(whitening.iter())).all(|v| v.is_finite()) {
+        return Err(too_large("whitening"));
+    }
+    Ok((
         InstanceStats {
             label,
             mean,
@@ -284,7 +317,7 @@ pub fn stats_from_moments(
         },
         raw,
         floored,
-    )
+    ))
 }
 
 /// `v` normalised and signed so that its largest-magnitude component is positive.
@@ -311,10 +344,48 @@ mod tests {
     }
 
     #[test]
+    fn coordinates_too_large_for_their_spread_are_an_error_naming_the_instance() {
+        // Finite points whose squared spread overflows: the statistics were
+        // NaN before, silently.
+        let far = [
+            Vector3::new(1e200, 0.0, 0.0),
+            Vector3::new(-1e200, 0.0, 0.0),
+            Vector3::new(0.0, 1e200, 1.0),
+        ];
+        let err = stats_from_points(3, &far, &WhiteningOptions::default()).unwrap_err();
+        let text = err.to_string();
+        assert!(
+            matches!(&err, MapError::InvalidContent { what, .. } if what == "instance 3")
+                && text.contains("covariance")
+                && text.contains("towards the origin"),
+            "{text}"
+        );
+        // A mean that overflows.
+        let huge = [
+            Vector3::new(f64::MAX, 0.0, 0.0),
+            Vector3::new(f64::MAX, 0.0, 0.0),
+        ];
+        let text = stats_from_points(4, &huge, &WhiteningOptions::default())
+            .unwrap_err()
+            .to_string();
+        assert!(
+            text.contains("instance 4") && text.contains("mean"),
+            "{text}"
+        );
+        // Far from the origin but within range: fine.
+        let shifted: Vec<_> = far
+            .iter()
+            .map(|p| p * 1e-100 + Vector3::repeat(5e5))
+            .collect();
+        let ok = stats_from_points(3, &shifted, &WhiteningOptions::default()).unwrap();
+        assert!(ok.whitening.iter().all(|v| v.is_finite()));
+    }
+
+    #[test]
     fn diagonal_covariance_gives_axis_aligned_frame() {
         let cov = Matrix3::from_diagonal(&Vector3::new(1.0, 16.0, 4.0));
         let (s, raw, floored) =
-            stats_from_moments(3, Vector3::zeros(), &cov, &WhiteningOptions::default());
+            stats_from_moments(3, Vector3::zeros(), &cov, &WhiteningOptions::default()).unwrap();
         assert_relative_eq!(raw[0], 4.0, epsilon = 1e-12);
         assert_relative_eq!(raw[1], 2.0, epsilon = 1e-12);
         assert_relative_eq!(raw[2], 1.0, epsilon = 1e-12);
