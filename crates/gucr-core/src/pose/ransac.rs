@@ -455,6 +455,17 @@ mod tests {
         x: Vec<f64>,
         y: Vec<f64>,
         threshold: f64,
+        /// Local optimisations run (least squares on the inliers).
+        refits: std::sync::atomic::AtomicUsize,
+    }
+
+    impl LineEstimator {
+        fn inliers(&self, &(a, b): &(f64, f64)) -> Vec<usize> {
+            let t2 = self.threshold * self.threshold;
+            (0..self.x.len())
+                .filter(|&k| (self.y[k] - a * self.x[k] - b).powi(2) < t2)
+                .collect()
+        }
     }
 
     impl Estimator for LineEstimator {
@@ -495,8 +506,25 @@ mod tests {
             }
             Some(score)
         }
-        fn refine(&self, _: &(f64, f64), _: &Score, _: usize) -> Option<(f64, f64)> {
-            None
+        fn refine(&self, model: &(f64, f64), score: &Score, _: usize) -> Option<(f64, f64)> {
+            let inliers = self.inliers(model);
+            // The contract: the score handed over is the model's full score.
+            assert_eq!(inliers.len(), score.inliers, "refine got a partial score");
+            self.refits
+                .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+            let m = inliers.len() as f64;
+            let (sx, sy) = inliers
+                .iter()
+                .fold((0.0, 0.0), |(sx, sy), &k| (sx + self.x[k], sy + self.y[k]));
+            let (mx, my) = (sx / m, sy / m);
+            let (sxx, sxy) = inliers.iter().fold((0.0, 0.0), |(sxx, sxy), &k| {
+                let dx = self.x[k] - mx;
+                (sxx + dx * dx, sxy + dx * (self.y[k] - my))
+            });
+            (inliers.len() >= 2 && sxx > 0.0).then(|| {
+                let a = sxy / sxx;
+                (a, my - a * mx)
+            })
         }
     }
 
@@ -516,6 +544,7 @@ mod tests {
             x,
             y,
             threshold: 0.05,
+            refits: std::sync::atomic::AtomicUsize::new(0),
         }
     }
 
@@ -541,6 +570,64 @@ mod tests {
             ..RansacOptions::paper()
         };
         assert_eq!(ransac(&est, &opts).unwrap().iterations, 300);
+    }
+
+    #[test]
+    fn local_optimisation_beside_the_next_wave_is_deterministic() {
+        // At a fixed count local optimisation runs beside the next wave; in
+        // adaptive runs between the waves. Either way the result for a seed
+        // is the same serial, on rayon and on any number of threads, and
+        // local optimisation improves on the samples alone.
+        let est = line_problem();
+        for adaptive in [false, true] {
+            let options = RansacOptions {
+                adaptive,
+                ..RansacOptions::default()
+            };
+            assert!(options.local_optimisation);
+            let reference = ransac(&est, &options).unwrap();
+            let serial = ransac(
+                &est,
+                &RansacOptions {
+                    parallel: false,
+                    ..options.clone()
+                },
+            )
+            .unwrap();
+            let same = |out: &RansacOutput<(f64, f64)>, what: &str| {
+                assert_eq!(
+                    (out.model, out.score, out.iterations),
+                    (reference.model, reference.score, reference.iterations),
+                    "adaptive {adaptive}: {what}"
+                );
+            };
+            same(&serial, "serial");
+            for threads in [1, 2, 4] {
+                let pool = rayon::ThreadPoolBuilder::new()
+                    .num_threads(threads)
+                    .build()
+                    .unwrap();
+                same(&pool.install(|| ransac(&est, &options).unwrap()), "pool");
+            }
+            let plain = ransac(
+                &est,
+                &RansacOptions {
+                    local_optimisation: false,
+                    ..options.clone()
+                },
+            )
+            .unwrap();
+            assert!(
+                reference.score.cost < plain.score.cost,
+                "adaptive {adaptive}: {:?} against {:?} without local optimisation",
+                reference.score,
+                plain.score
+            );
+            if !adaptive {
+                assert_eq!(reference.iterations, options.max_iterations);
+            }
+        }
+        assert!(est.refits.load(std::sync::atomic::Ordering::Relaxed) > 0);
     }
 
     #[test]
