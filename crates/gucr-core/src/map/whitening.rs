@@ -248,6 +248,7 @@ pub fn cuboid_stats(
 /// the statistics, the raw standard deviations (descending) and which were floored.
 ///
 /// # Errors
+/// [`MapError::InvalidOption`] for invalid `options`;
 /// [`MapError::InvalidContent`], naming the instance, when the mean or the
 /// covariance is not finite or cannot be decomposed: finite points far
 /// enough from the origin (beyond ~1e150 m) overflow their squared spread,
@@ -258,6 +259,9 @@ pub fn stats_from_moments(
     covariance: &Matrix3<f64>,
     options: &WhiteningOptions,
 ) -> Result<(InstanceStats, [f64; 3], [bool; 3]), MapError> {
+    // Public: checked here too, so that a zero floor is named as the
+    // option, not reported as an overflow of the whitening.
+    options.validate()?;
     let too_large = |what: &str| MapError::InvalidContent {
         what: format!("instance {label}"),
         reason: format!(
@@ -379,6 +383,18 @@ mod tests {
             .collect();
         let ok = stats_from_points(3, &shifted, &WhiteningOptions::default()).unwrap();
         assert!(ok.whitening.iter().all(|v| v.is_finite()));
+        // A zero floor on a single point is the option's fault, and says so.
+        let zero_floor = WhiteningOptions {
+            min_std_m: 0.0,
+            ..WhiteningOptions::default()
+        };
+        assert!(matches!(
+            stats_from_moments(5, Vector3::zeros(), &Matrix3::zeros(), &zero_floor),
+            Err(MapError::InvalidOption {
+                name: "min_std_m",
+                ..
+            })
+        ));
     }
 
     #[test]
